@@ -1,0 +1,431 @@
+"""Loader for a data root in the SoundSpaces 1.0 layout — real Replica/Matterport3D trees and generated ones alike.
+
+Everything is lazy: a scene's graph is read when the scene is first asked for, RIR wavs on first use (byte-bounded
+LRU), observations per scene pickle.  Missing/empty/unreadable RIRs are silence with a counted warning, as in the
+original SoundSpaces code — except on a generated tree whose manifest says ``"rirs": "lazy"``, where a missing RIR
+is synthesised with the same acoustic model and cached into the tree.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import logging
+import math
+import threading
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import networkx as nx
+import numpy as np
+from scipy.io import wavfile
+from scipy.signal import resample_poly
+
+from ..cache import ByteLRU
+from ..errors import DataError
+from . import layout
+from .safe_pickle import safe_load
+
+log = logging.getLogger(__name__)
+
+RirFn = Callable[[int, int, int], np.ndarray]
+ObsFn = Callable[[int, int], dict]
+UNREACHABLE = 10**6
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One navigation episode as stored in ``content/<scene>.json.gz``."""
+
+    episode_id: str
+    scene: str
+    start_position: tuple[float, float, float]
+    start_rotation: tuple[float, float, float, float]
+    goal_position: tuple[float, float, float]
+    sound: str
+    geodesic_distance: float
+    num_action: int
+    raw: dict = field(repr=False, compare=False, default_factory=dict)
+
+    @property
+    def start_theta(self) -> int:
+        return layout.theta_from_quaternion(self.start_rotation)
+
+    @classmethod
+    def from_json(cls, ep: dict, source: str) -> "Episode":
+        try:
+            scene = str(ep["scene_id"]).replace("\\", "/").split("/")[0]
+            info = ep.get("info") or {}
+            sound = str(info.get("sound", "telephone"))
+            if sound.endswith(".wav"):
+                sound = sound[:-4]
+            return cls(
+                episode_id=str(ep["episode_id"]),
+                scene=scene,
+                start_position=tuple(float(v) for v in ep["start_position"]),
+                start_rotation=tuple(float(v) for v in ep["start_rotation"]),
+                goal_position=tuple(float(v) for v in ep["goals"][0]["position"]),
+                sound=sound,
+                geodesic_distance=float(info.get("geodesic_distance", math.nan)),
+                num_action=int(info.get("num_action", -1)),
+                raw=ep,
+            )
+        except (KeyError, IndexError, TypeError, ValueError) as exc:
+            raise DataError(f"{source}: malformed episode {ep.get('episode_id', '?')!r}: {exc!r}") from None
+
+
+class Scene:
+    """A scene's navigation graph, RIRs and pre-rendered observations."""
+
+    def __init__(self, name: str, graph: nx.Graph, grid_size: float, rir_fn: RirFn | None = None,
+                 obs_fn: ObsFn | None = None) -> None:
+        self.name = name
+        self.grid_size = float(grid_size)
+        self.graph = graph
+        self._rir_fn = rir_fn
+        self._obs_fn = obs_fn
+        self.nodes = np.array(sorted(graph.nodes), dtype=np.int64)
+        self.positions: dict[int, np.ndarray] = {}
+        for n in self.nodes:
+            attrs = graph.nodes[int(n)]
+            if "point" not in attrs:
+                raise DataError(f"scene {name}: graph node {int(n)} has no 'point' attribute")
+            self.positions[int(n)] = np.asarray(attrs["point"], dtype=np.float64).reshape(3)
+        self._key_to_node = {layout.position_key(p): n for n, p in self.positions.items()}
+        self._row = {int(n): i for i, n in enumerate(self.nodes)}
+        self._lock = threading.Lock()
+        self._forward: dict[tuple[int, int], int | None] = {}
+        self._build_forward_table()
+
+    @classmethod
+    def from_graph(cls, name: str, graph: nx.Graph, grid_size: float, rir_fn: RirFn | None = None,
+                   obs_fn: ObsFn | None = None) -> "Scene":
+        """Scene over an in-memory graph (tests, tools); RIR/observation callbacks are optional."""
+        return cls(name, graph, grid_size, rir_fn, obs_fn)
+
+    # --- geometry --------------------------------------------------------------------------------------------
+    def node_at(self, xyz: Iterable[float]) -> int:
+        key = layout.position_key(xyz)
+        try:
+            return self._key_to_node[key]
+        except KeyError:
+            raise DataError(f"scene {self.name}: position {key} matches no graph node") from None
+
+    def _build_forward_table(self) -> None:
+        # SoundSpaces' rule: forward goes to the neighbour whose round(deg(atan2(dz, dx))) % 360 == orientation.
+        for n in self.nodes:
+            n = int(n)
+            p = self.positions[n]
+            for m in self.graph.neighbors(n):
+                q = self.positions[int(m)]
+                ang = int(round(math.degrees(math.atan2(q[2] - p[2], q[0] - p[0])))) % 360
+                self._forward[(n, ang)] = int(m)
+
+    def neighbor_in_direction(self, node: int, orientation: int) -> int | None:
+        return self._forward.get((int(node), int(orientation) % 360))
+
+    @cached_property
+    def _dist(self) -> np.ndarray:
+        n = len(self.nodes)
+        dist = np.full((n, n), UNREACHABLE, dtype=np.int32)
+        for src, lengths in nx.all_pairs_shortest_path_length(self.graph):
+            i = self._row[int(src)]
+            for dst, d in lengths.items():
+                dist[i, self._row[int(dst)]] = d
+        return dist
+
+    def geodesic_steps(self, a: int, b: int) -> int:
+        return int(self._dist[self._row[int(a)], self._row[int(b)]])
+
+    def geodesic_distance(self, a: int, b: int) -> float:
+        steps = self.geodesic_steps(a, b)
+        return math.inf if steps >= UNREACHABLE else steps * self.grid_size
+
+    def euclidean_distance(self, a: int, b: int) -> float:
+        return float(np.linalg.norm(self.positions[int(a)] - self.positions[int(b)]))
+
+    def node_index(self, node: int) -> int:
+        """Row of ``node`` in :attr:`nodes` (for dense per-node tables)."""
+        return self._row[int(node)]
+
+    # --- sensors ---------------------------------------------------------------------------------------------
+    def rir(self, receiver: int, source: int, azimuth: int) -> np.ndarray:
+        """Binaural RIR (T, 2) float32 from ``source`` to ``receiver`` heard facing ``azimuth``."""
+        if self._rir_fn is None:
+            return np.zeros((1, 2), np.float32)
+        return self._rir_fn(int(receiver), int(source), int(azimuth))
+
+    def observation(self, node: int, theta: int) -> dict:
+        if self._obs_fn is None:
+            raise DataError(f"scene {self.name}: no observations available")
+        return self._obs_fn(int(node), int(theta) % 360)
+
+
+class SoundBank:
+    """The 1-second source clips of ``sounds/1s_all``; waveforms resampled to the RIR rate on demand."""
+
+    def __init__(self, clips: dict[str, Callable[[], tuple[int, np.ndarray]]], unheard: Iterable[str] = (),
+                 person: Iterable[str] = ()) -> None:
+        self._clips = clips
+        self.names: list[str] = sorted(clips)
+        self._index = {n: i for i, n in enumerate(self.names)}
+        self.unheard: list[str] = [n for n in unheard if n in self._index]
+        self.person: list[str] = [n for n in person if n in self._index] or [n for n in self.names
+                                                                            if n.startswith("person")]
+        self._cache: dict[tuple[str, int], np.ndarray] = {}
+        self._lock = threading.Lock()
+
+    @classmethod
+    def from_dir(cls, path: Path, unheard: Iterable[str] = (), person: Iterable[str] = ()) -> "SoundBank":
+        files = sorted(Path(path).glob("*.wav"))
+        if not files:
+            raise DataError(f"{path}: no sound clips (*.wav) found")
+        return cls({f.stem: (lambda f=f: _read_wav(f)) for f in files}, unheard, person)
+
+    @classmethod
+    def from_waveforms(cls, clips: dict[str, tuple[int, np.ndarray]], unheard: Iterable[str] = (),
+                       person: Iterable[str] = ()) -> "SoundBank":
+        return cls({k: (lambda v=v: v) for k, v in clips.items()}, unheard, person)
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        name = name[:-4] if name.endswith(".wav") else name
+        try:
+            return self._index[name]
+        except KeyError:
+            raise DataError(f"unknown sound '{name}' (the bank has {len(self.names)} clips)") from None
+
+    def name_of(self, name_or_index: str | int) -> str:
+        if isinstance(name_or_index, (int, np.integer)):
+            return self.names[int(name_or_index)]
+        return self.names[self.index(name_or_index)]
+
+    def waveform(self, name_or_index: str | int, sr: int) -> np.ndarray:
+        """Exactly one second at ``sr`` (float32, mono): resampled, then zero-padded or trimmed."""
+        name = self.name_of(name_or_index)
+        key = (name, int(sr))
+        with self._lock:
+            hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        native_sr, x = self._clips[name]()
+        x = np.asarray(x, dtype=np.float32)
+        if x.ndim == 2:
+            x = x.mean(axis=1)
+        if native_sr != sr:
+            g = math.gcd(int(native_sr), int(sr))
+            x = resample_poly(x, sr // g, native_sr // g).astype(np.float32)
+        out = np.zeros(sr, np.float32)
+        out[: min(sr, len(x))] = x[:sr]
+        out.setflags(write=False)
+        with self._lock:
+            self._cache[key] = out
+        return out
+
+
+def _read_wav(path: Path) -> tuple[int, np.ndarray]:
+    try:
+        sr, x = wavfile.read(path)
+    except (ValueError, OSError) as exc:
+        raise DataError(f"{path}: unreadable wav ({exc})") from None
+    if np.issubdtype(x.dtype, np.integer):
+        x = x.astype(np.float32) / float(np.iinfo(x.dtype).max)
+    return int(sr), x
+
+
+def _read_json_gz(path: Path) -> Any:
+    try:
+        with gzip.open(path, "rt") as fh:
+            return json.load(fh)
+    except (OSError, EOFError, json.JSONDecodeError) as exc:
+        raise DataError(f"{path}: not a readable gzipped JSON file ({exc})") from None
+
+
+class SoundSpacesData:
+    """A data root in the SoundSpaces 1.0 layout for one dataset (``replica`` or ``mp3d``)."""
+
+    def __init__(self, root: str | Path, dataset: str, rir_cache_bytes: int = 512 << 20,
+                 version: str | None = None) -> None:
+        layout.check_dataset(dataset)
+        self.root = Path(root)
+        self.dataset = dataset
+        if not self.root.is_dir():
+            raise DataError(f"data root not found: {self.root}")
+        meta = self.root / "metadata" / dataset
+        if not meta.is_dir():
+            raise DataError(f"{meta}: missing (not a SoundSpaces data root for dataset '{dataset}')")
+        self.manifest: dict | None = None
+        mpath = self.root / layout.MANIFEST
+        if mpath.is_file():
+            try:
+                self.manifest = json.loads(mpath.read_text())
+            except json.JSONDecodeError as exc:
+                raise DataError(f"{mpath}: not valid JSON ({exc})") from None
+        dmeta = ((self.manifest or {}).get("datasets") or {}).get(dataset, {})
+        self.sample_rate = int(dmeta.get("sample_rate", layout.SAMPLE_RATE[dataset]))
+        self.grid_size = float(dmeta.get("grid_size", layout.GRID_SIZE[dataset]))
+        self.lazy_rirs = dmeta.get("rirs") == "lazy"
+        self.scene_names = sorted(p.name for p in meta.iterdir() if (p / "graph.pkl").is_file())
+        if not self.scene_names:
+            raise DataError(f"{meta}: no scenes (no <scene>/graph.pkl)")
+        self.version = version or self._detect_version()
+        self.rir_warnings = 0
+        self._rir_cache: ByteLRU[np.ndarray] = ByteLRU(rir_cache_bytes)
+        self._scenes: dict[str, Scene] = {}
+        self._obs: dict[str, dict] = {}
+        self._lock = threading.RLock()
+        self._synth = None
+
+    # --- episodes --------------------------------------------------------------------------------------------
+    def _detect_version(self) -> str:
+        eroot = layout.episodes_root(self.root, self.dataset)
+        versions = sorted(p.name for p in eroot.iterdir() if p.is_dir()) if eroot.is_dir() else []
+        if "v1" in versions or not versions:
+            return "v1"
+        return versions[0]
+
+    def splits(self) -> list[str]:
+        vdir = layout.episodes_root(self.root, self.dataset) / self.version
+        if not vdir.is_dir():
+            return []
+        return sorted(p.name for p in vdir.iterdir() if p.is_dir())
+
+    def episodes(self, split: str, scenes: Iterable[str] | None = None) -> list[Episode]:
+        sdir = layout.split_dir(self.root, self.dataset, self.version, split)
+        if not sdir.is_dir():
+            known = ", ".join(self.splits()) or "none"
+            raise DataError(f"split '{split}' not found under {sdir.parent} (available: {known})")
+        out: list[Episode] = []
+        top = layout.split_file(self.root, self.dataset, self.version, split)
+        if top.is_file():
+            out.extend(Episode.from_json(e, str(top)) for e in _read_json_gz(top).get("episodes", []))
+        wanted = set(scenes) if scenes is not None else None
+        content = sdir / "content"
+        if content.is_dir():
+            for f in sorted(content.glob("*.json.gz")):
+                scene = f.name[: -len(".json.gz")]
+                if wanted is not None and scene not in wanted:
+                    continue
+                out.extend(Episode.from_json(e, str(f)) for e in _read_json_gz(f).get("episodes", []))
+        if wanted is not None:
+            out = [e for e in out if e.scene in wanted]
+        return out
+
+    # --- sounds ----------------------------------------------------------------------------------------------
+    @cached_property
+    def sounds(self) -> SoundBank:
+        snd = (self.manifest or {}).get("sounds", {})
+        return SoundBank.from_dir(layout.sounds_dir(self.root), snd.get("unheard", ()), snd.get("person", ()))
+
+    # --- scenes ----------------------------------------------------------------------------------------------
+    def scene(self, name: str) -> Scene:
+        with self._lock:
+            if name in self._scenes:
+                return self._scenes[name]
+            if name not in self.scene_names:
+                raise DataError(f"scene '{name}' not found under {self.root / 'metadata' / self.dataset}")
+            graph = load_graph(layout.metadata_dir(self.root, self.dataset, name) / "graph.pkl")
+            scene = Scene(name, graph, self.grid_size,
+                          rir_fn=lambda r, s, a, n=name: self.rir(n, r, s, a),
+                          obs_fn=lambda node, th, n=name: self.observation(n, node, th))
+            self._scenes[name] = scene
+            return scene
+
+    def points(self, scene: str) -> dict[int, np.ndarray]:
+        """points.txt rows converted to the simulator frame (index → xyz)."""
+        path = layout.metadata_dir(self.root, self.dataset, scene) / "points.txt"
+        return read_points(path, self.dataset)
+
+    def rir(self, scene: str, receiver: int, source: int, azimuth: int) -> np.ndarray:
+        key = (scene, receiver, source, azimuth)
+        hit = self._rir_cache.get(key)
+        if hit is not None:
+            return hit
+        path = layout.rir_path(self.root, self.dataset, scene, azimuth, receiver, source)
+        rir = self._read_rir(path)
+        if rir is None and self.lazy_rirs:
+            rir = self._synthesizer().synthesize(scene, receiver, source, azimuth)
+        if rir is None:
+            with self._lock:
+                self.rir_warnings += 1
+                n = self.rir_warnings
+            if n <= 5 or n & (n - 1) == 0:  # log the first few, then at powers of two
+                log.warning("RIR %s missing/empty/unreadable: using silence (%d so far)", path, n)
+            rir = np.zeros((1, 2), np.float32)
+        rir = np.ascontiguousarray(rir, dtype=np.float32)
+        rir.setflags(write=False)
+        self._rir_cache.put(key, rir)
+        return rir
+
+    def _read_rir(self, path: Path) -> np.ndarray | None:
+        try:
+            sr, x = wavfile.read(path)
+        except FileNotFoundError:
+            return None
+        except (ValueError, OSError, EOFError):
+            return None
+        if x.size == 0:
+            return None
+        if sr != self.sample_rate:
+            raise DataError(f"{path}: sample rate {sr} Hz, expected {self.sample_rate} Hz for {self.dataset}")
+        if x.ndim != 2 or x.shape[1] != 2:
+            raise DataError(f"{path}: expected a binaural (T, 2) RIR, got shape {x.shape}")
+        if np.issubdtype(x.dtype, np.integer):
+            x = x.astype(np.float32) / float(np.iinfo(x.dtype).max)
+        return x.astype(np.float32, copy=False)
+
+    def _synthesizer(self):
+        with self._lock:
+            if self._synth is None:
+                from .generate.lazy import LazyRirSynthesizer
+
+                self._synth = LazyRirSynthesizer(self.root, self.dataset)
+            return self._synth
+
+    def observation(self, scene: str, node: int, theta: int) -> dict:
+        with self._lock:
+            table = self._obs.get(scene)
+            if table is None:
+                path = layout.observations_path(self.root, self.dataset, scene)
+                if not path.is_file():
+                    raise DataError(f"{path}: missing (scene observations are needed for visual input)")
+                table = safe_load(path)
+                if not isinstance(table, dict):
+                    raise DataError(f"{path}: expected a dict keyed by (node, rotation)")
+                self._obs[scene] = table
+        try:
+            return table[(int(node), int(theta))]
+        except KeyError:
+            raise DataError(f"scene {scene}: no observation for node {node} at rotation {theta}") from None
+
+
+def load_graph(path: Path) -> nx.Graph:
+    """graph.pkl via the restricted unpickler, rebuilt as a fresh ``nx.Graph`` (drops views cached by old nx)."""
+    if not path.is_file():
+        raise DataError(f"{path}: missing")
+    g = safe_load(path)
+    if not isinstance(g, nx.Graph):
+        raise DataError(f"{path}: expected a pickled networkx.Graph, got {type(g).__name__}")
+    node_attrs = getattr(g, "_node", None)
+    adj = getattr(g, "_adj", None)
+    if not isinstance(node_attrs, dict) or not isinstance(adj, dict):
+        raise DataError(f"{path}: graph has no node/adjacency tables")
+    out = nx.Graph()
+    out.add_nodes_from((int(n), dict(a)) for n, a in node_attrs.items())
+    out.add_edges_from((int(u), int(v)) for u, nbrs in adj.items() for v in nbrs)
+    return out
+
+
+def read_points(path: Path, dataset: str) -> dict[int, np.ndarray]:
+    try:
+        rows = np.loadtxt(path, delimiter="\t", ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise DataError(f"{path}: unreadable points file ({exc})") from None
+    if rows.shape[1] != 4:
+        raise DataError(f"{path}: expected 4 tab-separated columns (index x y z), got {rows.shape[1]}")
+    sim = layout.mesh_to_sim(rows[:, 1:], dataset)
+    return {int(i): sim[k] for k, i in enumerate(rows[:, 0])}
