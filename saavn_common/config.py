@@ -112,6 +112,11 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
     if tp is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return float(value)
+        if isinstance(value, str):  # YAML 1.1 leaves "1e-4" a string
+            try:
+                return float(value)
+            except ValueError:
+                pass
         raise ConfigError(f"config key '{key}': expected a number, got {value!r}")
     if tp is str:
         if isinstance(value, str):
@@ -166,6 +171,11 @@ def to_dict(cfg: Any) -> dict[str, Any]:
 
 def _parse_scalar(text: str) -> Any:
     """Command-line value → Python: YAML scalars (1e-4, true, null, [1, 2]) with strings as fallback."""
+    for conv in (int, float):  # YAML 1.1 reads "1e-4" as a string
+        try:
+            return conv(text)
+        except ValueError:
+            pass
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError:
