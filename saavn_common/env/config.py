@@ -1,0 +1,90 @@
+"""Configuration of the two-player navigation environment and of its sound attacker(s)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar, Literal
+
+from ..errors import ConfigError
+
+HeadMode = Literal["learned", "random", "fix"]
+HEADS = ("pos", "vol", "cat")
+NUM_VOLUMES = 11  # alpha in {0.0, 0.1, ..., 1.0}
+
+
+@dataclass
+class AttackerConfig:
+    pos: HeadMode = "random"
+    """position head: learned (policy action), random (uniform motion each step), fix (random start, then a constant action)"""
+    vol: HeadMode = "random"
+    """volume head: learned, random (uniform each step) or fix (the constant vol_fix)"""
+    cat: HeadMode = "random"
+    """category head: learned, random (uniform over the category pool each step) or fix (the constant cat_fix)"""
+    vol_motion: Literal["skipping", "sliding"] = "skipping"
+    """skipping: any volume level each step; sliding: the next level is within ±0.1 of the current one"""
+    pos_fix_action: int = 0
+    """the constant motion of a fixed-position attacker (0 stay, 1 forward, 2 left, 3 right)"""
+    vol_fix: float = 0.1
+    """volume alpha of a fixed-volume attacker (rounded to the 0.1 grid)"""
+    cat_fix: str = ""
+    """sound of a fixed-category attacker; empty = the first 'person' voice of the bank, else the first pooled sound"""
+    cat_pool: Literal["all", "heard", "unheard"] = "all"
+    """categories the attacker may emit: all, heard (training: unheard held out) or unheard (unseen-category eval)"""
+    unheard: list[str] = field(default_factory=list)
+    """explicit held-out categories (default: the sound bank's 'unheard' list from the data manifest)"""
+
+    _ranges: ClassVar[dict[str, tuple]] = {"pos_fix_action": (0, 3), "vol_fix": (0.0, 1.0)}
+
+    @property
+    def vol_fix_index(self) -> int:
+        return int(round(self.vol_fix * (NUM_VOLUMES - 1)))
+
+    def validate(self) -> None:
+        for h in HEADS:
+            if getattr(self, h) not in ("learned", "random", "fix"):
+                raise ConfigError(f"config key 'attacker.{h}': {getattr(self, h)!r} is not learned/random/fix")
+
+    @classmethod
+    def parse(cls, spec: str) -> "AttackerConfig":
+        """``pos=random,vol=fix,cat=learned,vol_motion=sliding,vol_fix=0.9,cat_fix=person6`` → AttackerConfig."""
+        from .. import config as cfgmod
+
+        data: dict[str, object] = {}
+        for item in filter(None, (p.strip() for p in spec.split(","))):
+            if "=" not in item:
+                raise ConfigError(f"attacker spec item '{item}' must look like key=value (e.g. pos=random)")
+            k, v = item.split("=", 1)
+            data[k.strip()] = cfgmod._parse_scalar(v.strip()) if k.strip() in ("pos_fix_action", "vol_fix") \
+                else v.strip()
+        return cfgmod.from_dict(cls, data, prefix="attacker.")
+
+
+@dataclass
+class EnvConfig:
+    max_steps: int = 500
+    """episode step limit (SoundSpaces: 500)"""
+    slack_reward: float = -0.01
+    """reward added every step (time penalty)"""
+    distance_reward_scale: float = 1.0
+    """scale of the geodesic progress reward (previous − current distance to goal, metres)"""
+    success_reward: float = 10.0
+    """reward for STOP on the goal node"""
+    depth: bool = True
+    """observe the depth image"""
+    rgb: bool = False
+    """observe the RGB image"""
+    depth_noise_std: float = 0.0
+    """std of zero-mean Gaussian noise added to depth (robustness eval), clipped to [0, 1]"""
+    blind: bool = False
+    """blind agent: visual observations are zeros (same shapes, so a trained policy can be evaluated blind)"""
+    num_attackers: int = 0
+    """number of sound attackers (0 = the clean environment)"""
+    attacker: AttackerConfig = field(default_factory=AttackerConfig)
+    """head modes shared by every attacker (each attacker has its own heads and state)"""
+    episode_order: Literal["shuffle", "sequential"] = "shuffle"
+    """shuffle: each env samples episodes at random; sequential: env i plays episodes i, i+K, ... in file order"""
+    audio_cache_mb: int = 256
+    """byte bound of the audio cache (RIR/sound spectra, heard waveforms, complex STFTs), shared by a VectorEnv"""
+
+    _ranges: ClassVar[dict[str, tuple]] = {"max_steps": (1, None), "depth_noise_std": (0.0, None),
+                                           "num_attackers": (0, 16), "audio_cache_mb": (1, None)}

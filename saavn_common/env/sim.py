@@ -1,0 +1,218 @@
+"""The simulator core: one navigation episode at a time on a scene graph, agent plus N sound attackers.
+
+Semantics follow SoundSpaces 1.0 (../shared/reference/soundspaces-format.md): actions 0 STOP, 1 MOVE_FORWARD,
+2 TURN_LEFT (+90°), 3 TURN_RIGHT (−90°); forward goes to the neighbour in the heading ``(270 − θ) % 360`` or leaves
+the agent in place (a collision); the episode ends on STOP or at the step limit; success = STOP on the goal node;
+reward = slack + (previous − current geodesic distance) × scale + success bonus.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..errors import DataError
+from .attacker import AttackerHeads, AttackerState
+from .audio import AudioRenderer, Source
+from .config import EnvConfig
+from .metrics import episode_metrics
+
+STOP, FORWARD, LEFT, RIGHT = 0, 1, 2, 3
+NUM_ACTIONS = 4
+
+
+def move(scene, node: int, theta: int, action: int) -> tuple[int, int, bool]:
+    """One SoundSpaces motion → (node, theta, collided). STOP leaves the pose unchanged."""
+    if action == FORWARD:
+        nxt = scene.neighbor_in_direction(node, (270 - theta) % 360)
+        if nxt is None:
+            return node, theta, True
+        return int(nxt), theta, False
+    if action == LEFT:
+        return node, (theta + 90) % 360, False
+    if action == RIGHT:
+        return node, (theta - 90) % 360, False
+    return node, theta, False
+
+
+@dataclass
+class EnvSource:
+    """What an environment needs from the data layer: scenes by name, the sound bank, the rate, the episodes."""
+
+    scene: Callable[[str], object]
+    sounds: object
+    sample_rate: int
+    episodes: list
+    name: str = ""
+
+    @classmethod
+    def from_data(cls, data, split: str) -> "EnvSource":
+        episodes = data.episodes(split)
+        if not episodes:
+            raise DataError(f"split '{split}' of {data.root} ({data.dataset}) has no episodes")
+        return cls(data.scene, data.sounds, int(data.sample_rate), episodes, f"{data.dataset}/{split}")
+
+    @classmethod
+    def from_scenes(cls, scenes: list, sounds, sample_rate: int, episodes: list) -> "EnvSource":
+        """In-memory source over ``Scene.from_graph`` scenes (tests, tools)."""
+        table = {s.name: s for s in scenes}
+
+        def get(name: str):
+            try:
+                return table[name]
+            except KeyError:
+                raise DataError(f"episode refers to unknown scene '{name}'") from None
+
+        return cls(get, sounds, int(sample_rate), list(episodes), "memory")
+
+
+@dataclass
+class EpisodeStats:
+    """Running per-episode quantities for the metrics of paper appx. F."""
+
+    start_distance: float = 0.0
+    path_length: float = 0.0
+    reward: float = 0.0
+    steps: int = 0
+    collisions: int = 0
+    success: bool = False
+    extra: dict = field(default_factory=dict)
+
+
+class NavSim:
+    """One environment: agent pose, attackers, episode bookkeeping and observation rendering."""
+
+    def __init__(self, source: EnvSource, cfg: EnvConfig, renderer: AudioRenderer, seed: int = 0,
+                 env_index: int = 0, num_envs: int = 1) -> None:
+        self.source = source
+        self.cfg = cfg
+        self.renderer = renderer
+        self.seed(seed)
+        self.env_index = env_index
+        self.num_envs = num_envs
+        self._next_seq = env_index
+        self.heads = AttackerHeads(cfg.attacker, source.sounds)
+        self.num_attackers = cfg.num_attackers
+        self.attackers: list[AttackerState] = []
+        self.applied = np.zeros((self.num_attackers, 3), np.int64)
+        self.episode = None
+        self.scene = None
+
+    # --- episodes -----------------------------------------------------------------------------------------------
+    def seed(self, seed: int) -> None:
+        # separate streams, so that adding an attacker or depth noise never changes which episodes are played
+        ep, att, noise = np.random.SeedSequence(seed).spawn(3)
+        self.rng = np.random.default_rng(ep)
+        self.attacker_rng = np.random.default_rng(att)
+        self.noise_rng = np.random.default_rng(noise)
+        self._next_seq = getattr(self, "env_index", 0)
+
+    def _pick_episode(self):
+        eps = self.source.episodes
+        if self.cfg.episode_order == "sequential":
+            ep = eps[self._next_seq % len(eps)]
+            self._next_seq += self.num_envs
+            return ep
+        return eps[int(self.rng.integers(len(eps)))]
+
+    def reset(self, episode=None) -> None:
+        ep = episode if episode is not None else self._pick_episode()
+        scene = self.source.scene(ep.scene)
+        self.episode = ep
+        self.scene = scene
+        self.node = scene.node_at(ep.start_position)
+        self.theta = int(ep.start_theta) % 360
+        self.goal = scene.node_at(ep.goal_position)
+        self.sound = self.source.sounds.index(ep.sound)
+        d0 = scene.geodesic_distance(self.node, self.goal)
+        self.distance = d0
+        self.stats = EpisodeStats(start_distance=d0)
+        self.attackers = [self.heads.reset(self.attacker_rng, scene.nodes, self.goal)
+                          for _ in range(self.num_attackers)]
+        for i, a in enumerate(self.attackers):
+            self.applied[i] = (0, a.vol, a.cat)
+
+    # --- stepping -----------------------------------------------------------------------------------------------
+    def step(self, action: int, attacker_action: np.ndarray | None = None) -> tuple[float, bool, bool]:
+        """Apply the agent's and the attackers' actions simultaneously → (reward, done, truncated)."""
+        action = int(action)
+        if not 0 <= action < NUM_ACTIONS:
+            raise ValueError(f"agent action {action} outside 0..3")
+        st = self.stats
+        st.steps += 1
+        scene = self.scene
+        node, theta, collided = move(scene, self.node, self.theta, action)
+        if collided:
+            st.collisions += 1
+        if node != self.node:
+            st.path_length += scene.euclidean_distance(self.node, node)
+        self.node, self.theta = node, theta
+        for i, a in enumerate(self.attackers):
+            act = None if attacker_action is None else attacker_action[i]
+            pos, vol, cat = self.heads.choose(a, act, self.attacker_rng)
+            a.node, a.theta, _ = move(scene, a.node, a.theta, pos)  # bodiless: never blocked by the agent
+            a.vol, a.cat = vol, cat
+            self.applied[i] = (pos, vol, cat)
+        d = scene.geodesic_distance(self.node, self.goal)
+        reward = self.cfg.slack_reward + (self.distance - d) * self.cfg.distance_reward_scale
+        self.distance = d
+        stopped = action == STOP
+        if stopped and self.node == self.goal:
+            st.success = True
+            reward += self.cfg.success_reward
+        st.reward += reward
+        truncated = not stopped and st.steps >= self.cfg.max_steps
+        return float(reward), stopped or truncated, truncated
+
+    def episode_metrics(self) -> dict:
+        """Metrics of the episode just finished (paper appx. F): SPL, SSPL, success, reward, DTG, NDTG, ..."""
+        st = self.stats
+        out = {"env": self.env_index, "episode_id": self.episode.episode_id, "scene": self.episode.scene}
+        out.update(episode_metrics(st.success, st.start_distance, st.path_length, st.start_distance, self.distance,
+                                   st.reward, st.steps, st.collisions))
+        out["path_length"] = st.path_length
+        out["start_distance"] = st.start_distance
+        return out
+
+    # --- observations -------------------------------------------------------------------------------------------
+    def sources(self) -> list[Source]:
+        az = (-self.theta) % 360
+        name = self.scene.name
+        out = [Source(name, self.goal, self.node, az, self.sound, 1.0)]
+        out += [Source(name, a.node, self.node, az, a.cat, a.alpha) for a in self.attackers]
+        return out
+
+    def observe(self, out: dict[str, np.ndarray], k: int) -> None:
+        """Write this env's observation into row ``k`` of the preallocated arrays in ``out``."""
+        out["spectrogram"][k] = self.renderer.render(self.sources())
+        if "depth" in out or "rgb" in out:
+            if self.cfg.blind:
+                for key in ("depth", "rgb"):
+                    if key in out:
+                        out[key][k] = 0
+                return
+            vis = self.scene.observation(self.node, self.theta)
+            if "depth" in out:
+                depth = np.asarray(vis["depth"], dtype=np.float32).reshape(out["depth"].shape[1:])
+                if self.cfg.depth_noise_std > 0:
+                    noisy = depth + self.noise_rng.normal(0.0, self.cfg.depth_noise_std, depth.shape)
+                    out["depth"][k] = np.clip(noisy, 0.0, 1.0)
+                else:
+                    out["depth"][k] = depth
+            if "rgb" in out:
+                out["rgb"][k] = vis["rgb"]
+
+    def visual_shapes(self) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+        """Shapes of the visual observations, read from the current pose's pre-rendered view."""
+        spec: dict[str, tuple[tuple[int, ...], np.dtype]] = {}
+        if not (self.cfg.depth or self.cfg.rgb):
+            return spec
+        vis = self.scene.observation(self.node, self.theta)
+        if self.cfg.depth:
+            d = np.asarray(vis["depth"])
+            spec["depth"] = (tuple(d.shape) if d.ndim == 3 else tuple(d.shape) + (1,), np.dtype(np.float32))
+        if self.cfg.rgb:
+            spec["rgb"] = (tuple(np.asarray(vis["rgb"]).shape), np.dtype(np.uint8))
+        return spec
