@@ -1,0 +1,136 @@
+"""Run-scoped publish/subscribe/query helpers over one zenoh session (keys from keys.py, bytes from wire.py).
+
+Quality of service, and why:
+* chunks and weights: reliable, ``CongestionControl.BLOCK``. Dropping a multi-MB chunk wastes a worker's 150
+  steps; blocking is short because the learner's callback only enqueues. BLOCK is *not* backpressure: zenoh closes
+  a transport that stays blocked for ~5 s (``wait_before_close``), so a stalled consumer must drop on its own side
+  (the learner's bounded queue counts those drops).
+* heartbeats: ``DROP`` -- the next one comes in a second.
+* control and eval results: small, ``BLOCK`` with interactive priority so they overtake bulk data.
+
+Subscriber callbacks run on zenoh's threads: they receive raw payload bytes and must return quickly.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Callable
+
+import zenoh
+
+from . import keys
+from .wire import Control, EvalResult, Heartbeat, TrajectoryChunk, Weights, encode
+
+log = logging.getLogger(__name__)
+
+Payload = Callable[[str, bytes], None]  # (key expression, payload bytes)
+
+
+def _raw(callback: Payload) -> Callable[[zenoh.Sample], None]:
+    def on_sample(sample: zenoh.Sample) -> None:
+        try:
+            callback(str(sample.key_expr), sample.payload.to_bytes())
+        except Exception:  # an exception escaping into zenoh's thread would only be printed; log it with context
+            log.exception("bus callback failed for %s", sample.key_expr)
+    return on_sample
+
+
+class RunBus:
+    """All traffic of one run over one session. ``close()`` undeclares everything it declared."""
+
+    def __init__(self, session: zenoh.Session, run_id: str) -> None:
+        self.session = session
+        self.run_id = keys.check_id(run_id, "run id")
+        self._declared: list = []
+        self._lock = threading.Lock()
+        self._latest_weights: bytes | None = None
+        self._bulk = dict(congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
+
+    def _keep(self, entity):
+        with self._lock:
+            self._declared.append(entity)
+        return entity
+
+    # ---------------------------------------------------------------- chunks
+    def chunk_publisher(self, worker_id: str) -> "ChunkPublisher":
+        pub = self.session.declare_publisher(keys.chunks(self.run_id, worker_id), priority=zenoh.Priority.DATA,
+                                             **self._bulk)
+        return ChunkPublisher(self._keep(pub))
+
+    def subscribe_chunks(self, callback: Payload) -> zenoh.Subscriber:
+        return self._keep(self.session.declare_subscriber(keys.chunks_all(self.run_id), _raw(callback)))
+
+    # ---------------------------------------------------------------- weights
+    def publish_weights(self, weights: Weights | bytes) -> bytes:
+        """Broadcast a version and remember it for the ``weights/latest`` queryable."""
+        data = weights if isinstance(weights, bytes) else encode(weights)
+        with self._lock:
+            self._latest_weights = data
+        self.session.put(keys.weights(self.run_id), data, priority=zenoh.Priority.DATA_HIGH,
+                         congestion_control=zenoh.CongestionControl.BLOCK)
+        return data
+
+    def serve_latest_weights(self, latest: Callable[[], bytes | None] | None = None) -> zenoh.Queryable:
+        """Answer ``get`` on ``weights/latest`` with ``latest()`` (default: the last ``publish_weights``)."""
+        source = latest or (lambda: self._latest_weights)
+        key = keys.weights_latest(self.run_id)
+
+        def on_query(query: zenoh.Query) -> None:
+            data = source()
+            if data is not None:
+                query.reply(key, data)
+            # no reply when nothing is published yet: the getter times out and waits for the first put
+        return self._keep(self.session.declare_queryable(key, on_query, complete=True))
+
+    def fetch_latest_weights(self, timeout_s: float = 2.0) -> bytes | None:
+        """What the learner serves right now (a late joiner's start), or None if nobody answered."""
+        for reply in self.session.get(keys.weights_latest(self.run_id), timeout=timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        return None
+
+    def subscribe_weights(self, callback: Payload) -> zenoh.Subscriber:
+        return self._keep(self.session.declare_subscriber(keys.weights(self.run_id), _raw(callback)))
+
+    # ---------------------------------------------------------------- heartbeats / eval / control
+    def heartbeat(self, hb: Heartbeat) -> None:
+        self.session.put(keys.heartbeat(self.run_id, hb.role, hb.id), encode(hb),
+                         congestion_control=zenoh.CongestionControl.DROP)
+
+    def subscribe_heartbeats(self, callback: Payload) -> zenoh.Subscriber:
+        return self._keep(self.session.declare_subscriber(keys.heartbeat_all(self.run_id), _raw(callback)))
+
+    def publish_eval(self, result: EvalResult) -> None:
+        self.session.put(keys.eval_result(self.run_id, result.env), encode(result),
+                         priority=zenoh.Priority.INTERACTIVE_LOW, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def subscribe_eval(self, callback: Payload) -> zenoh.Subscriber:
+        return self._keep(self.session.declare_subscriber(keys.eval_all(self.run_id), _raw(callback)))
+
+    def send_control(self, ctl: Control) -> None:
+        self.session.put(keys.control(self.run_id, ctl.target), encode(ctl),
+                         priority=zenoh.Priority.INTERACTIVE_HIGH, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def subscribe_control(self, callback: Payload) -> zenoh.Subscriber:
+        return self._keep(self.session.declare_subscriber(keys.control_all(self.run_id), _raw(callback)))
+
+    def close(self) -> None:
+        with self._lock:
+            declared, self._declared = self._declared, []
+        for entity in reversed(declared):
+            try:
+                entity.undeclare()
+            except Exception as exc:  # already closed with the session
+                log.debug("undeclare: %s", exc)
+
+
+class ChunkPublisher:
+    def __init__(self, publisher: zenoh.Publisher) -> None:
+        self.publisher = publisher
+
+    def put(self, chunk: TrajectoryChunk | bytes) -> int:
+        """Encode (unless given bytes) and publish; returns the payload size in bytes."""
+        data = chunk if isinstance(chunk, bytes) else encode(chunk)
+        self.publisher.put(data)
+        return len(data)

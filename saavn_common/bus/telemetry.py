@@ -1,0 +1,208 @@
+"""Prometheus metrics of every service, each service on its own port with its own CollectorRegistry.
+
+Names follow Prometheus conventions: ``saavn_<role>_...``, counters end in ``_total``, units in names
+(``_seconds``, ``_bytes``, ``_ratio``); rates (steps/s) are ``rate()`` over the counters in PromQL, so nothing is
+averaged twice. The Grafana dashboard in ``deploy/grafana`` queries exactly these names; ``METRIC_NAMES`` lists them
+for the tests that keep the dashboard and this module in step.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from typing import Any, Iterable, Mapping
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, start_http_server
+
+from .wire import REASONS
+
+log = logging.getLogger(__name__)
+
+LAG_BUCKETS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 32, 64)
+FAST_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
+SLOW_BUCKETS = (0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0)
+LOSS_TERMS = ("policy", "value", "entropy", "total")
+STALE_ACTIONS = ("dropped", "corrected")
+
+
+class ServiceMetrics:
+    """Common part: a private registry, ``saavn_service_info`` and the HTTP exposition."""
+
+    ROLE = "service"
+
+    def __init__(self, run_id: str = "", instance_id: str = "") -> None:
+        self.registry = CollectorRegistry(auto_describe=True)
+        self.run_id = run_id
+        self.instance_id = instance_id or f"{self.ROLE}-{os.getpid()}"
+        info = Gauge("saavn_service_info", "Service identity (value is always 1)", ["role", "run_id", "instance"],
+                     registry=self.registry)
+        info.labels(role=self.ROLE, run_id=run_id, instance=self.instance_id).set(1)
+        Gauge("saavn_service_start_time_seconds", "Unix time the service started",
+              registry=self.registry).set(time.time())
+        self._server = None
+        self.port: int | None = None
+
+    # Small constructors so every metric lands in this service's registry.
+    def counter(self, name: str, doc: str, labels: Iterable[str] = ()) -> Counter:
+        return Counter(name, doc, list(labels), registry=self.registry)
+
+    def gauge(self, name: str, doc: str, labels: Iterable[str] = ()) -> Gauge:
+        return Gauge(name, doc, list(labels), registry=self.registry)
+
+    def histogram(self, name: str, doc: str, buckets: tuple[float, ...], labels: Iterable[str] = ()) -> Histogram:
+        return Histogram(name, doc, list(labels), buckets=buckets, registry=self.registry)
+
+    def serve(self, port: int, addr: str = "0.0.0.0") -> int:
+        """Start the /metrics HTTP server (port 0 picks a free one); returns the bound port."""
+        self._server, _ = start_http_server(port, addr=addr, registry=self.registry)
+        self.port = int(self._server.server_port)
+        log.info("%s metrics on http://%s:%d/metrics", self.ROLE, addr, self.port)
+        return self.port
+
+    def exposition(self) -> bytes:
+        return generate_latest(self.registry)
+
+    def close(self) -> None:
+        if self._server is not None:
+            self._server.shutdown()
+            self._server.server_close()
+            self._server = None
+
+
+def _finite(value: Any) -> float | None:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+class LearnerMetrics(ServiceMetrics):
+    ROLE = "learner"
+
+    def __init__(self, run_id: str = "", instance_id: str = "") -> None:
+        super().__init__(run_id, instance_id)
+        c, g, h = self.counter, self.gauge, self.histogram
+        self.chunks_received = c("saavn_learner_chunks_received_total", "Chunks that arrived on the bus")
+        self.chunks_rejected = c("saavn_learner_chunks_rejected_total", "Chunks refused by validation", ["reason"])
+        for r in REASONS:  # pre-create every label so rates exist (at 0) before the first rejection
+            self.chunks_rejected.labels(reason=r)
+        self.stale_chunks = c("saavn_learner_stale_chunks_total",
+                              "Chunks over the max policy lag, dropped or importance-corrected", ["action"])
+        for a in STALE_ACTIONS:
+            self.stale_chunks.labels(action=a)
+        self.policy_lag = h("saavn_learner_policy_lag_versions",
+                            "Learner version minus the chunk's policy version at batching", LAG_BUCKETS)
+        self.queue_depth = g("saavn_learner_queue_depth_chunks", "Chunks waiting between bus callback and update")
+        self.queue_dropped = c("saavn_learner_queue_dropped_total", "Chunks dropped because the queue was full")
+        self.steps_received = c("saavn_learner_steps_received_total", "Environment steps in accepted chunks")
+        self.steps_trained = c("saavn_learner_steps_trained_total", "Environment steps consumed by PPO updates")
+        self.updates = c("saavn_learner_updates_total", "PPO updates done")
+        self.update_duration = h("saavn_learner_update_duration_seconds", "Wall time of one PPO update", SLOW_BUCKETS)
+        self.loss = g("saavn_learner_loss", "Last update's loss terms", ["player", "term"])
+        self.approx_kl = g("saavn_learner_approx_kl", "Last update's approximate KL(old || new)", ["player"])
+        self.clip_fraction = g("saavn_learner_clip_fraction_ratio", "Fraction of clipped PPO ratios", ["player"])
+        self.entropy = g("saavn_learner_entropy_nats", "Policy entropy per action head", ["head"])
+        self.weights_version = g("saavn_learner_weights_version", "Version of the latest published weights")
+        self.weights_size = g("saavn_learner_weights_size_bytes", "Size of the latest published weights message")
+        self.workers_alive = g("saavn_learner_workers_alive", "Workers with a heartbeat in the liveness window")
+        self.train_episodes = c("saavn_learner_train_episodes_total", "Training episodes finished (from chunks)")
+        self.train_spl = g("saavn_learner_train_spl_ratio", "Mean SPL of the training episodes of the last batch")
+        self.train_success = g("saavn_learner_train_success_ratio", "Success rate of the last batch's episodes")
+        self.train_reward = g("saavn_learner_train_reward_mean", "Mean return of the last batch's episodes")
+        self.checkpoints = c("saavn_learner_checkpoints_total", "Checkpoints written")
+        self.checkpoint_time = g("saavn_learner_last_checkpoint_timestamp_seconds", "Unix time of the last checkpoint")
+
+    def record_update(self, duration_s: float, steps: int, version: int, *,
+                      losses: Mapping[str, Mapping[str, float]] | None = None,
+                      approx_kl: Mapping[str, float] | None = None, clip_fraction: Mapping[str, float] | None = None,
+                      entropy: Mapping[str, float] | None = None) -> None:
+        """One finished update: ``losses[player][term]``, ``approx_kl[player]``, ``entropy[head]``; non-finite
+        values are skipped (a NaN gauge would hide the last good value on the dashboard)."""
+        self.updates.inc()
+        self.update_duration.observe(duration_s)
+        self.steps_trained.inc(steps)
+        self.weights_version.set(version)
+        for player, terms in (losses or {}).items():
+            for term, v in terms.items():
+                if (f := _finite(v)) is not None:
+                    self.loss.labels(player=player, term=term).set(f)
+        for gauge, values, label in ((self.approx_kl, approx_kl, "player"), (self.clip_fraction, clip_fraction, "player"),
+                                     (self.entropy, entropy, "head")):
+            for k, v in (values or {}).items():
+                if (f := _finite(v)) is not None:
+                    gauge.labels(**{label: k}).set(f)
+
+    def record_train_episodes(self, episodes: list[Mapping[str, Any]]) -> None:
+        if not episodes:
+            return
+        self.train_episodes.inc(len(episodes))
+        for gauge, key in ((self.train_spl, "spl"), (self.train_success, "success"), (self.train_reward, "reward")):
+            vals = [f for e in episodes if (f := _finite(e.get(key))) is not None]
+            if vals:
+                gauge.set(sum(vals) / len(vals))
+
+
+class WorkerMetrics(ServiceMetrics):
+    ROLE = "sim_worker"
+
+    def __init__(self, run_id: str = "", instance_id: str = "") -> None:
+        super().__init__(run_id, instance_id)
+        c, g, h = self.counter, self.gauge, self.histogram
+        self.steps_sampled = c("saavn_worker_steps_sampled_total", "Environment steps sampled")
+        self.chunks_sent = c("saavn_worker_chunks_sent_total", "Trajectory chunks published")
+        self.sent_bytes = c("saavn_worker_sent_bytes_total", "Bytes of trajectory chunks published")
+        self.episodes = c("saavn_worker_episodes_total", "Episodes finished")
+        self.weights_version = g("saavn_worker_weights_version", "Policy version in use")
+        self.weight_loads = c("saavn_worker_weight_loads_total", "Weight versions loaded")
+        self.weight_latency = h("saavn_worker_weight_latency_seconds",
+                                "Learner publish to loaded-in-worker latency", FAST_BUCKETS)
+        self.env_step = h("saavn_worker_env_step_duration_seconds", "Wall time of one vector env step", FAST_BUCKETS)
+        self.inference = h("saavn_worker_inference_duration_seconds", "Wall time of one batched forward pass",
+                           FAST_BUCKETS)
+        self.publish = h("saavn_worker_publish_duration_seconds", "Encode + put time of one chunk", FAST_BUCKETS)
+
+
+class EvaluatorMetrics(ServiceMetrics):
+    ROLE = "evaluator"
+
+    def __init__(self, run_id: str = "", instance_id: str = "") -> None:
+        super().__init__(run_id, instance_id)
+        c, g, h = self.counter, self.gauge, self.histogram
+        self.spl = g("saavn_eval_spl_ratio", "Mean SPL of the last evaluation", ["env", "split"])
+        self.success = g("saavn_eval_success_ratio", "Success rate of the last evaluation", ["env", "split"])
+        self.reward = g("saavn_eval_reward_mean", "Mean episode return of the last evaluation", ["env", "split"])
+        self.policy_version = g("saavn_eval_policy_version", "Policy version of the last evaluation")
+        self.episodes = c("saavn_eval_episodes_total", "Evaluation episodes run", ["env"])
+        self.runs = c("saavn_eval_runs_total", "Evaluations completed (one per env and version)")
+        self.duration = h("saavn_eval_duration_seconds", "Wall time of one evaluation of one env", SLOW_BUCKETS)
+
+    def record_result(self, env: str, split: str, version: int, episodes: int, metrics: Mapping[str, Any],
+                      duration_s: float) -> None:
+        self.policy_version.set(version)
+        self.episodes.labels(env=env).inc(episodes)
+        self.runs.inc()
+        self.duration.observe(duration_s)
+        for gauge, key in ((self.spl, "spl"), (self.success, "success"), (self.reward, "r_mean")):
+            if (f := _finite(metrics.get(key))) is not None:
+                gauge.labels(env=env, split=split).set(f)
+
+
+class RouterMetrics(ServiceMetrics):
+    ROLE = "router"
+
+    def __init__(self, run_id: str = "", instance_id: str = "") -> None:
+        super().__init__(run_id, instance_id)
+        self.transports = self.gauge("saavn_router_transports", "Zenoh sessions attached to the router")
+
+
+SERVICE_METRICS: dict[str, type[ServiceMetrics]] = {
+    cls.ROLE: cls for cls in (LearnerMetrics, WorkerMetrics, EvaluatorMetrics, RouterMetrics)}
+
+
+def metric_names(cls: type[ServiceMetrics]) -> set[str]:
+    """Exposed sample-family names of one service class (for dashboard consistency checks)."""
+    reg = cls().registry
+    return {m.name + ("_total" if m.type == "counter" else "") for m in reg.collect()}

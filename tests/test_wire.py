@@ -1,0 +1,200 @@
+"""The bus wire format: round trips, every rejection reason, and random bytes only ever raise WireError."""
+
+from __future__ import annotations
+
+import random
+
+import msgpack
+import numpy as np
+import pytest
+
+from saavn_common.bus import wire
+from saavn_common.bus.wire import (ChunkSpec, Control, EvalResult, Heartbeat, TrajectoryChunk, Weights, WireError,
+                                   decode, encode)
+
+OBS_SPEC = {"depth": ((8, 8, 1), np.float32), "spectrogram": ((65, 26, 2), np.float32)}
+HEADS = {"pos": 4, "vol": 11, "cat": 5}
+
+
+def make_spec(T: int = 6, **kw) -> ChunkSpec:
+    return ChunkSpec.from_env(OBS_SPEC, HEADS, num_attackers=1, T=T, hidden_size=16, **kw)
+
+
+def make_chunk(spec: ChunkSpec, B: int = 3, seed: int = 0, run_id: str = "run1") -> TrajectoryChunk:
+    rng = np.random.default_rng(seed)
+    T = spec.T
+    return TrajectoryChunk(
+        run_id=run_id, worker_id="w-0", seq=7, policy_version=3,
+        obs={k: rng.random((T + 1, B, *s)).astype(d) for k, (s, d) in spec.obs.items()},
+        hidden={k: rng.standard_normal((B, *s)).astype(np.float32) for k, s in spec.hidden.items()},
+        actions={k: rng.integers(0, h.n, (T, B, *h.shape)).astype(np.int64) for k, h in spec.heads.items()},
+        logprobs={k: -rng.random((T, B, *h.shape)).astype(np.float32) for k, h in spec.heads.items()},
+        values={k: rng.standard_normal((T + 1, B, *s)).astype(np.float32) for k, s in spec.values.items()},
+        rewards=rng.standard_normal((T, B)).astype(np.float32),
+        dones=rng.random((T, B)) < 0.1, first=np.array([True] + [False] * (B - 1)),
+        episodes=[{"env": 1, "spl": 0.5, "success": True, "scene": "s0"}],
+    )
+
+
+def assert_chunks_equal(a: TrajectoryChunk, b: TrajectoryChunk) -> None:
+    for group in ("obs", "hidden", "actions", "logprobs", "values", "extras"):
+        ga, gb = getattr(a, group), getattr(b, group)
+        assert ga.keys() == gb.keys()
+        for k in ga:
+            assert ga[k].dtype == gb[k].dtype and np.array_equal(ga[k], gb[k]), (group, k)
+    for name in ("rewards", "dones", "first"):
+        assert np.array_equal(getattr(a, name), getattr(b, name))
+    assert (a.run_id, a.worker_id, a.seq, a.policy_version, a.episodes) == (
+        b.run_id, b.worker_id, b.seq, b.policy_version, b.episodes)
+
+
+def test_chunk_round_trip_against_spec():
+    spec = make_spec()
+    chunk = make_chunk(spec)
+    data = encode(chunk)
+    assert data.find(b"pickle") == -1 and isinstance(data, bytes)
+    back = decode(data, TrajectoryChunk, spec=spec, run_id="run1")
+    assert_chunks_equal(chunk, back)
+    assert back.T == spec.T and back.B == 3 and back.steps == 3 * spec.T
+    # decode is a view over the received bytes, not a copy per array
+    assert not back.obs["depth"].flags.writeable
+    # generic decode (no expected type) returns the right class
+    assert isinstance(decode(data), TrajectoryChunk)
+    assert spec.nbytes(3) <= len(data) < spec.nbytes(3) + 4096
+
+
+def test_chunk_with_extras_and_zenoh_like_payload():
+    spec = make_spec(extras={"attacker_applied": ((1, 3), np.int64)})
+    chunk = make_chunk(spec)
+    chunk.extras = {"attacker_applied": np.zeros((spec.T, 3, 1, 3), np.int64)}
+
+    class FakeZBytes:  # anything with to_bytes() is accepted, like zenoh.ZBytes
+        def __init__(self, b: bytes) -> None:
+            self.b = b
+
+        def to_bytes(self) -> bytes:
+            return self.b
+
+    back = decode(FakeZBytes(encode(chunk)), TrajectoryChunk, spec=spec)
+    assert_chunks_equal(chunk, back)
+
+
+def test_other_messages_round_trip():
+    w = Weights(run_id="r", version=12, tensors={"agent": {"fc.weight": np.ones((3, 4), np.float32),
+                                                           "steps": np.array(5, np.int64)},
+                                                 "attacker": {"fc.bias": np.zeros(4, np.float16)}},
+                meta={"variant": "saavn:PVC", "updates": np.int64(4)})
+    wb = decode(encode(w), Weights, template={"agent": {"fc.weight": ((3, 4), "float32"), "steps": ((), "int64")},
+                                              "attacker": {"fc.bias": ((4,), "float16")}})
+    assert wb.version == 12 and wb.meta == {"variant": "saavn:PVC", "updates": 4}
+    assert np.array_equal(wb.tensors["agent"]["fc.weight"], w.tensors["agent"]["fc.weight"])
+    assert wb.tensors["agent"]["steps"].shape == () and wb.nbytes() == w.nbytes()
+
+    hb = Heartbeat(run_id="r", role="sim_worker", id="w-1", seq=3, status="waiting_weights", policy_version=-1,
+                   pid=42, host="h", metrics_port=9102, counters={"steps": 10, "steps_per_s": np.float32(1.5)})
+    hb2 = decode(encode(hb), Heartbeat)
+    assert (hb2.role, hb2.id, hb2.status, hb2.counters["steps"], hb2.counters["steps_per_s"]) == (
+        "sim_worker", "w-1", "waiting_weights", 10, 1.5)
+
+    ev = EvalResult(run_id="r", policy_version=5, split="val_telephone", env="P_random", episodes=20,
+                    metrics={"spl": 0.3, "success": 0.4, "r_mean": 2.5}, variant="saavn:PVC")
+    ev2 = decode(encode(ev), EvalResult)
+    assert (ev2.env, ev2.episodes, ev2.metrics) == ("P_random", 20, ev.metrics)
+
+    ctl = Control(run_id="r", command="eval", target="evaluator", args={"split": "test_telephone"}, seq=1)
+    ctl2 = decode(encode(ctl), Control, run_id="r")
+    assert (ctl2.command, ctl2.target, ctl2.args) == ("eval", "evaluator", {"split": "test_telephone"})
+
+
+def _reason(data: bytes, **kw) -> str:
+    with pytest.raises(WireError) as ei:
+        decode(data, **kw)
+    return ei.value.reason
+
+
+def _tamper(chunk: TrajectoryChunk, fn) -> bytes:
+    obj = msgpack.unpackb(encode(chunk), raw=False)
+    fn(obj)
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def test_every_rejection_reason():
+    spec = make_spec()
+    chunk = make_chunk(spec)
+    good = encode(chunk)
+    seen = set()
+
+    def check(reason: str, data: bytes, **kw) -> None:
+        kw.setdefault("spec", spec)
+        assert _reason(data, **kw) == reason
+        seen.add(reason)
+
+    small = ChunkSpec.from_env(OBS_SPEC, HEADS, 1, T=spec.T, hidden_size=16, max_envs=1, max_episodes=1)
+    check("too_large", encode(make_chunk(spec, B=40)), spec=small)
+    check("too_large", encode(Heartbeat(run_id="r", role="learner", id="l", seq=0)) + b"\0" * (70 << 10),
+          expect=Heartbeat)
+    check("malformed", good[: len(good) // 2])
+    check("malformed", b"\xc1garbage")
+    check("malformed", msgpack.packb([1, 2, 3]))
+    check("schema_version", _tamper(chunk, lambda o: o.__setitem__("v", 99)))
+    check("wrong_type", _tamper(chunk, lambda o: o.__setitem__("type", "nope")))
+    check("wrong_type", good, expect=Weights, spec=None)
+    check("missing_field", _tamper(chunk, lambda o: o.pop("rewards")))
+    check("missing_field", _tamper(chunk, lambda o: o["obs"].pop("depth")))
+    check("bad_field", _tamper(chunk, lambda o: o.__setitem__("surprise", 1)))
+    check("bad_field", _tamper(chunk, lambda o: o.__setitem__("worker_id", "a/*")))
+    check("bad_field", _tamper(chunk, lambda o: o.__setitem__("seq", "7")))
+    check("dtype", _tamper(chunk, lambda o: o["rewards"].__setitem__("dtype", "object")))
+    bad = make_chunk(spec)
+    bad.rewards = bad.rewards.astype(np.float64)
+    check("dtype", encode(bad))
+    check("shape", encode(make_chunk(make_spec(T=5))))
+    bad = make_chunk(spec)
+    bad.obs["depth"] = bad.obs["depth"][:, :, :4]
+    check("shape", encode(bad))
+    check("size_mismatch", _tamper(chunk, lambda o: o["rewards"].__setitem__("data", o["rewards"]["data"][:-4])))
+    check("run_id", good, run_id="other")
+    bad = make_chunk(spec)
+    bad.actions["vol"][0, 0, 0] = 11
+    check("value_range", encode(bad))
+    bad = make_chunk(spec)
+    bad.logprobs["agent"][1, 1] = 0.5
+    check("value_range", encode(bad))
+    check("value_range", _tamper(chunk, lambda o: o.__setitem__("policy_version", -3)))
+    bad = make_chunk(spec)
+    bad.rewards[2, 0] = np.nan
+    check("non_finite", encode(bad))
+    assert seen == set(wire.REASONS)
+
+
+def test_encode_refuses_unlisted_dtypes():
+    with pytest.raises(WireError) as ei:
+        wire.encode_array(np.array(["a"]), "x")
+    assert ei.value.reason == "dtype"
+    # big-endian arrays are converted, not refused
+    be = np.arange(4, dtype=">f4")
+    assert np.array_equal(wire.decode_array(msgpack.unpackb(msgpack.packb(wire.encode_array(be))), "x"), be)
+
+
+def test_random_bytes_only_raise_wire_error():
+    spec = make_spec()
+    good = encode(make_chunk(spec, B=1))
+    rnd = random.Random(0)
+    samples = [bytes(rnd.getrandbits(8) for _ in range(rnd.randint(0, 200))) for _ in range(300)]
+    for _ in range(300):  # bit flips and truncations of a valid message hit the deeper validation paths
+        b = bytearray(good)
+        for _ in range(rnd.randint(1, 8)):
+            b[rnd.randrange(len(b))] = rnd.getrandbits(8)
+        samples.append(bytes(b[: rnd.randint(1, len(b))] if rnd.random() < 0.3 else b))
+    for obj in ({"v": 1, "type": "chunk"}, {"v": 1, "type": "weights", "tensors": {"a": {"x": 1}}},
+                {"v": 1, "type": "heartbeat", **{k: None for k in ("run_id", "role", "id")}}, {1: 2}, None, 3.5):
+        samples.append(msgpack.packb(obj))
+    accepted = 0
+    for s in samples:
+        for kw in ({"spec": spec}, {}):
+            try:
+                decode(s, **kw)
+                accepted += 1
+            except WireError as exc:
+                assert exc.reason in wire.REASONS
+    assert accepted < len(samples)  # the corpus did exercise the rejection paths
