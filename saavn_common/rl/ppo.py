@@ -1,0 +1,238 @@
+"""The joint PPO objective of the paper (Sec. 3.3, Eq. loss) and the update step (Algorithm 1, appendix G).
+
+Symbols follow the paper: branch j ∈ {ω (agent), (ν,pos), (ν,vol), (ν,cat)};
+L^j = 0.5·(V̂_θ^j(s) − V^j(s))² − [Â^j·log π_θ^j(a|s) + β·H(π_θ^j)], with PPO's clipped surrogate in place of
+Â·log π and PPO's clipped value error; L^ν = (L^{ν,cat} + L^{ν,vol} + L^{ν,pos}) / 3;
+L = w1·L^{ν,cat} + w2·L^{ν,vol} + w3·L^{ν,pos} + w4·L^ω.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from typing import Callable, Literal
+
+import torch
+from torch import Tensor, nn
+from torch.distributions import Categorical
+
+from .config import PPOConfig
+from .networks import HEADS
+from .storage import Batch
+
+BRANCHES = ("agent", "pos", "vol", "cat")
+
+
+def _masked_mean(x: Tensor, mask: Tensor | None) -> Tensor:
+    if mask is None:
+        return x.mean()
+    m = mask.to(x.dtype)
+    return (x * m).sum() / m.sum().clamp_min(1.0)
+
+
+def _normalize(adv: Tensor, mask: Tensor | None) -> Tensor:
+    mean = _masked_mean(adv, mask)
+    var = _masked_mean((adv - mean) ** 2, mask)
+    return (adv - mean) / (var.sqrt() + 1e-5)
+
+
+@dataclass
+class BranchTerms:
+    """The pieces of one branch's L^j (scalars) plus diagnostics."""
+
+    policy: Tensor     # −E[min(ρ·Â^j, clip(ρ, 1−ε, 1+ε)·Â^j)]
+    value: Tensor      # E[max((V−R)², (V_old + clip(V−V_old, ±ε) − R)²)]
+    entropy: Tensor    # E[H(π_θ^j)]
+    approx_kl: Tensor  # E[(ρ − 1) − log ρ]
+    clipfrac: Tensor   # E[|ρ − 1| > ε]
+
+    def loss(self, cfg: PPOConfig) -> Tensor:
+        # L^j = policy term + 0.5·value error − β·H   (0.5 = cfg.value_coef, β = cfg.entropy_coef)
+        return self.policy + cfg.value_coef * self.value - cfg.entropy_coef * self.entropy
+
+
+def branch_terms(logits: Tensor, actions: Tensor, old_logp: Tensor, adv: Tensor, values: Tensor,
+                 old_values: Tensor, returns: Tensor, cfg: PPOConfig, mask: Tensor | None = None) -> BranchTerms:
+    """Clipped policy loss with Â^j, clipped value loss and entropy for one branch; ``mask`` selects the entries
+    (e.g. learned (attacker, head) pairs) that count."""
+    dist = Categorical(logits=logits)
+    logp = dist.log_prob(actions)
+    entropy = dist.entropy()
+    if cfg.normalize_advantage:
+        adv = _normalize(adv, mask)
+    log_ratio = logp - old_logp
+    ratio = log_ratio.exp()                                                     # ρ = π_θ(a|s) / π_old(a|s)
+    surr1 = ratio * adv
+    surr2 = ratio.clamp(1.0 - cfg.clip, 1.0 + cfg.clip) * adv
+    policy = -_masked_mean(torch.min(surr1, surr2), mask)                      # −Â^j·log π term (PPO-clip)
+    if cfg.clip_value_loss:
+        v_clipped = old_values + (values - old_values).clamp(-cfg.clip, cfg.clip)
+        v_err = torch.max((values - returns) ** 2, (v_clipped - returns) ** 2)  # (V̂_θ^j − V^j)², clipped
+    else:
+        v_err = (values - returns) ** 2
+    value = _masked_mean(v_err, mask)
+    with torch.no_grad():
+        approx_kl = _masked_mean((ratio - 1.0) - log_ratio, mask)
+        clipfrac = _masked_mean(((ratio - 1.0).abs() > cfg.clip).float(), mask)
+    return BranchTerms(policy, value, _masked_mean(entropy, mask), approx_kl, clipfrac)
+
+
+def learned_branches(batch: Batch, train_agent: bool = True) -> dict[str, bool]:
+    """Which of agent/pos/vol/cat have a loss in this batch (fix/random heads are masked out)."""
+    out = {"agent": train_agent, "pos": False, "vol": False, "cat": False}
+    if batch.has_attacker:
+        assert batch.attacker_learned is not None
+        for i, h in enumerate(HEADS):
+            out[h] = bool(batch.attacker_learned[:, i].any())
+    return out
+
+
+def joint_loss(agent: nn.Module, attacker: nn.Module | None, mb: Batch, cfg: PPOConfig,
+               branches: dict[str, bool], sa_regularizer: Callable[[nn.Module, Batch], Tensor] | None = None,
+               weights: dict[str, float] | None = None) -> tuple[Tensor, dict[str, float]]:
+    """Eq. (loss) on one minibatch; returns L and a stats dict (per-branch pieces, KL, clip fraction, entropy)."""
+    assert mb.agent_adv is not None, "call Batch.with_advantages first"
+    w = dict(weights if weights is not None else cfg.branch_weights())
+    active = [j for j in BRANCHES if branches.get(j)]
+    if not active:
+        raise ValueError("no branch is learned")
+    if cfg.normalize_branch_weights:
+        total_w = sum(w[j] for j in active)
+        w = {j: (w[j] / total_w if total_w > 0 else 0.0) for j in BRANCHES}
+    stats: dict[str, float] = {}
+    losses: dict[str, Tensor] = {}
+
+    def record(j: str, terms: BranchTerms, lj: Tensor) -> None:
+        stats.update({f"{j}/policy_loss": float(terms.policy.detach()), f"{j}/value_loss": float(terms.value.detach()),
+                      f"{j}/entropy": float(terms.entropy.detach()), f"{j}/approx_kl": float(terms.approx_kl),
+                      f"{j}/clipfrac": float(terms.clipfrac), f"{j}/loss": float(lj.detach())})
+
+    if branches.get("agent"):
+        # ω branch: π^ω_θ(a^ω_t | s^1_t, h^1_{t−1}), V^ω_θ; Â^ω from r
+        logits, values, _ = agent(mb.obs, mb.agent_hidden0, mb.masks)
+        terms = branch_terms(logits, mb.agent_action, mb.agent_logp, mb.agent_adv, values, mb.agent_value,
+                             mb.agent_ret, cfg)
+        l_agent = terms.loss(cfg)
+        if sa_regularizer is not None:
+            reg = sa_regularizer(agent, mb)                     # κ·KL(π(·|s) ‖ π(·|s+δ)) (SA-PPO)
+            stats["agent/sa_kl"] = float(reg.detach())
+            l_agent = l_agent + cfg.sa_reg_coef * reg
+        losses["agent"] = l_agent
+        record("agent", terms, l_agent)
+
+    if attacker is not None and any(branches.get(h) for h in HEADS):
+        assert mb.attacker_learned is not None and mb.attacker_adv is not None
+        # ν branches: π^{ν,k}_θ(a^{ν,k}_t | s^2_t, h^2_{t−1}) and V^{ν,k}_θ for k ∈ {pos, vol, cat}; Â^{ν,k} from −r
+        logits, values, _ = attacker(mb.obs, mb.attacker_hidden0, mb.masks, mb.attacker_prev_action)
+        T, B = mb.T, mb.B
+        for i, h in enumerate(HEADS):
+            if not branches.get(h):
+                continue                                        # fix/random head: no loss, no gradient
+            mask = mb.attacker_learned[:, i].to(values.device).view(1, 1, -1).expand(T, B, -1)
+            terms = branch_terms(logits[h], mb.attacker_action[..., i], mb.attacker_logp[..., i],
+                                 mb.attacker_adv[..., i], values[..., i], mb.attacker_value[..., i],
+                                 mb.attacker_ret[..., i], cfg, mask)
+            losses[h] = terms.loss(cfg)
+            record(h, terms, losses[h])
+        with torch.no_grad():
+            tv = mb.total_attacker_value(values, cfg)               # attacker total critic V^ν
+            stats["attacker/total_value"] = float(tv.mean())
+        learned_att = [losses[h] for h in HEADS if h in losses]
+        stats["attacker/loss"] = float(sum(learned_att).detach() / 3.0)      # L^ν = (L^cat + L^vol + L^pos) / 3 (report)
+
+    # L = w1·L^{ν,cat} + w2·L^{ν,vol} + w3·L^{ν,pos} + w4·L^ω
+    total = sum(w[j] * losses[j] for j in losses)
+    stats["loss"] = float(total.detach())
+    return total, stats  # type: ignore[return-value]
+
+
+def _params(*modules: nn.Module | None) -> list[nn.Parameter]:
+    return [p for m in modules if m is not None for p in m.parameters() if p.requires_grad]
+
+
+class PPOLearner:
+    """Optimiser state + the update step shared by the local trainer, CartPole and the distributed learner.
+
+    ``mode='joint'`` (SAAVN, Algorithm 1): one Adam over θ^ω and θ^ν, one loss L, one gradient clip.
+    ``mode='idl'`` (independent learning): one Adam per side; updates alternate between the agent (L^ω only) and
+    the attacker (its learned ν branches only) every ``cfg.idl_period`` updates.
+    """
+
+    def __init__(self, agent: nn.Module, attacker: nn.Module | None, cfg: PPOConfig,
+                 mode: Literal["joint", "idl"] = "joint", train_agent: bool = True,
+                 sa_regularizer: Callable[[nn.Module, Batch], Tensor] | None = None, seed: int = 0,
+                 total_updates: int | None = None) -> None:
+        self.agent, self.attacker, self.cfg, self.mode = agent, attacker, cfg, mode
+        self.train_agent = train_agent
+        self.sa_regularizer = sa_regularizer if cfg.sa_reg_coef > 0 else None
+        self.num_updates = 0
+        self.total_updates = total_updates
+        self.generator = torch.Generator().manual_seed(seed)
+        if mode == "joint":
+            self.optimizers = {"joint": torch.optim.Adam(_params(agent if train_agent else None, attacker),
+                                                         lr=cfg.lr, eps=cfg.adam_eps)}
+        elif mode == "idl":
+            self.optimizers = {"agent": torch.optim.Adam(_params(agent), lr=cfg.lr, eps=cfg.adam_eps)}
+            if attacker is not None:
+                self.optimizers["attacker"] = torch.optim.Adam(_params(attacker), lr=cfg.lr, eps=cfg.adam_eps)
+        else:
+            raise ValueError(f"unknown learner mode {mode!r}")
+
+    def _lr(self) -> float:
+        if self.cfg.lr_anneal and self.total_updates:
+            return self.cfg.lr * max(0.0, 1.0 - self.num_updates / self.total_updates)
+        return self.cfg.lr
+
+    def _phase(self, branches: dict[str, bool]) -> tuple[str, dict[str, bool], list[nn.Parameter]]:
+        if self.mode == "joint":
+            return "joint", branches, _params(self.agent if branches["agent"] else None,
+                                              self.attacker if any(branches[h] for h in HEADS) else None)
+        attacker_learns = self.attacker is not None and any(branches[h] for h in HEADS)
+        side = "agent" if (self.num_updates // self.cfg.idl_period) % 2 == 0 or not attacker_learns else "attacker"
+        if side == "agent":
+            return "agent", {**branches, "pos": False, "vol": False, "cat": False}, _params(self.agent)
+        return "attacker", {**branches, "agent": False}, _params(self.attacker)
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """PPO epochs × minibatches on one rollout; returns the mean of each stat over the optimisation steps."""
+        cfg = self.cfg
+        if batch.agent_adv is None:
+            batch = batch.with_advantages(cfg)
+        branches = learned_branches(batch, self.train_agent)
+        opt_name, branches, params = self._phase(branches)
+        opt = self.optimizers[opt_name]
+        lr = self._lr()
+        for group in opt.param_groups:
+            group["lr"] = lr
+        recurrent = bool(getattr(self.agent, "is_recurrent", True))
+        sums: dict[str, float] = {}
+        n = 0
+        for _ in range(cfg.epochs):
+            for mb in batch.minibatches(cfg.num_minibatches, recurrent, self.generator):
+                loss, stats = joint_loss(self.agent, self.attacker, mb, cfg, branches, self.sa_regularizer)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                stats["grad_norm"] = float(nn.utils.clip_grad_norm_(params, cfg.max_grad_norm))
+                opt.step()
+                for k, v in stats.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                n += 1
+        self.num_updates += 1
+        out = {k: v / n for k, v in sums.items()}
+        out["lr"] = lr
+        out["update_side"] = {"joint": 0.0, "agent": 1.0, "attacker": 2.0}[opt_name]
+        return out
+
+    def state_dict(self) -> dict:
+        return {"optimizers": {k: o.state_dict() for k, o in self.optimizers.items()}, "num_updates": self.num_updates,
+                "generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        for k, o in self.optimizers.items():
+            o.load_state_dict(state["optimizers"][k])
+        self.num_updates = int(state["num_updates"])
+        self.generator.set_state(state["generator"])
+
+
+def all_parameters(*modules: nn.Module | None) -> list[nn.Parameter]:
+    return list(itertools.chain.from_iterable(m.parameters() for m in modules if m is not None))
