@@ -27,17 +27,17 @@ def test_cached_waveform_equals_fftconvolve(world):
     np.testing.assert_allclose(y, heard(bank, "telephone", 0, 8, 90), rtol=1e-4, atol=1e-5)
 
 
-def test_mixture_equals_direct_computation_on_both_paths(world):
+def test_mixture_equals_direct_computation_cold_and_cached(world):
     scene, bank, r = world
     g = Source("grid", 8, 0, 270, bank.index("telephone"), 1.0)
     a = Source("grid", 4, 0, 270, bank.index("person6"), 0.7)
     want = direct_spectrogram(heard(bank, "telephone", 0, 8, 270) + 0.7 * heard(bank, "person6", 0, 4, 270))
-    first = r.render([g, a])                     # fresh sources: waveform mix + one STFT
-    assert r.stats["wave_path"] == 1
-    second = r.render([g, a])                    # recurring sources: |Z_g + α Z_a| from cached complex STFTs
-    assert r.stats["stft_path"] == 1
+    first = r.render([g, a])                     # cold: both complex STFTs computed
+    assert r.stats == {"hits": 0, "misses": 2}
+    second = r.render([g, a])                    # cached: |Z_g + α Z_a| without any FFT
+    assert r.stats == {"hits": 2, "misses": 2}
     np.testing.assert_allclose(first, want, rtol=1e-4, atol=1e-5)
-    np.testing.assert_allclose(second, want, rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(second, first)   # the cache never changes a bit
     # mixing magnitudes instead would be a different (wrong) observation
     zg, za = audio.stft(heard(bank, "telephone", 0, 8, 270)), audio.stft(heard(bank, "person6", 0, 4, 270))
     wrong = audio.block_log(np.abs(zg) + 0.7 * np.abs(za))

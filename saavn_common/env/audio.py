@@ -5,10 +5,10 @@ hop 160, a periodic Hann window of 400 samples centred in the 512 frame, centred
 padding; then a 4×4 block mean zero-padded at the edges (as skimage ``block_reduce``) and ``log1p``; channels last.
 
 Sources are mixed linearly — in the waveform domain or, equivalently, on complex STFTs — never on magnitudes.
-What makes a step cheap (see :class:`AudioRenderer`): the heard waveform of one source at one pose,
-``conv(sound, rir)[:sr]``, is computed as ``irfft(rfft(sound) · rfft(rir))`` from cached spectra, and recurring
-sources keep their waveform and complex STFT in a byte-bounded LRU, so a step where every source recurs costs a
-complex add, a magnitude and a block mean, and a step with a fresh source costs one irfft and one STFT magnitude.
+What makes a step cheap (see :class:`AudioRenderer`): the STFT is linear, so the observation is
+``|Z_goal + Σ α_i Z_i|`` with ``Z = STFT(conv(sound, rir)[:sr])`` cached per (scene, source node, receiver node,
+azimuth, sound) in a byte-bounded LRU.  A recurring source costs a complex multiply-add; a fresh one costs one
+irfft (``conv`` as ``irfft(rfft(sound)·rfft(rir))`` from cached spectra) plus one STFT.
 """
 
 from __future__ import annotations
@@ -124,7 +124,7 @@ class AudioRenderer:
         self.sr = int(sample_rate)
         self.shape = spectrogram_shape(self.sr)
         self.cache: ByteLRU = ByteLRU(cache_bytes)
-        self.stats = {"stft_path": 0, "wave_path": 0, "silent": 0}
+        self.stats = {"hits": 0, "misses": 0}
 
     # --- per-source pieces --------------------------------------------------------------------------------------
     def _rir_spectrum(self, scene: str, receiver: int, source: int, azimuth: int) -> tuple[np.ndarray, int] | None:
@@ -152,71 +152,45 @@ class AudioRenderer:
 
     def waveform(self, src: Source) -> np.ndarray | None:
         """``conv(sound, rir)[:sr]`` (2, sr) float32 at unit gain, or None when the RIR is silence."""
-        key = ("y",) + src.key
-        hit = self.cache.get(key)
-        if hit is not None:
-            return hit if hit.size else None
         h = self._rir_spectrum(src.scene, src.receiver, src.source, src.azimuth)
         if h is None:
-            self.cache.put(key, _SILENT)
             return None
         spec, n = h
         y = sfft.irfft(spec * self._sound_spectrum(src.sound, n), n=n, axis=-1, workers=1)[:, : self.sr]
-        y = np.ascontiguousarray(y, dtype=np.float32)
-        y.setflags(write=False)
-        self.cache.put(key, y)
-        return y
+        return np.ascontiguousarray(y, dtype=np.float32)
 
     def complex_stft(self, src: Source) -> np.ndarray | None:
         """Complex STFT (2, frames, 257) complex64 of :meth:`waveform` at unit gain (cached), None for silence."""
         key = ("C",) + src.key
         hit = self.cache.get(key)
         if hit is not None:
-            return hit
+            self.stats["hits"] += 1
+            return hit if hit.size else None
+        self.stats["misses"] += 1
         y = self.waveform(src)
-        if y is None:
-            return None
-        z = stft(y)
+        z = _SILENT if y is None else stft(y)
         z.setflags(write=False)
         self.cache.put(key, z)
-        return z
+        return None if y is None else z
 
     # --- the mixture --------------------------------------------------------------------------------------------
     def mixed_stft(self, sources: Sequence[Source]) -> np.ndarray:
         """Complex STFT of the mixture Σ gain·conv(sound, rir): (2, frames, 257) complex64."""
-        total = np.zeros((2, num_frames(self.sr), N_BINS), np.complex64)
-        for s in sources:
-            if s.gain == 0.0:
-                continue
-            z = self.complex_stft(s)
-            if z is not None:
-                total += np.complex64(s.gain) * z
-        return total
+        items = [(s.gain, z) for s in sources if s.gain != 0.0 and (z := self.complex_stft(s)) is not None]
+        if not items:
+            return np.zeros((2, num_frames(self.sr), N_BINS), np.complex64)
+        return _mix(items)
 
     def render(self, sources: Sequence[Source]) -> np.ndarray:
-        """Spectrogram (65, T, 2) float32 of the mixture of ``sources``; zero-gain sources are skipped exactly.
+        """Spectrogram (65, T, 2) float32 of the mixture of ``sources``: ``|Σ gain·Z|`` on complex STFTs.
 
-        If every source has been heard before (its waveform or complex STFT is cached) the mixture is formed on
-        complex STFTs, ``|Σ g·Z|``, computing at most the missing STFTs once; otherwise a fresh source is present
-        (e.g. a random attacker) and the waveforms are mixed, followed by a single STFT magnitude — cheaper than
-        an STFT per source.  Both are the same linear mixture; results agree to float32 rounding.
+        Zero-gain sources are skipped, so an α=0 attacker leaves the clean observation bit for bit.  The result
+        depends only on the sources, never on what the cache holds (a hit returns exactly what a miss computes).
         """
-        active = [s for s in sources if s.gain != 0.0]
-        fresh = any(self.cache.get(("C",) + s.key) is None and self.cache.get(("y",) + s.key) is None
-                    for s in active)
-        if not fresh:
-            items = [(s.gain, z) for s in active if (z := self.complex_stft(s)) is not None]
-            if not items:
-                self.stats["silent"] += 1
-                return np.zeros(self.shape, np.float32)
-            self.stats["stft_path"] += 1
-            return spectrogram_from_stft(_mix(items))
-        items = [(s.gain, y) for s in active if (y := self.waveform(s)) is not None]
+        items = [(s.gain, z) for s in sources if s.gain != 0.0 and (z := self.complex_stft(s)) is not None]
         if not items:
-            self.stats["silent"] += 1
             return np.zeros(self.shape, np.float32)
-        self.stats["wave_path"] += 1
-        return spectrogram(_mix(items))
+        return spectrogram_from_stft(_mix(items))
 
 
 _SILENT = np.zeros(0, np.float32)

@@ -112,10 +112,11 @@ class NavSim:
     def _pick_episode(self):
         eps = self.source.episodes
         if self.cfg.episode_order == "sequential":
-            ep = eps[self._next_seq % len(eps)]
+            self.episode_seq = self._next_seq  # position in the (cycled) split: env i plays i, i+K, i+2K, ...
             self._next_seq += self.num_envs
-            return ep
-        return eps[int(self.rng.integers(len(eps)))]
+            return eps[self.episode_seq % len(eps)]
+        self.episode_seq = int(self.rng.integers(len(eps)))
+        return eps[self.episode_seq]
 
     def reset(self, episode=None) -> None:
         ep = episode if episode is not None else self._pick_episode()
@@ -169,7 +170,8 @@ class NavSim:
     def episode_metrics(self) -> dict:
         """Metrics of the episode just finished (paper appx. F): SPL, SSPL, success, reward, DTG, NDTG, ..."""
         st = self.stats
-        out = {"env": self.env_index, "episode_id": self.episode.episode_id, "scene": self.episode.scene}
+        out = {"env": self.env_index, "episode_id": self.episode.episode_id, "scene": self.episode.scene,
+               "seq": getattr(self, "episode_seq", -1)}
         out.update(episode_metrics(st.success, st.start_distance, st.path_length, st.start_distance, self.distance,
                                    st.reward, st.steps, st.collisions))
         out["path_length"] = st.path_length

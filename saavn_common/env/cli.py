@@ -1,0 +1,81 @@
+"""``saavn env rollout``: play episodes with a baseline policy and print the navigation metrics."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from .. import config as cfgmod
+from ..errors import ConfigError, UserError
+from .config import HEADS, AttackerConfig, EnvConfig
+from .metrics import LABELS, METRICS, aggregate, format_table
+from .random_policy import RandomPolicy
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    env = sub.add_parser("env", help="the two-player navigation environment")
+    esub = env.add_subparsers(dest="env_command", metavar="SUBCOMMAND")
+    esub.required = True
+    p = esub.add_parser("rollout", help="run episodes with a baseline policy and print SPL/SSPL/SR/R_mean/DTG/NDTG")
+    p.add_argument("--data-root", required=True, help="SoundSpaces 1.0 data root (real or generated)")
+    p.add_argument("--dataset", required=True, help="replica or mp3d")
+    p.add_argument("--split", required=True, help="episode split, e.g. test_telephone")
+    p.add_argument("--episodes", type=int, default=100, help="number of episodes (the split's first N, in order)")
+    p.add_argument("--policy", choices=["random"], default="random",
+                   help="random: uniform over forward/left/right with automatic STOP on the goal")
+    p.add_argument("--attacker", default=None, metavar="SPEC",
+                   help="add attacker(s), e.g. pos=random,vol=random,cat=random (modes random|fix; also "
+                        "vol_motion=sliding, vol_fix=0.9, cat_fix=person6, cat_pool=unheard, pos_fix_action=0)")
+    p.add_argument("--num-attackers", type=int, default=1, help="number of attackers when --attacker is given")
+    p.add_argument("--num-envs", type=int, default=1, help="environments stepped together")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="EnvConfig override, e.g. depth_noise_std=0.05 or blind=true (repeatable)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.set_defaults(func=cmd_rollout)
+
+
+def _env_config(args) -> EnvConfig:
+    base: dict = {"episode_order": "sequential"}
+    cfg = cfgmod.load(EnvConfig, None, args.set, base=base)
+    if args.attacker is not None:
+        att = AttackerConfig.parse(args.attacker)
+        learned = [h for h in HEADS if getattr(att, h) == "learned"]
+        if learned:
+            raise ConfigError(f"--attacker: head(s) {', '.join(learned)} are 'learned', but rollout has no "
+                              "attacker policy (use random or fix)")
+        if args.num_attackers < 1:
+            raise ConfigError("--num-attackers must be >= 1 with --attacker")
+        cfg.attacker = att
+        cfg.num_attackers = args.num_attackers
+    cfgmod._check_ranges(cfg, "")
+    return cfg
+
+
+def cmd_rollout(args) -> int:
+    from ..data import SoundSpacesData
+    from .rollout import run_episodes
+    from .vector import VectorEnv
+
+    if args.episodes < 1:
+        raise UserError("--episodes must be >= 1")
+    if args.num_envs < 1:
+        raise UserError("--num-envs must be >= 1")
+    cfg = _env_config(args)
+    data = SoundSpacesData(args.data_root, args.dataset)
+    env = VectorEnv(data, args.split, num_envs=args.num_envs, cfg=cfg, seed=args.seed)
+    policy = RandomPolicy(args.seed)
+    eps = run_episodes(env, lambda e, obs: policy.act(e.on_goal()), args.episodes)
+    agg = aggregate(eps)
+    if args.json:
+        out = {LABELS[k]: agg[k]["mean"] for k in METRICS}
+        out["se"] = {LABELS[k]: agg[k]["se"] for k in METRICS}
+        out.update(length=agg["length"]["mean"], collisions=agg["collisions"]["mean"], episodes=len(eps),
+                   dataset=args.dataset, split=args.split, policy=args.policy, attacker=args.attacker,
+                   num_attackers=cfg.num_attackers, seed=args.seed)
+        print(json.dumps(out))
+    else:
+        title = (f"{args.dataset}/{args.split}: policy={args.policy} "
+                 f"attacker={args.attacker or 'none'} x{cfg.num_attackers} seed={args.seed}")
+        print(format_table(agg, title))
+    return 0
