@@ -18,8 +18,12 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# Main job on the embedded default: tiny procedural data (resumable: skipped once complete), a short training
+# run, and the evaluation table (clean and attacked) printed at the end.
+STEPS ?= 3000
 run: $(STAMP)
-	$(BIN)/saavn quickstart --data-root $(DATA) --out $(RUN)
+	$(BIN)/saavn data make --preset tiny --out $(DATA)
+	$(BIN)/saavn train --local --preset tiny --variant saavn:PVC --steps $(STEPS) --data-root $(DATA) --out $(RUN)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q -m "not slow" tests

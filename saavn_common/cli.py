@@ -15,7 +15,6 @@ COMMAND_MODULES = [
     "saavn_common.env.cli",
     "saavn_common.rl.cli",
     "saavn_common.bus.cli",
-    "saavn_common.quickstart",
 ]
 
 
