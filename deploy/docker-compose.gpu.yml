@@ -1,0 +1,25 @@
+# Learner on the CUDA image with one GPU (needs the NVIDIA container toolkit):
+#   docker compose -f deploy/docker-compose.yml -f deploy/docker-compose.gpu.yml up --build --scale sim_worker=8
+services:
+  learner:
+    image: saavn:cuda
+    build:
+      context: ..
+      dockerfile: deploy/Dockerfile.cuda
+    command:
+      - --connect=tcp/router:7447
+      - --run-id=${SAAVN_RUN_ID:-compose}
+      - --data-root=/data/${SAAVN_PRESET:-tiny}
+      - --variant=${SAAVN_VARIANT:-saavn:PVC}
+      - --steps=${SAAVN_STEPS:-1000000}
+      - --out=/runs/${SAAVN_RUN_ID:-compose}
+      - --metrics-port=9101
+      - --device=cuda
+      - --resume
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              count: 1
+              capabilities: [gpu]

@@ -1,0 +1,115 @@
+# The distributed run on one Docker host:
+#   docker compose -f deploy/docker-compose.yml up --build --scale sim_worker=8
+# Grafana on http://localhost:3000 (dashboard "saavn"), Prometheus on http://localhost:9090.
+# Remote workers on other machines join with --connect tcp/<this host>:7447 (docs/deploy.md).
+# Settings come from the environment (or deploy/.env): SAAVN_RUN_ID, SAAVN_PRESET, SAAVN_VARIANT, SAAVN_STEPS.
+
+x-saavn: &saavn
+  image: saavn:cpu
+  build:
+    context: ..
+    dockerfile: deploy/Dockerfile
+  restart: unless-stopped
+  volumes:
+    - data:/data
+    - runs:/runs
+  environment:
+    SAAVN_RUN_ID: ${SAAVN_RUN_ID:-compose}
+
+services:
+  router:
+    <<: *saavn
+    entrypoint: ["saavn"]
+    command: ["router", "--listen", "tcp/0.0.0.0:7447", "--metrics-port", "9100"]
+    ports:
+      - "7447:7447"
+
+  # One-shot: generates the procedural data set into the shared volume (skipped if already there).
+  data:
+    <<: *saavn
+    restart: "no"
+    entrypoint: ["sh", "-c"]
+    command: ["test -f /data/${SAAVN_PRESET:-tiny}/manifest.json || saavn data make --preset ${SAAVN_PRESET:-tiny} --out /data/${SAAVN_PRESET:-tiny}"]
+
+  learner:
+    <<: *saavn
+    entrypoint: ["python", "-m", "services.learner"]
+    command:
+      - --connect=tcp/router:7447
+      - --run-id=${SAAVN_RUN_ID:-compose}
+      - --data-root=/data/${SAAVN_PRESET:-tiny}
+      - --variant=${SAAVN_VARIANT:-saavn:PVC}
+      - --steps=${SAAVN_STEPS:-1000000}
+      - --out=/runs/${SAAVN_RUN_ID:-compose}
+      - --metrics-port=9101
+      - --resume
+    stop_grace_period: 60s   # SIGTERM writes a checkpoint before exit
+    depends_on:
+      router:
+        condition: service_started
+      data:
+        condition: service_completed_successfully
+
+  # Stateless and scalable: no container_name, no host ports; each replica picks a unique worker id.
+  sim_worker:
+    <<: *saavn
+    entrypoint: ["python", "-m", "services.sim_worker"]
+    command:
+      - --connect=tcp/router:7447
+      - --run-id=${SAAVN_RUN_ID:-compose}
+      - --data-root=/data/${SAAVN_PRESET:-tiny}
+      - --num-envs=${SAAVN_ENVS_PER_WORKER:-4}
+      - --metrics-port=9102
+    depends_on:
+      router:
+        condition: service_started
+      data:
+        condition: service_completed_successfully
+
+  evaluator:
+    <<: *saavn
+    entrypoint: ["python", "-m", "services.evaluator"]
+    command:
+      - --connect=tcp/router:7447
+      - --run-id=${SAAVN_RUN_ID:-compose}
+      - --data-root=/data/${SAAVN_PRESET:-tiny}
+      - --out=/runs/${SAAVN_RUN_ID:-compose}
+      - --metrics-port=9103
+    depends_on:
+      router:
+        condition: service_started
+      data:
+        condition: service_completed_successfully
+
+  prometheus:
+    image: prom/prometheus:v2.53.1
+    restart: unless-stopped
+    command: ["--config.file=/etc/prometheus/prometheus.yml", "--storage.tsdb.path=/prometheus",
+              "--storage.tsdb.retention.time=30d"]
+    volumes:
+      - ./prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro
+      - prometheus:/prometheus
+    ports:
+      - "9090:9090"
+
+  grafana:
+    image: grafana/grafana:11.1.0
+    restart: unless-stopped
+    environment:
+      GF_AUTH_ANONYMOUS_ENABLED: "true"
+      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /var/lib/grafana/dashboards/saavn.json
+    volumes:
+      - ./grafana/provisioning:/etc/grafana/provisioning:ro
+      - ./grafana/dashboards:/var/lib/grafana/dashboards:ro
+      - grafana:/var/lib/grafana
+    ports:
+      - "3000:3000"
+    depends_on:
+      - prometheus
+
+volumes:
+  data:
+  runs:
+  prometheus:
+  grafana:

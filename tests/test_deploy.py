@@ -1,0 +1,138 @@
+"""deploy/: compose files and Prometheus config validate; a real Prometheus scraping the services' telemetry
+answers every Grafana dashboard query with data."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+import urllib.parse
+import urllib.request
+from pathlib import Path
+
+import pytest
+import yaml
+
+from saavn_common.bus.session import free_port
+from saavn_common.bus.telemetry import SERVICE_METRICS, metric_names
+
+from system_tools import require_tool
+
+ROOT = Path(__file__).resolve().parents[1]
+DEPLOY = ROOT / "deploy"
+sys.path.insert(0, str(DEPLOY / "grafana"))
+import make_dashboard  # noqa: E402
+
+
+def dashboard_queries() -> list[tuple[str, str]]:
+    board = json.loads((DEPLOY / "grafana/dashboards/saavn.json").read_text())
+    return [(p["title"], t["expr"]) for p in board["panels"] if p["type"] != "row" for t in p["targets"]]
+
+
+def test_compose_config_validates():
+    tool = require_tool("docker-compose")
+    for files in (["docker-compose.yml"], ["docker-compose.yml", "docker-compose.gpu.yml"]):
+        args = [a for f in files for a in ("-f", f)]
+        res = subprocess.run([tool, *args, "config"], cwd=DEPLOY, capture_output=True, text=True, timeout=60)
+        assert res.returncode == 0, res.stderr
+        cfg = yaml.safe_load(res.stdout)
+        services = cfg["services"]
+        assert {"router", "learner", "sim_worker", "evaluator", "prometheus", "grafana"} <= set(services)
+        worker = services["sim_worker"]
+        # scalable with --scale: no fixed name, no host port
+        assert "container_name" not in worker and "ports" not in worker
+        assert "--connect=tcp/router:7447" in worker["command"]
+        assert any(str(p.get("published", p) if isinstance(p, dict) else p).startswith("7447")
+                   for p in services["router"]["ports"])
+    assert services["learner"]["build"]["dockerfile"] == "deploy/Dockerfile.cuda"
+    assert "--device=cuda" in services["learner"]["command"]
+
+
+def test_prometheus_config_and_dashboard_are_consistent():
+    promtool = require_tool("promtool")
+    res = subprocess.run([promtool, "check", "config", str(DEPLOY / "prometheus/prometheus.yml")],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stdout + res.stderr
+    cfg = yaml.safe_load((DEPLOY / "prometheus/prometheus.yml").read_text())
+    jobs = {j["job_name"]: j for j in cfg["scrape_configs"]}
+    assert set(jobs) == {"router", "learner", "sim_worker", "evaluator"}
+    assert jobs["sim_worker"]["dns_sd_configs"][0]["port"] == 9102
+    # the committed JSON is what the generator writes
+    assert (DEPLOY / "grafana/dashboards/saavn.json").read_text() == make_dashboard.render()
+    known = set().union(*(metric_names(cls) for cls in SERVICE_METRICS.values()))
+    for title, expr in dashboard_queries():
+        for name in re.findall(r"\bsaavn_[a-z_]+", expr):
+            base = re.sub(r"_(bucket|count|sum)$", "", name)
+            assert name in known or base in known, f"panel {title!r} queries unknown metric {name}"
+
+
+def _get(url: str, timeout: float = 5.0) -> dict:
+    with urllib.request.urlopen(url, timeout=timeout) as r:
+        return json.loads(r.read())
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(90)
+def test_real_prometheus_answers_every_dashboard_panel(tmp_path):
+    prometheus = require_tool("prometheus")
+    ports_file = tmp_path / "ports.json"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    feed = subprocess.Popen([sys.executable, str(ROOT / "tests/telemetry_feed.py"), str(ports_file), "70"],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    prom = None
+    try:
+        end = time.monotonic() + 20
+        while not ports_file.exists():
+            assert feed.poll() is None and time.monotonic() < end, feed.stdout.read() if feed.poll() is not None else "no ports"
+            time.sleep(0.1)
+        ports = json.loads(ports_file.read_text())
+        # the deploy config with loopback targets (job names kept: panels filter on job="sim_worker")
+        cfg = yaml.safe_load((DEPLOY / "prometheus/prometheus.yml").read_text())
+        cfg["global"] = {"scrape_interval": "1s", "evaluation_interval": "1s"}
+        for job in cfg["scrape_configs"]:
+            job.pop("dns_sd_configs", None)
+            job["static_configs"] = [{"targets": [f"127.0.0.1:{ports[job['job_name']]}"]}]
+        (tmp_path / "prometheus.yml").write_text(yaml.safe_dump(cfg))
+        web = free_port()
+        prom = subprocess.Popen([prometheus, f"--config.file={tmp_path / 'prometheus.yml'}",
+                                 f"--storage.tsdb.path={tmp_path / 'tsdb'}", f"--web.listen-address=127.0.0.1:{web}"],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        base = f"http://127.0.0.1:{web}"
+        queries = dashboard_queries()
+        assert len(queries) >= 20
+        missing: list[str] = queries
+        end = time.monotonic() + 45
+        while time.monotonic() < end:
+            time.sleep(1.0)
+            try:
+                targets = _get(f"{base}/api/v1/targets")["data"]["activeTargets"]
+            except OSError:
+                assert prom.poll() is None, prom.stdout.read()
+                continue
+            if not all(t["health"] == "up" for t in targets):
+                continue
+            missing = []
+            for title, expr in queries:
+                res = _get(f"{base}/api/v1/query?" + urllib.parse.urlencode({"query": expr}))
+                assert res["status"] == "success", (title, expr, res)
+                if not res["data"]["result"]:
+                    missing.append(f"{title}: {expr}")
+            if not missing:
+                break
+        assert not missing, "dashboard queries without data:\n" + "\n".join(missing)
+        assert len(targets) == 4
+        # the throughput panel reads real rates
+        steps = _get(f"{base}/api/v1/query?" + urllib.parse.urlencode(
+            {"query": "sum(rate(saavn_worker_steps_sampled_total[1m]))"}))["data"]["result"]
+        assert float(steps[0]["value"][1]) > 0
+    finally:
+        for p in (prom, feed):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
