@@ -26,7 +26,80 @@ def _train_gym(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from ..data import SoundSpacesData
+    from .train_local import LocalTrainer, build_config, evaluate, final_evaluation, resolve_device
+    from ..env.config import AttackerConfig, EnvConfig
+    from ..env.metrics import format_table
+    from ..atomic import atomic_write_text
+    import dataclasses
+    import json
+
+    if not args.local:
+        raise UserError("only --local training is run by `saavn train`; the distributed learner is a service "
+                        "(see docs/architecture.md)")
+    root = Path(args.data_root)
+    if not root.is_dir():
+        raise UserError(f"data root {root} does not exist; create it with `saavn data make --preset "
+                        f"{args.preset if args.preset != 'paper' else 'tiny'} --out {root}`")
+    out = Path(args.out)
+    if args.resume:
+        cfg_path = out / "config.json"
+        if not cfg_path.is_file():
+            raise UserError(f"--resume: {cfg_path} not found")
+        from .. import config as cfgmod
+        from .train_local import TrainConfig
+        cfg = cfgmod.from_dict(TrainConfig, cfgmod.apply_overrides(json.loads(cfg_path.read_text()), args.set))
+        if args.steps is not None:
+            cfg = dataclasses.replace(cfg, steps=args.steps)
+    else:
+        if (out / "checkpoint.pt").exists():
+            raise UserError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+        cfg = build_config(args.preset, args.variant, args.steps or 100_000, args.set, args.seed, args.device,
+                           args.num_envs)
+    data = SoundSpacesData(root, cfg.dataset)
+    if cfg.variant.strip().lower() == "random":
+        # the random baseline trains nothing: evaluate it (clean and PVC_random-attacked)
+        dev = resolve_device(cfg.device)
+        res = {}
+        for name, env_cfg in (("clean", dataclasses.replace(cfg.env, num_attackers=0)),
+                              ("attacked_random", dataclasses.replace(cfg.env, num_attackers=cfg.num_attackers,
+                                                                      attacker=AttackerConfig()))):
+            res[name] = evaluate(data, cfg.eval_split, env_cfg, None, None, cfg.eval_episodes, cfg.num_envs,
+                                 cfg.seed + 1, dev)
+            print(format_table(res[name], f"random on {cfg.eval_split} ({name})"))
+        atomic_write_text(out / "eval.json", json.dumps(res, indent=1))
+        return 0
+    trainer = LocalTrainer(data, cfg, out, threads=args.threads)
+    trainer.run(resume=args.resume)
+    if cfg.eval_episodes > 0 and not args.no_eval:
+        res = final_evaluation(trainer, cfg.eval_episodes)
+        atomic_write_text(out / "eval.json", json.dumps(res, indent=1))
+        for name, agg in res.items():
+            who = "random baseline" if name.startswith("random_") else cfg.variant
+            print(format_table(agg, f"{who} on {cfg.eval_split} ({name.removeprefix('random_')})"))
+    print(f"run directory: {out} (learning_curve.png, curve.json, checkpoint.pt, eval.json)")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
+    t = sub.add_parser("train", help="train a variant in one process (--local)")
+    t.add_argument("--local", action="store_true", help="vector env + networks + update in this process")
+    t.add_argument("--preset", default="tiny", help="tiny (small nets, fast) or paper (appendix G sizes)")
+    t.add_argument("--variant", default="avn", help="random, avn, saavn:P|V|C|PVC[,V=0.1,C=person6], idl, sa-mdp")
+    t.add_argument("--steps", type=int, default=None, help="environment steps (default 100000)")
+    t.add_argument("--out", required=True, help="run directory")
+    t.add_argument("--data-root", default="data/tiny", help="SoundSpaces tree (saavn data make --preset tiny)")
+    t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    t.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda")
+    t.add_argument("--threads", type=int, default=None, help="torch CPU threads (default ppo.threads = 2)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--num-envs", type=int, default=None)
+    t.add_argument("--no-eval", action="store_true", help="skip the final test-split evaluation")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override, e.g. --set ppo.lr=5e-4 --set model.fusion=multiply (repeatable)")
+    t.set_defaults(func=_train)
+
     p = sub.add_parser("train-gym", help="train the PPO core on a gymnasium env (CartPole-v1 proof)")
     p.add_argument("--env", default="CartPole-v1")
     p.add_argument("--seed", type=int, default=0)
