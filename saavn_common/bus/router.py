@@ -25,7 +25,8 @@ class Router:
 
     def __init__(self, cfg: BusConfig, metrics_port: int | None = None, metrics_addr: str = "0.0.0.0") -> None:
         if cfg.mode != "router":
-            cfg = BusConfig(mode="router", connect=cfg.connect, listen=cfg.listen, multicast=cfg.multicast)
+            cfg = BusConfig(mode="router", connect=cfg.connect, listen=cfg.listen, multicast=cfg.multicast,
+                            shared_memory=cfg.shared_memory)
         if not cfg.listen:
             cfg.listen = [DEFAULT_LISTEN]
         self.cfg = cfg

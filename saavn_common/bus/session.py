@@ -50,6 +50,9 @@ class BusConfig:
     listen: list[str] = field(default_factory=list)
     multicast: bool = False
     connect_timeout_s: float = 10.0
+    shared_memory: bool = True
+    """zenoh's shared-memory transport: large payloads between processes of one host (or of network namespaces
+    sharing /dev/shm) skip the socket. Off forces every byte over the link (namespace tests, link benchmarks)."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("client", "peer", "router"):
@@ -63,6 +66,7 @@ class BusConfig:
         cfg = zenoh.Config()
         cfg.insert_json5("mode", json.dumps(self.mode))
         cfg.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
+        cfg.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
         if self.connect:
             cfg.insert_json5("connect/endpoints", json.dumps(self.connect))
         if self.listen:
@@ -92,12 +96,15 @@ def add_bus_args(parser: argparse.ArgumentParser, *, listen_default: Sequence[st
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint to listen on, repeatable" + (f" (default {listen_default[0]})" if listen_default else ""))
     g.add_argument("--multicast", action="store_true", help="enable zenoh multicast scouting (off by default)")
+    g.add_argument("--no-shm", dest="shared_memory", action="store_false",
+                   help="disable zenoh's shared-memory transport between processes of one host")
     parser.set_defaults(_listen_default=list(listen_default))
 
 
 def bus_config_from_args(args: argparse.Namespace, mode: Mode = "client") -> BusConfig:
     listen = args.listen if args.listen else list(getattr(args, "_listen_default", []))
-    return BusConfig(mode=mode, connect=list(args.connect or []), listen=list(listen), multicast=args.multicast)
+    return BusConfig(mode=mode, connect=list(args.connect or []), listen=list(listen), multicast=args.multicast,
+                     shared_memory=args.shared_memory)
 
 
 def free_port(host: str = "127.0.0.1") -> int:
