@@ -32,12 +32,14 @@ def test_mixture_equals_direct_computation_cold_and_cached(world):
     g = Source("grid", 8, 0, 270, bank.index("telephone"), 1.0)
     a = Source("grid", 4, 0, 270, bank.index("person6"), 0.7)
     want = direct_spectrogram(heard(bank, "telephone", 0, 8, 270) + 0.7 * heard(bank, "person6", 0, 4, 270))
-    first = r.render([g, a])                     # cold: both complex STFTs computed
-    assert r.stats == {"hits": 0, "misses": 2}
-    second = r.render([g, a])                    # cached: |Z_g + α Z_a| without any FFT
-    assert r.stats == {"hits": 2, "misses": 2}
+    first = r.render([g, a])                     # cold: both complex STFTs computed (not yet admitted)
+    second = r.render([g, a])                    # seen twice: computed again and admitted to the cache
+    assert r.stats == {"hits": 0, "misses": 4}
+    third = r.render([g, a])                     # cached: |Z_g + α Z_a| without any FFT
+    assert r.stats == {"hits": 2, "misses": 4}
     np.testing.assert_allclose(first, want, rtol=1e-4, atol=1e-5)
     np.testing.assert_array_equal(second, first)   # the cache never changes a bit
+    np.testing.assert_array_equal(third, first)
     # mixing magnitudes instead would be a different (wrong) observation
     zg, za = audio.stft(heard(bank, "telephone", 0, 8, 270)), audio.stft(heard(bank, "person6", 0, 4, 270))
     wrong = audio.block_log(np.abs(zg) + 0.7 * np.abs(za))
@@ -86,4 +88,4 @@ def test_cache_respects_its_byte_bound():
     for src in range(16):
         for az in (0, 90, 180, 270):
             r.render([Source("grid", src, 5, az, 0, 1.0), Source("grid", 15 - src, 5, az, 1, 0.5)])
-            assert r.cache.nbytes <= 2 << 20
+            assert r.cache_bytes <= r.cache_bound <= 2 << 20

@@ -14,6 +14,7 @@ irfft (``conv`` as ``irfft(rfft(sound)·rfft(rir))`` from cached spectra) plus o
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -112,7 +113,7 @@ class Source:
 
 
 class AudioRenderer:
-    """Renders mixed binaural spectrograms with cached spectra, waveforms and complex STFTs (one byte bound).
+    """Renders mixed binaural spectrograms with cached RIR/sound spectra and complex STFTs (one byte bound).
 
     ``scenes`` maps a scene name to an object with ``rir(receiver, source, azimuth) -> (T, 2)``; ``sounds`` has
     ``waveform(index, sr) -> (sr,)``.  One renderer can be shared by many environments of a process.
@@ -123,31 +124,55 @@ class AudioRenderer:
         self._sounds = sounds
         self.sr = int(sample_rate)
         self.shape = spectrogram_shape(self.sr)
-        self.cache: ByteLRU = ByteLRU(cache_bytes)
+        # Separate budgets, so a churning random attacker cannot evict the goal's STFTs or the RIR spectra.
+        self.stft_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.55))
+        self.rir_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.40))
+        self.sound_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.05))
+        # Admission filter for STFTs: a key is stored the second time it is asked for within a window of recent
+        # keys, so one-off sources (a random attacker's fresh pose/category) do not flush recurring ones.
+        self._seen: OrderedDict[tuple, None] = OrderedDict()
+        self._seen_max = 1 << 14
         self.stats = {"hits": 0, "misses": 0}
+
+    @property
+    def cache_bytes(self) -> int:
+        return self.stft_cache.nbytes + self.rir_cache.nbytes + self.sound_cache.nbytes
+
+    @property
+    def cache_bound(self) -> int:
+        return self.stft_cache.max_bytes + self.rir_cache.max_bytes + self.sound_cache.max_bytes
+
+    def _admit(self, key: tuple) -> bool:
+        if key in self._seen:
+            del self._seen[key]
+            return True
+        self._seen[key] = None
+        if len(self._seen) > self._seen_max:
+            self._seen.popitem(last=False)
+        return False
 
     # --- per-source pieces --------------------------------------------------------------------------------------
     def _rir_spectrum(self, scene: str, receiver: int, source: int, azimuth: int) -> tuple[np.ndarray, int] | None:
         """rfft of the RIR (truncated to sr: later taps cannot reach the first second) at a fast length."""
-        key = ("H", scene, receiver, source, azimuth)
-        hit = self.cache.get(key)
+        key = (scene, receiver, source, azimuth)
+        hit = self.rir_cache.get(key)
         if hit is not None:
             return hit if hit[1] > 0 else None
         rir = np.asarray(self._scenes(scene).rir(receiver, source, azimuth), dtype=np.float32)[: self.sr]
         if rir.size == 0 or not np.any(rir):
-            self.cache.put(key, (np.zeros(0, np.complex64), 0))  # silent RIR: remembered, costs nothing later
+            self.rir_cache.put(key, (np.zeros(0, np.complex64), 0))  # silent RIR: remembered, costs nothing later
             return None
         n = sfft.next_fast_len(self.sr + rir.shape[0] - 1, real=True)
         spec = sfft.rfft(rir.T, n=n, axis=-1, workers=1)
-        self.cache.put(key, (spec, n))
+        self.rir_cache.put(key, (spec, n))
         return spec, n
 
     def _sound_spectrum(self, sound: int, n: int) -> np.ndarray:
-        key = ("S", sound, n)
-        hit = self.cache.get(key)
+        key = (sound, n)
+        hit = self.sound_cache.get(key)
         if hit is None:
             hit = sfft.rfft(self._sounds.waveform(int(sound), self.sr), n=n, workers=1)
-            self.cache.put(key, hit)
+            self.sound_cache.put(key, hit)
         return hit
 
     def waveform(self, src: Source) -> np.ndarray | None:
@@ -161,8 +186,8 @@ class AudioRenderer:
 
     def complex_stft(self, src: Source) -> np.ndarray | None:
         """Complex STFT (2, frames, 257) complex64 of :meth:`waveform` at unit gain (cached), None for silence."""
-        key = ("C",) + src.key
-        hit = self.cache.get(key)
+        key = src.key
+        hit = self.stft_cache.get(key)
         if hit is not None:
             self.stats["hits"] += 1
             return hit if hit.size else None
@@ -170,7 +195,8 @@ class AudioRenderer:
         y = self.waveform(src)
         z = _SILENT if y is None else stft(y)
         z.setflags(write=False)
-        self.cache.put(key, z)
+        if y is None or self._admit(key):
+            self.stft_cache.put(key, z)
         return None if y is None else z
 
     # --- the mixture --------------------------------------------------------------------------------------------

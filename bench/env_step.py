@@ -1,0 +1,190 @@
+"""Environment step throughput on one core: agent + one attacker with all heads random, depth on.
+
+Reports env steps/s and the ratio (mean env step time) / (time of one STFT magnitude of 1 s of stereo audio at
+the dataset's rate), both measured in this run on this machine (target: ratio <= 2), the audio cache's hit rate,
+and the memory (RSS) of a 16-env VectorEnv in a fresh process.
+
+    .venv/bin/python bench/env_step.py --data-root data/replica-like --dataset replica
+    .venv/bin/python bench/env_step.py --preset replica-like      # generates the tree first (saavn data make)
+"""
+
+from __future__ import annotations
+
+import os
+
+# one core: no BLAS/FFT thread pools (scipy.fft is called with workers=1 anyway)
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+PRESET_DATASET = {"tiny": "mp3d", "mp3d-like": "mp3d", "replica-like": "replica"}
+
+
+def pin_one_core() -> str:
+    try:
+        cpu = sorted(os.sched_getaffinity(0))[-1]
+        os.sched_setaffinity(0, {cpu})
+        return f"pinned to cpu {cpu}"
+    except (AttributeError, OSError):
+        return "not pinned"
+
+
+def rss_mb() -> tuple[float, float]:
+    """(current RSS, peak RSS) in MiB from /proc/self/status."""
+    vals = {}
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(("VmRSS:", "VmHWM:")):
+                k, v = line.split(":", 1)
+                vals[k] = int(v.split()[0]) / 1024
+    return vals.get("VmRSS", float("nan")), vals.get("VmHWM", float("nan"))
+
+
+def make_env(root: str, dataset: str, split: str, num_envs: int, seed: int, cache_mb: int):
+    from saavn_common.data import SoundSpacesData
+    from saavn_common.env import AttackerConfig, EnvConfig, VectorEnv
+
+    cfg = EnvConfig(depth=True, num_attackers=1, audio_cache_mb=cache_mb,
+                    attacker=AttackerConfig(pos="random", vol="random", cat="random"))
+    data = SoundSpacesData(root, dataset)
+    return VectorEnv(data, split, num_envs=num_envs, cfg=cfg, seed=seed)
+
+
+def stft_reference(sr: int, reps: int = 300) -> tuple[float, float]:
+    """Median seconds of |STFT| (n_fft 512, hop 160, win 400) of 1 s of stereo audio, and of the full observation."""
+    from saavn_common.env import audio
+
+    x = np.random.default_rng(0).standard_normal((2, sr)).astype(np.float32)
+    t_mag, t_obs = [], []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        np.abs(audio.stft(x))
+        t1 = time.perf_counter()
+        audio.spectrogram(x)
+        t2 = time.perf_counter()
+        t_mag.append(t1 - t0)
+        t_obs.append(t2 - t1)
+    return float(np.median(t_mag)), float(np.median(t_obs))
+
+
+def bench_steps(root: str, dataset: str, split: str, steps: int, warmup: int, seed: int, cache_mb: int) -> dict:
+    from saavn_common.env.random_policy import RandomPolicy
+
+    env = make_env(root, dataset, split, 1, seed, cache_mb)
+    policy = RandomPolicy(seed)
+    env.reset()
+    ref_mag, ref_obs = stft_reference(env.source.sample_rate)
+    for _ in range(warmup):
+        env.step(policy.act(env.on_goal()))
+    r = env.renderer
+    h0, m0 = r.stats["hits"], r.stats["misses"]
+    times = np.empty(steps)
+    episodes = 0
+    for i in range(steps):
+        act = policy.act(env.on_goal())
+        t0 = time.perf_counter()
+        _, _, _, info = env.step(act)
+        times[i] = time.perf_counter() - t0
+        episodes += len(info["episodes"])
+    ref_mag2, _ = stft_reference(env.source.sample_rate)  # again after: the machine is shared, take the mean
+    ref = (ref_mag + ref_mag2) / 2
+    hits, misses = r.stats["hits"] - h0, r.stats["misses"] - m0
+    mean = float(times.mean())
+    return {
+        "dataset": dataset, "split": split, "sample_rate": env.source.sample_rate,
+        "spectrogram_shape": list(env.obs_spec["spectrogram"][0]), "depth_shape": list(env.obs_spec["depth"][0]),
+        "steps": steps, "warmup": warmup, "episodes_finished": episodes,
+        "step_mean_ms": mean * 1e3, "step_median_ms": float(np.median(times)) * 1e3,
+        "step_p90_ms": float(np.percentile(times, 90)) * 1e3, "steps_per_s": 1.0 / mean,
+        "stft_mag_1s_stereo_ms": ref * 1e3, "full_observation_1s_stereo_ms": ref_obs * 1e3,
+        "ratio_mean_step_over_stft_mag": mean / ref,
+        "ratio_median_step_over_stft_mag": float(np.median(times)) / ref,
+        "audio_cache_hit_rate": hits / max(1, hits + misses), "audio_cache_mb": r.cache_bytes / 2**20,
+        "rir_warnings": getattr(getattr(env.source.scene, "__self__", None), "rir_warnings", None),
+    }
+
+
+def bench_rss(root: str, dataset: str, split: str, steps: int, seed: int, cache_mb: int) -> dict:
+    before, _ = rss_mb()
+    env = make_env(root, dataset, split, 16, seed, cache_mb)
+    from saavn_common.env.random_policy import RandomPolicy
+
+    policy = RandomPolicy(seed)
+    env.reset()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env.step(policy.act(env.on_goal()))
+    dt = time.perf_counter() - t0
+    now, peak = rss_mb()
+    return {"num_envs": 16, "steps": steps, "rss_before_env_mb": before, "rss_mb": now, "peak_rss_mb": peak,
+            "audio_cache_mb": env.renderer.cache_bytes / 2**20, "audio_cache_bound_mb": cache_mb,
+            "vector_steps_per_s": 16 * steps / dt}
+
+
+def ensure_preset(preset: str, out: Path) -> tuple[str, str]:
+    dataset = PRESET_DATASET[preset]
+    if not (out / "metadata" / dataset).is_dir():
+        saavn = Path(sys.executable).with_name("saavn")
+        subprocess.run([str(saavn), "data", "make", "--preset", preset, "--out", str(out)], check=True)
+    return str(out), dataset
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data-root")
+    ap.add_argument("--dataset")
+    ap.add_argument("--preset", choices=sorted(PRESET_DATASET), help="generate (if missing) and use this preset")
+    ap.add_argument("--preset-dir", default="data", help="where presets are generated (<dir>/<preset>)")
+    ap.add_argument("--split", default="test_telephone")
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--warmup", type=int, default=300)
+    ap.add_argument("--rss-steps", type=int, default=200)
+    ap.add_argument("--cache-mb", type=int, default=256)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-rss", action="store_true")
+    ap.add_argument("--rss-only", action="store_true", help=argparse.SUPPRESS)  # the child process
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    if args.preset:
+        args.data_root, args.dataset = ensure_preset(args.preset, Path(args.preset_dir) / args.preset)
+    if not args.data_root or not args.dataset:
+        ap.error("give --data-root and --dataset, or --preset")
+    pinned = pin_one_core()
+    if args.rss_only:
+        print(json.dumps(bench_rss(args.data_root, args.dataset, args.split, args.rss_steps, args.seed,
+                                   args.cache_mb)))
+        return 0
+    res = {"machine": f"{platform.node()} {platform.processor() or platform.machine()} "
+                      f"python {platform.python_version()} numpy {np.__version__}", "cpu": pinned}
+    res.update(bench_steps(args.data_root, args.dataset, args.split, args.steps, args.warmup, args.seed,
+                           args.cache_mb))
+    if not args.no_rss:  # fresh process, so the number is the vector env's own footprint
+        child = subprocess.run([sys.executable, __file__, "--data-root", args.data_root, "--dataset", args.dataset,
+                                "--split", args.split, "--rss-steps", str(args.rss_steps), "--cache-mb",
+                                str(args.cache_mb), "--seed", str(args.seed), "--rss-only"],
+                               check=True, capture_output=True, text=True)
+        res["rss_16_envs"] = json.loads(child.stdout.strip().splitlines()[-1])
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        for k, v in res.items():
+            if isinstance(v, dict):
+                print(f"{k}:")
+                for kk, vv in v.items():
+                    print(f"  {kk:<32}{vv:.3f}" if isinstance(vv, float) else f"  {kk:<32}{vv}")
+            else:
+                print(f"{k:<34}{v:.3f}" if isinstance(v, float) else f"{k:<34}{v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
