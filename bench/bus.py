@@ -1,0 +1,251 @@
+"""Bus-level speeds: wire codec, learner-side ingest through a real router, weight broadcast latency.
+
+    .venv/bin/python bench/bus.py [--T 150] [--B 4] [--publishers 4] [--seconds 5] [--subscribers 4] [--no-shm]
+
+(1) encode / decode+validate MB/s and steps/s of one tiny-preset chunk (depth 64x64x1, spectrogram 65x26x2);
+(2) ingest: P publisher processes replay a pre-encoded chunk as fast as the bus takes it; this process receives
+    them, queues the bytes off the zenoh callback and decodes + validates each against the ChunkSpec on a
+    consumer thread (what the learner does before batching) -> env steps/s absorbed (target >= 20 000);
+(2b) the same with the receiving process as the router (how the learner can embed it);
+(3) broadcast: the default-size agent + attacker weights (AgentNet + AttackerPolicy, hidden 512) published to
+    S subscriber processes; latency = last subscriber's receive-and-decode time minus the publish time
+    (same host clock), median of 10 (target <= 100 ms; loading into the model is the service's part).
+Prints the machine and medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import queue
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from saavn_common.bus.channels import RunBus  # noqa: E402
+from saavn_common.bus.session import BusConfig, free_port, open_session  # noqa: E402
+from saavn_common.bus.wire import ChunkSpec, TrajectoryChunk, Weights, decode, encode  # noqa: E402
+
+OBS = {"depth": ((64, 64, 1), np.float32), "spectrogram": ((65, 26, 2), np.float32)}
+HEADS = {"pos": 4, "vol": 11, "cat": 102}
+
+
+def machine() -> str:
+    cpu = platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{platform.node()} | {cpu} | {os.cpu_count()} logical CPUs | python {platform.python_version()}"
+
+
+def spec_for(T: int) -> ChunkSpec:
+    return ChunkSpec.from_env(OBS, HEADS, num_attackers=1, T=T, hidden_size=512)
+
+
+def make_chunk(spec: ChunkSpec, B: int, worker: str = "w-0", seq: int = 0) -> TrajectoryChunk:
+    rng = np.random.default_rng(seq)
+    T = spec.T
+    return TrajectoryChunk(
+        run_id="bench", worker_id=worker, seq=seq, policy_version=0,
+        obs={k: rng.random((T + 1, B, *s), dtype=np.float32) for k, (s, _d) in spec.obs.items()},
+        hidden={k: np.zeros((B, *s), np.float32) for k, s in spec.hidden.items()},
+        actions={k: rng.integers(0, h.n, (T, B, *h.shape)) for k, h in spec.heads.items()},
+        logprobs={k: -rng.random((T, B, *h.shape), dtype=np.float32) for k, h in spec.heads.items()},
+        values={k: np.zeros((T + 1, B, *s), np.float32) for k, s in spec.values.items()},
+        rewards=np.zeros((T, B), np.float32), dones=np.zeros((T, B), bool), first=np.zeros(B, bool))
+
+
+def bench_codec(spec: ChunkSpec, B: int, reps: int = 15) -> None:
+    chunk = make_chunk(spec, B)
+    data = encode(chunk)
+    enc, dec = [], []
+    for _ in range(reps):
+        t = time.perf_counter()
+        data = encode(chunk)
+        enc.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        decode(data, TrajectoryChunk, spec=spec)
+        dec.append(time.perf_counter() - t)
+    mb = len(data) / 1e6
+    e, d = statistics.median(enc), statistics.median(dec)
+    print(f"(1) codec: chunk T={spec.T} B={B} = {mb:.2f} MB | encode {e * 1e3:.2f} ms = {mb / e:.0f} MB/s "
+          f"| decode+validate {d * 1e3:.2f} ms = {mb / d:.0f} MB/s = {chunk.steps / d:.0f} steps/s")
+
+
+def publisher(endpoint: str, T: int, B: int, seconds: float, worker: str, shm: bool) -> None:
+    session = open_session(BusConfig(connect=[endpoint], shared_memory=shm))
+    bus = RunBus(session, "bench")
+    pub = bus.chunk_publisher(worker)
+    data = encode(make_chunk(spec_for(T), B, worker))
+    time.sleep(1.0)  # let the subscription propagate before timing starts on the receiver
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        pub.put(data)
+    bus.close()
+    session.close()
+
+
+def subscriber(endpoint: str, shm: bool) -> None:
+    session = open_session(BusConfig(connect=[endpoint], shared_memory=shm))
+    bus = RunBus(session, "bench")
+
+    def on_weights(_key: str, payload: bytes) -> None:
+        w = decode(payload, Weights)
+        print(f"RECV {w.version} {time.time():.6f}", flush=True)
+
+    bus.subscribe_weights(on_weights)
+    print("READY", flush=True)
+    sys.stdin.readline()  # parent closes stdin to stop us
+    bus.close()
+    session.close()
+
+
+def spawn(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, __file__, *args], cwd=ROOT, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+
+
+def bench_ingest(endpoint: str, spec: ChunkSpec, B: int, n_pub: int, seconds: float, shm: bool,
+                 as_router: bool = False) -> None:
+    # as_router: the receiving process is itself the router (one hop less for every chunk byte)
+    cfg = (BusConfig(mode="router", listen=[endpoint], shared_memory=shm) if as_router
+           else BusConfig(connect=[endpoint], shared_memory=shm))
+    session = open_session(cfg)
+    bus = RunBus(session, "bench")
+    q: queue.Queue = queue.Queue(maxsize=256)
+    dropped = [0]
+    times: list[float] = []
+    steps = [0]
+    stop = threading.Event()
+
+    def on_chunk(_key: str, payload: bytes) -> None:
+        try:
+            q.put_nowait(payload)
+        except queue.Full:  # never block zenoh's thread; count it like the learner does
+            dropped[0] += 1
+
+    def consume() -> None:
+        while not stop.is_set():
+            try:
+                data = q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            c = decode(data, TrajectoryChunk, spec=spec, run_id="bench")
+            steps[0] += c.steps
+            times.append(time.monotonic())
+
+    th = threading.Thread(target=consume, daemon=True)
+    th.start()
+    bus.subscribe_chunks(on_chunk)
+    extra = [] if shm else ["--no-shm"]
+    pubs = [spawn(["--role", "publisher", "--endpoint", endpoint, "--T", str(spec.T), "--B", str(B),
+                   "--seconds", str(seconds), "--worker", f"p{i}", *extra]) for i in range(n_pub)]
+    for p in pubs:
+        p.wait()
+    time.sleep(0.5)
+    stop.set()
+    th.join()
+    bus.close()
+    session.close()
+    if len(times) < 2:
+        print("(2) ingest: no chunks arrived")
+        return
+    # steady window: skip the first 10% of arrivals (publishers start staggered)
+    k = len(times) // 10
+    window = times[-1] - times[k]
+    rate = (len(times) - 1 - k) * spec.T * B / window if window > 0 else float("nan")
+    mb = len(encode(make_chunk(spec, B))) / 1e6
+    print(f"(2) ingest{' (receiver is the router)' if as_router else ''}: {n_pub} publishers, chunk {mb:.2f} MB, "
+          f"shm {'on' if shm else 'off'}: "
+          f"{len(times)} chunks decoded+validated, {rate:.0f} steps/s absorbed ({rate / (spec.T * B) * mb:.0f} MB/s), "
+          f"{dropped[0]} dropped at the queue (target >= 20000 steps/s)")
+
+
+def default_weights() -> dict[str, dict[str, np.ndarray]]:
+    from saavn_common.bus.weights import module_arrays
+    from saavn_common.rl.config import ModelConfig
+    from saavn_common.rl.networks import AgentNet, AttackerPolicy
+    obs = {k: (s, d) for k, (s, d) in OBS.items()}
+    cfg = ModelConfig()
+    return {"agent": module_arrays(AgentNet(obs, cfg)),
+            "attacker": module_arrays(AttackerPolicy(obs, cfg, HEADS, num_attackers=1))}
+
+
+def bench_broadcast(endpoint: str, n_sub: int, shm: bool, reps: int = 10) -> None:
+    tensors = default_weights()
+    session = open_session(BusConfig(connect=[endpoint], shared_memory=shm))
+    bus = RunBus(session, "bench")
+    extra = [] if shm else ["--no-shm"]
+    subs = [spawn(["--role", "subscriber", "--endpoint", endpoint, *extra]) for _ in range(n_sub)]
+    for s in subs:
+        assert s.stdout.readline().strip() == "READY"
+    time.sleep(1.0)
+    lat, size = [], 0
+    for v in range(reps + 1):
+        data = encode(Weights(run_id="bench", version=v, tensors=tensors))
+        size = len(data)
+        t0 = time.time()
+        bus.publish_weights(data)
+        recv = [float(s.stdout.readline().split()[2]) for s in subs]
+        if v > 0:  # the first publish pays connection warm-up
+            lat.append(max(recv) - t0)
+        time.sleep(0.2)
+    for s in subs:
+        s.stdin.close()
+        s.wait(10)
+    bus.close()
+    session.close()
+    print(f"(3) broadcast: weights {size / 1e6:.1f} MB to {n_sub} subscribers, shm {'on' if shm else 'off'}: "
+          f"publish -> all decoded median {statistics.median(lat) * 1e3:.1f} ms, max {max(lat) * 1e3:.1f} ms "
+          f"(target <= 100 ms)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--role", default="main", choices=["main", "publisher", "subscriber"])
+    ap.add_argument("--endpoint", default=None)
+    ap.add_argument("--T", type=int, default=150)
+    ap.add_argument("--B", type=int, default=4)
+    ap.add_argument("--publishers", type=int, default=4)
+    ap.add_argument("--subscribers", type=int, default=4)
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--worker", default="p0")
+    ap.add_argument("--no-shm", dest="shm", action="store_false")
+    args = ap.parse_args()
+    if args.role == "publisher":
+        return publisher(args.endpoint, args.T, args.B, args.seconds, args.worker, args.shm)
+    if args.role == "subscriber":
+        return subscriber(args.endpoint, args.shm)
+    print(machine())
+    spec = spec_for(args.T)
+    bench_codec(spec, args.B)
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = subprocess.Popen([sys.executable, "-m", "saavn_common.bus.router", "--listen", endpoint,
+                               *([] if args.shm else ["--no-shm"])], cwd=ROOT, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(1.0)
+        bench_ingest(endpoint, spec, args.B, args.publishers, args.seconds, args.shm)
+        bench_broadcast(endpoint, args.subscribers, args.shm)
+    finally:
+        router.terminate()
+        router.wait(10)
+    own = f"tcp/127.0.0.1:{free_port()}"
+    bench_ingest(own, spec, args.B, args.publishers, args.seconds, args.shm, as_router=True)
+
+
+if __name__ == "__main__":
+    main()
