@@ -1,0 +1,77 @@
+"""Generator presets: what each named data set looks like (sizes, rates, acoustics and episode counts)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from ...errors import UserError
+
+# Mesh-frame height of the points above the floor: SoundSpaces converts mesh z to simulator y as z - offset, so the
+# points sit this high (the listener's ear height) and simulator y of a node is 0.
+Y_OFFSET = {"replica": 1.5528907, "mp3d": 1.5}
+SPLITS = ("train_telephone", "val_telephone", "test_telephone", "train_multiple", "val_multiple",
+          "test_multiple_unheard")
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    dataset: str                      # "replica" | "mp3d": the folder name and coordinate convention
+    sample_rate: int                  # RIR sample rate (Hz)
+    grid_size: float                  # navigable lattice spacing (m)
+    obs_size: int                     # rendered RGB/depth side (pixels)
+    num_scenes: int
+    house_cells: tuple[tuple[int, int], tuple[int, int]]  # ((min, max) lattice cells along x, (min, max) along y)
+    min_room_cells: int               # smallest room side in lattice cells
+    max_room_cells: int               # rooms larger than this are split again
+    notch_prob: float                 # chance of cutting a corner room away (L-shaped houses)
+    wall_height: float                # floor to ceiling (m)
+    ism_order: int                    # image-source reflection order
+    scene_splits: tuple[int, int, int]  # scenes in (train, val, test); tiny reuses scenes: (0, 0, 0)
+    episodes: dict[str, int] = field(default_factory=dict)  # split -> episodes per scene
+    min_component: int = 4            # connected components smaller than this are removed from the graph
+
+    @property
+    def reuse_scenes(self) -> bool:
+        return self.scene_splits == (0, 0, 0)
+
+    def scene_names(self) -> list[str]:
+        stem = self.name.replace("-", "_")
+        return [f"{stem}_{i:02d}" for i in range(self.num_scenes)]
+
+    def with_(self, **changes) -> "Preset":
+        """A modified copy (tests use a smaller data set with the same code path)."""
+        return dataclasses.replace(self, **changes)
+
+
+_TINY_EPISODES = {"train_telephone": 40, "val_telephone": 8, "test_telephone": 8,
+                  "train_multiple": 40, "val_multiple": 8, "test_multiple_unheard": 8}
+
+PRESETS: dict[str, Preset] = {
+    "tiny": Preset(
+        name="tiny", dataset="mp3d", sample_rate=16000, grid_size=1.0, obs_size=64, num_scenes=3,
+        house_cells=((5, 6), (4, 4)), min_room_cells=2, max_room_cells=4, notch_prob=0.0, wall_height=2.6,
+        ism_order=3, scene_splits=(0, 0, 0), episodes=_TINY_EPISODES),
+    "replica-like": Preset(
+        name="replica-like", dataset="replica", sample_rate=44100, grid_size=0.5, obs_size=128, num_scenes=18,
+        house_cells=((10, 14), (7, 10)), min_room_cells=5, max_room_cells=9, notch_prob=0.3, wall_height=2.7,
+        ism_order=3, scene_splits=(9, 4, 5),
+        episodes={"train_telephone": 1000, "val_telephone": 50, "test_telephone": 200,
+                  "train_multiple": 1000, "val_multiple": 50, "test_multiple_unheard": 200}),
+    "mp3d-like": Preset(
+        name="mp3d-like", dataset="mp3d", sample_rate=16000, grid_size=1.0, obs_size=128, num_scenes=12,
+        house_cells=((16, 20), (12, 15)), min_room_cells=3, max_room_cells=7, notch_prob=0.4, wall_height=2.8,
+        ism_order=2, scene_splits=(8, 2, 2),
+        episodes={"train_telephone": 2000, "val_telephone": 50, "test_telephone": 500,
+                  "train_multiple": 2000, "val_multiple": 50, "test_multiple_unheard": 500}),
+}
+
+
+def get_preset(name: str | Preset) -> Preset:
+    if isinstance(name, Preset):
+        return name
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise UserError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}") from None
