@@ -32,16 +32,17 @@ def test_mixture_equals_direct_computation_cold_and_cached(world):
     g = Source("grid", 8, 0, 270, bank.index("telephone"), 1.0)
     a = Source("grid", 4, 0, 270, bank.index("person6"), 0.7)
     want = direct_spectrogram(heard(bank, "telephone", 0, 8, 270) + 0.7 * heard(bank, "person6", 0, 4, 270))
-    first = r.render([g, a])                     # cold: both complex STFTs computed (not yet admitted)
-    second = r.render([g, a])                    # seen twice: computed again and admitted to the cache
+    first = r.render([g, a])                     # cold: both waveforms convolved (not yet admitted)
+    second = r.render([g, a])                    # seen twice: convolved again and admitted to the cache
     assert r.stats == {"hits": 0, "misses": 4}
-    third = r.render([g, a])                     # cached: |Z_g + α Z_a| without any FFT
+    third = r.render([g, a])                     # cached: one STFT magnitude of the mixed waveforms
     assert r.stats == {"hits": 2, "misses": 4}
     np.testing.assert_allclose(first, want, rtol=1e-4, atol=1e-5)
     np.testing.assert_array_equal(second, first)   # the cache never changes a bit
     np.testing.assert_array_equal(third, first)
     # mixing magnitudes instead would be a different (wrong) observation
     zg, za = audio.stft(heard(bank, "telephone", 0, 8, 270)), audio.stft(heard(bank, "person6", 0, 4, 270))
+    np.testing.assert_allclose(first, audio.block_log(np.abs(zg + 0.7 * za)), rtol=1e-4, atol=1e-5)  # linearity
     wrong = audio.block_log(np.abs(zg) + 0.7 * np.abs(za))
     assert np.abs(wrong - want).max() > 1e-2
 

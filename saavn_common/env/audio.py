@@ -5,10 +5,13 @@ hop 160, a periodic Hann window of 400 samples centred in the 512 frame, centred
 padding; then a 4×4 block mean zero-padded at the edges (as skimage ``block_reduce``) and ``log1p``; channels last.
 
 Sources are mixed linearly — in the waveform domain or, equivalently, on complex STFTs — never on magnitudes.
-What makes a step cheap (see :class:`AudioRenderer`): the STFT is linear, so the observation is
-``|Z_goal + Σ α_i Z_i|`` with ``Z = STFT(conv(sound, rir)[:sr])`` cached per (scene, source node, receiver node,
-azimuth, sound) in a byte-bounded LRU.  A recurring source costs a complex multiply-add; a fresh one costs one
-irfft (``conv`` as ``irfft(rfft(sound)·rfft(rir))`` from cached spectra) plus one STFT.
+What makes a step cheap (see :class:`AudioRenderer`): each source's heard waveform ``conv(sound, rir)[:sr]`` is
+cached per (scene, source node, receiver node, azimuth, sound) in a byte-bounded LRU, so a step costs the floor —
+one STFT magnitude of the mixture ``Σ α_i y_i`` — plus, for a source not heard before, one irfft (``conv`` as
+``irfft(rfft(sound)·rfft(rir))`` from cached RIR and sound spectra).  By linearity this equals mixing complex STFTs,
+``|Z_goal + Σ α_i Z_i|``; the waveform is cached rather than the complex STFT because at 44.1 kHz it is 3.2× smaller
+(353 KB vs 1.13 MB), so three times as many sources stay cached, and the mixture's STFT is needed anyway whenever
+any source is fresh (a random attacker changes position or category nearly every step).
 """
 
 from __future__ import annotations
@@ -44,14 +47,20 @@ def spectrogram_shape(sample_rate: int) -> tuple[int, int, int]:
     return (math.ceil(N_BINS / BLOCK), math.ceil(num_frames(sample_rate) / BLOCK), 2)
 
 
-def stft(x: np.ndarray) -> np.ndarray:
-    """Complex STFT of ``x`` (C, n) float32 → (C, frames, 257) complex64 (frames first for contiguous FFTs)."""
+def stft(x: np.ndarray, work: np.ndarray | None = None) -> np.ndarray:
+    """Complex STFT of ``x`` (C, n) float32 → (C, frames, 257) complex64 (frames first for contiguous FFTs).
+
+    ``work`` is an optional reusable (C, frames, 512) float32 buffer for the windowed frames (same result).
+    """
     x = np.asarray(x, dtype=np.float32)
     pad = N_FFT // 2
     xp = np.zeros(x.shape[:-1] + (x.shape[-1] + 2 * pad,), np.float32)
     xp[..., pad: pad + x.shape[-1]] = x
     frames = np.lib.stride_tricks.sliding_window_view(xp, N_FFT, axis=-1)[..., ::HOP, :]
-    return sfft.rfft(frames * _WIN_PAD, axis=-1, workers=1)
+    if work is None or work.shape != frames.shape:
+        return sfft.rfft(frames * _WIN_PAD, axis=-1, workers=1)
+    np.multiply(frames, _WIN_PAD, out=work)
+    return sfft.rfft(work, axis=-1, workers=1, overwrite_x=True)
 
 
 def block_log(mag: np.ndarray) -> np.ndarray:
@@ -106,6 +115,7 @@ class Source:
     azimuth: int
     sound: int
     gain: float = 1.0
+    recurring: bool = False  # known to recur (the goal): cache its STFT at once, skipping the admission filter
 
     @property
     def key(self) -> tuple:
@@ -113,10 +123,10 @@ class Source:
 
 
 class AudioRenderer:
-    """Renders mixed binaural spectrograms with cached RIR/sound spectra and complex STFTs (one byte bound).
+    """Renders mixed binaural spectrograms from cached RIR/sound spectra and heard waveforms (one byte bound).
 
     ``scenes`` maps a scene name to an object with ``rir(receiver, source, azimuth) -> (T, 2)``; ``sounds`` has
-    ``waveform(index, sr) -> (sr,)``.  One renderer can be shared by many environments of a process.
+    ``waveform(index, sr) -> (sr,)``.  One renderer can be shared by the environments of a process (not threads).
     """
 
     def __init__(self, scenes, sounds, sample_rate: int, cache_bytes: int = 256 << 20) -> None:
@@ -124,23 +134,25 @@ class AudioRenderer:
         self._sounds = sounds
         self.sr = int(sample_rate)
         self.shape = spectrogram_shape(self.sr)
-        # Separate budgets, so a churning random attacker cannot evict the goal's STFTs or the RIR spectra.
-        self.stft_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.55))
-        self.rir_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.40))
+        # Separate budgets, so a churning random attacker cannot evict the goal's waveforms or the RIR spectra.
+        self.wave_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.60))
+        self.rir_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.35))
         self.sound_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.05))
-        # Admission filter for STFTs: a key is stored the second time it is asked for within a window of recent
-        # keys, so one-off sources (a random attacker's fresh pose/category) do not flush recurring ones.
+        # Admission filter for waveforms: a key is stored the second time it is asked for within a window of
+        # recent keys, so one-off sources (a random attacker's fresh pose/category) do not flush recurring ones.
         self._seen: OrderedDict[tuple, None] = OrderedDict()
-        self._seen_max = 1 << 14
+        self._seen_max = 1 << 15
         self.stats = {"hits": 0, "misses": 0}
+        self._mix_buf: np.ndarray | None = None
+        self._frame_buf: np.ndarray | None = None
 
     @property
     def cache_bytes(self) -> int:
-        return self.stft_cache.nbytes + self.rir_cache.nbytes + self.sound_cache.nbytes
+        return self.wave_cache.nbytes + self.rir_cache.nbytes + self.sound_cache.nbytes
 
     @property
     def cache_bound(self) -> int:
-        return self.stft_cache.max_bytes + self.rir_cache.max_bytes + self.sound_cache.max_bytes
+        return self.wave_cache.max_bytes + self.rir_cache.max_bytes + self.sound_cache.max_bytes
 
     def _admit(self, key: tuple) -> bool:
         if key in self._seen:
@@ -176,58 +188,65 @@ class AudioRenderer:
         return hit
 
     def waveform(self, src: Source) -> np.ndarray | None:
-        """``conv(sound, rir)[:sr]`` (2, sr) float32 at unit gain, or None when the RIR is silence."""
-        h = self._rir_spectrum(src.scene, src.receiver, src.source, src.azimuth)
-        if h is None:
-            return None
-        spec, n = h
-        y = sfft.irfft(spec * self._sound_spectrum(src.sound, n), n=n, axis=-1, workers=1)[:, : self.sr]
-        return np.ascontiguousarray(y, dtype=np.float32)
-
-    def complex_stft(self, src: Source) -> np.ndarray | None:
-        """Complex STFT (2, frames, 257) complex64 of :meth:`waveform` at unit gain (cached), None for silence."""
+        """``conv(sound, rir)[:sr]`` (2, sr) float32 at unit gain (cached), or None when the RIR is silence."""
         key = src.key
-        hit = self.stft_cache.get(key)
+        hit = self.wave_cache.get(key)
         if hit is not None:
             self.stats["hits"] += 1
             return hit if hit.size else None
         self.stats["misses"] += 1
+        h = self._rir_spectrum(src.scene, src.receiver, src.source, src.azimuth)
+        if h is None:
+            self.wave_cache.put(key, _SILENT)
+            return None
+        spec, n = h
+        y = sfft.irfft(spec * self._sound_spectrum(src.sound, n), n=n, axis=-1, workers=1)[:, : self.sr]
+        y = np.ascontiguousarray(y, dtype=np.float32)
+        y.setflags(write=False)
+        if src.recurring or self._admit(key):
+            self.wave_cache.put(key, y)
+        return y
+
+    def complex_stft(self, src: Source) -> np.ndarray | None:
+        """Complex STFT (2, frames, 257) complex64 of one source at unit gain, None for silence."""
         y = self.waveform(src)
-        z = _SILENT if y is None else stft(y)
-        z.setflags(write=False)
-        if y is None or self._admit(key):
-            self.stft_cache.put(key, z)
-        return None if y is None else z
+        return None if y is None else stft(y)
 
     # --- the mixture --------------------------------------------------------------------------------------------
-    def mixed_stft(self, sources: Sequence[Source]) -> np.ndarray:
-        """Complex STFT of the mixture Σ gain·conv(sound, rir): (2, frames, 257) complex64."""
-        items = [(s.gain, z) for s in sources if s.gain != 0.0 and (z := self.complex_stft(s)) is not None]
+    def mixed_waveform(self, sources: Sequence[Source]) -> np.ndarray | None:
+        """Σ gain·conv(sound, rir)[:sr] over the sources with non-zero gain (None when all are silent/muted).
+
+        A lone unit-gain source is returned as is, so an α=0 attacker leaves the clean observation bit for bit.
+        The result depends only on the sources, never on what the cache holds.
+        """
+        items = [(s.gain, y) for s in sources if s.gain != 0.0 and (y := self.waveform(s)) is not None]
         if not items:
+            return None
+        if len(items) == 1 and items[0][0] == 1.0:
+            return items[0][1]
+        if self._mix_buf is None:
+            self._mix_buf = np.empty((2, self.sr), np.float32)  # reused: no fresh pages every step
+        acc = self._mix_buf
+        np.multiply(items[0][1], np.float32(items[0][0]), out=acc)
+        for g, y in items[1:]:
+            acc += np.float32(g) * y
+        return acc
+
+    def mixed_stft(self, sources: Sequence[Source]) -> np.ndarray:
+        """Complex STFT of the mixture: (2, frames, 257) complex64 (= Σ gain·Z_i up to float rounding)."""
+        y = self.mixed_waveform(sources)
+        if y is None:
             return np.zeros((2, num_frames(self.sr), N_BINS), np.complex64)
-        return _mix(items)
+        return stft(y)
 
     def render(self, sources: Sequence[Source]) -> np.ndarray:
-        """Spectrogram (65, T, 2) float32 of the mixture of ``sources``: ``|Σ gain·Z|`` on complex STFTs.
-
-        Zero-gain sources are skipped, so an α=0 attacker leaves the clean observation bit for bit.  The result
-        depends only on the sources, never on what the cache holds (a hit returns exactly what a miss computes).
-        """
-        items = [(s.gain, z) for s in sources if s.gain != 0.0 and (z := self.complex_stft(s)) is not None]
-        if not items:
+        """Spectrogram (65, T, 2) float32 of the mixture of ``sources`` (one STFT magnitude per step)."""
+        y = self.mixed_waveform(sources)
+        if y is None:
             return np.zeros(self.shape, np.float32)
-        return spectrogram_from_stft(_mix(items))
+        if self._frame_buf is None:
+            self._frame_buf = np.empty((2, num_frames(self.sr), N_FFT), np.float32)
+        return block_log(np.abs(stft(y, self._frame_buf)))
 
 
 _SILENT = np.zeros(0, np.float32)
-
-
-def _mix(items: list[tuple[float, np.ndarray]]) -> np.ndarray:
-    """Σ gain·x over same-shaped arrays (a lone unit-gain item is returned as is, bit for bit)."""
-    if len(items) == 1 and items[0][0] == 1.0:
-        return items[0][1]
-    dt = items[0][1].dtype.type
-    out = items[0][1] * dt(items[0][0])
-    for g, x in items[1:]:
-        out += dt(g) * x
-    return out

@@ -182,7 +182,7 @@ class NavSim:
     def sources(self) -> list[Source]:
         az = (-self.theta) % 360
         name = self.scene.name
-        out = [Source(name, self.goal, self.node, az, self.sound, 1.0)]
+        out = [Source(name, self.goal, self.node, az, self.sound, 1.0, recurring=True)]
         out += [Source(name, a.node, self.node, az, a.cat, a.alpha) for a in self.attackers]
         return out
 
