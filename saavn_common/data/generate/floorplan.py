@@ -207,7 +207,6 @@ def _try_generate(name, preset, rng, ear_height) -> FloorPlan | None:
             rects.pop(int(rng.choice(corners)))
     if len(rects) < 2:
         return None
-    r = int(round(preset.grid_size / CELL))
     door_w = max(1, int(round(0.9 / preset.grid_size)))
     # random spanning tree over rooms that share a wall long enough for a door
     links = []
@@ -231,9 +230,7 @@ def _try_generate(name, preset, rng, ear_height) -> FloorPlan | None:
             continue
         uf[find(i)] = find(j)
         k = int(rng.integers(lo, hi - door_w + 1))
-        a0, a1 = PAD + k * r + 1, PAD + (k + door_w) * r - 1
-        w0, w1 = PAD + line * r - 1, PAD + line * r + 1
-        doors.append((w0, a0, w1, a1) if axis == "x" else (a0, w0, a1, w1))
+        doors.append(door_cells(preset.grid_size, axis, line, k, door_w))
     if len(doors) != len(rects) - 1:
         return None  # rooms not all joinable
     rooms = []
@@ -246,36 +243,47 @@ def _try_generate(name, preset, rng, ear_height) -> FloorPlan | None:
                      ear_height=ear_height, rooms=rooms, doors=doors,
                      floor_absorption=round(float(rng.uniform(0.05, 0.3)), 4),
                      ceiling_absorption=round(float(rng.uniform(0.1, 0.5)), 4))
+    if not finish_plan(plan, preset.min_component):
+        return None
+    return plan
+
+
+def door_cells(grid: float, axis: str, line: int, start: int, width: int) -> tuple[int, int, int, int]:
+    """Raster rect of a door through the wall on lattice line ``line`` (x = line if axis 'x'), lattice
+    cells [start, start + width) along the wall; shrunk by the wall half-thickness so it never meets a junction."""
+    r = int(round(grid / CELL))
+    a0, a1 = PAD + start * r + 1, PAD + (start + width) * r - 1
+    w0, w1 = PAD + line * r - 1, PAD + line * r + 1
+    return (w0, a0, w1, a1) if axis == "x" else (a0, w0, a1, w1)
+
+
+def finish_plan(plan: FloorPlan, min_component: int) -> bool:
+    """Trace the free-space polygon, assign wall materials and build the navigation graph; False if invalid."""
+    plan._raster = None
     grid = plan.raster()
     try:
         loops = trace_boundary(grid >= 0)
     except ValueError:
-        return None
+        return False
     if len(loops) != 1:
-        return None
+        return False
     poly = loops[0]
-    plan.polygon = (poly - PAD).astype(np.float64) * CELL
-    plan.polygon = np.round(plan.polygon, 6)
+    plan.polygon = np.round((poly - PAD).astype(np.float64) * CELL, 6)
     owners = []
     for a, b in zip(poly, np.roll(poly, -1, axis=0)):
-        # the free cell on the left of edge a->b, at its midpoint
+        # the room of the free cell on the left of edge a -> b
         mx, my = (a + b) / 2.0
         dx, dy = np.sign(b - a)
-        # edge along x: left cell is above (dx>0) or below (dx<0); edge along y: left cell is left (dy>0) or right
         if dy == 0:
-            cx = int(np.floor(mx))
-            cy = int(a[1]) if dx > 0 else int(a[1]) - 1
+            cx, cy = int(np.floor(mx)), (int(a[1]) if dx > 0 else int(a[1]) - 1)
         else:
-            cy = int(np.floor(my))
-            cx = int(a[0]) - 1 if dy > 0 else int(a[0])
+            cx, cy = (int(a[0]) - 1 if dy > 0 else int(a[0])), int(np.floor(my))
         owners.append(int(grid[cy, cx]))
     if min(owners) < 0:
-        return None
+        return False
     plan.polygon_rooms = owners
-    _build_graph(plan, preset.min_component)
-    if len(plan.nodes) < 2:
-        return None
-    return plan
+    _build_graph(plan, min_component)
+    return len(plan.nodes) >= 2
 
 
 def _build_graph(plan: FloorPlan, min_component: int) -> None:
