@@ -92,7 +92,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--data-root", default="data/tiny", help="SoundSpaces tree (saavn data make --preset tiny)")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     t.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda")
-    t.add_argument("--threads", type=int, default=None, help="torch CPU threads (default ppo.threads = 2)")
+    t.add_argument("--threads", type=int, default=None, help="torch CPU threads (default ppo.threads = 1)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--num-envs", type=int, default=None)
     t.add_argument("--no-eval", action="store_true", help="skip the final test-split evaluation")

@@ -104,8 +104,9 @@ class PPOConfig:
     total critic V^ν = Σ w_k V^k / Σ w_k (weighted sum of its learned critics)."""
     lr_anneal: bool = False
     """linearly decay the learning rate to 0 over the run (appendix G: False; CleanRL CartPole: True)."""
-    threads: int = 2
-    """torch CPU threads for the learner (torch.set_num_threads)."""
+    threads: int = 1
+    """torch CPU threads (torch.set_num_threads). 1 by default: on a shared 2-core machine 2 threads made the
+    tiny-preset loop 5× slower (OpenMP oversubscription); raise it on an idle many-core host."""
     sa_epsilon: float = 0.5
     """SA-MDP: L∞ radius ε of the spectrogram perturbation δ (in spectrogram units, i.e. log-magnitude)."""
     sa_steps: int = 5

@@ -33,11 +33,12 @@ from ..config import from_dict, to_dict
 from ..env.config import AttackerConfig, EnvConfig
 from ..env.metrics import aggregate
 from ..errors import ConfigError, UserError
-from .acting import act_agent, act_attacker, agent_value
+from .acting import act_agent, act_attacker
+from .actor import RolloutActor, build_models, tensors as _tensors
 from .config import ModelConfig, PPOConfig
 from .networks import HEADS, AgentNet, AttackerPolicy
 from .ppo import PPOLearner
-from .sa_mdp import make_regularizer, perturb_step
+from .sa_mdp import make_regularizer
 from .storage import RolloutStorage
 from .variants import Variant, parse_variant
 
@@ -65,7 +66,7 @@ class TrainConfig:
     eval_split: str = "test_telephone"
     """episodes used for the final evaluation."""
     eval_episodes: int = 100
-    """episodes per final evaluation setting (capped at the split size)."""
+    """episodes per final evaluation setting (a smaller split is cycled: repeated passes of the stochastic policy)."""
     eval_deterministic: bool = False
     """evaluate with argmax actions instead of sampling (SoundSpaces evaluates by sampling)."""
     ckpt_every: int = 20
@@ -110,10 +111,6 @@ def resolve_device(name: str) -> torch.device:
         raise UserError(f"--device {name!r} is not a torch device") from None
 
 
-def _tensors(obs: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
-    return {k: torch.from_numpy(v).to(device) for k, v in obs.items()}
-
-
 class LocalTrainer:
     """Owns the env, the nets, the learner and the counters of one run; ``run()`` trains until ``cfg.steps``."""
 
@@ -129,13 +126,11 @@ class LocalTrainer:
         self._seed_all(cfg.seed)
         self.env_cfg = self.variant.env_config(cfg.env, cfg.num_attackers)
         self.venv = VectorEnv(data, cfg.train_split, cfg.num_envs, self.env_cfg, seed=cfg.seed)
-        self.agent = AgentNet(self.venv.obs_spec, cfg.model).to(self.device)
+        models = build_models(self.venv, cfg.model, self.device)
+        self.agent, self.attacker = models.agent, models.attacker
         self.N = self.venv.num_attackers
-        self.attacker: AttackerPolicy | None = None
-        if self.N:
-            self.attacker = AttackerPolicy(self.venv.obs_spec, cfg.model, self.venv.head_sizes, self.N).to(self.device)
-            self.attacker.set_category_mask(self.venv.cat_allowed)
-            self.learned = torch.tensor([[h in lh for h in HEADS] for lh in self.venv.learned_heads], dtype=torch.bool)
+        if self.attacker is not None:
+            self.learned = models.learned
         ppo = cfg.ppo
         self.sa = self.variant.kind == "sa-mdp"
         total_updates = max(1, cfg.steps // (ppo.num_steps * cfg.num_envs))
@@ -150,6 +145,8 @@ class LocalTrainer:
         self.curve: list[dict] = []
         self.episodes: deque[dict] = deque(maxlen=cfg.window)
         self.sa_gen = torch.Generator().manual_seed(cfg.seed + 7)
+        self.actor = RolloutActor(self.venv, self.agent, self.attacker, self.device,
+                                  sa=(ppo, self.sa_gen) if self.sa else None)
 
     # --- state ------------------------------------------------------------------------------------------------
     @staticmethod
@@ -160,14 +157,7 @@ class LocalTrainer:
 
     def _restart_envs(self) -> None:
         """Re-seed from (seed, update) and start fresh episodes with zero recurrent state (checkpoint boundary)."""
-        self.venv.seed(self.cfg.seed * 1_000_003 + self.update)
-        self.obs = _tensors(self.venv.reset(), self.device)
-        B = self.cfg.num_envs
-        self.masks = torch.zeros(B, device=self.device)
-        self.hidden = self.agent.initial_hidden(B, self.device)
-        if self.attacker is not None:
-            self.a_hidden = self.attacker.initial_hidden(B, self.device)
-            self.prev_action = torch.full((B, self.N, 3), -1, dtype=torch.long, device=self.device)
+        self.actor.restart(self.cfg.seed * 1_000_003 + self.update)
 
     def state_dict(self) -> dict:
         return {"agent": self.agent.state_dict(),
@@ -207,39 +197,11 @@ class LocalTrainer:
 
     # --- rollout + update -------------------------------------------------------------------------------------
     def _rollout(self) -> None:
-        st = self.storage
-        st.reset(self.hidden, self.a_hidden if self.attacker is not None else None)
-        for _ in range(self.cfg.ppo.num_steps):
-            obs = self.obs
-            if self.sa:  # SA-MDP: the agent acts on (and learns from) s + δ^adv; vision untouched
-                obs = perturb_step(self.agent, obs, self.hidden, self.masks, self.cfg.ppo, self.sa_gen)
-            out = act_agent(self.agent, obs, self.hidden, self.masks)
-            a_out = None
-            if self.attacker is not None:
-                a_out = act_attacker(self.attacker, obs, self.a_hidden, self.masks, self.prev_action)
-            nobs, reward, done, info = self.venv.step(out["action"].cpu().numpy(),
-                                                      a_out["action"].cpu().numpy() if a_out is not None else None)
-            done_t = torch.from_numpy(done).to(self.device)
-            att = None
-            if a_out is not None:
-                applied = torch.from_numpy(info["attacker_applied"]).to(self.device)
-                att = {"action": applied, "prev_action": self.prev_action, "logp": a_out["logp"],
-                       "value": a_out["value"]}
-                self.prev_action = torch.where(done_t[:, None, None], torch.full_like(applied, -1), applied)
-                self.a_hidden = a_out["hidden"]
-            st.insert(obs, self.masks, out, torch.from_numpy(reward).to(self.device), done_t, att)
-            self.hidden = out["hidden"]
-            self.masks = (~done_t).float()
-            self.obs = _tensors(nobs, self.device)
-            self.episodes.extend(info["episodes"])
-            self.step += self.cfg.num_envs
+        self.episodes.extend(self.actor.rollout(self.storage))
+        self.step += self.cfg.ppo.num_steps * self.cfg.num_envs
 
     def _bootstrap(self):
-        boot = agent_value(self.agent, self.obs, self.hidden, self.masks)
-        a_boot = None
-        if self.attacker is not None:
-            a_boot = act_attacker(self.attacker, self.obs, self.a_hidden, self.masks, self.prev_action)["value"]
-        return boot, a_boot
+        return self.actor.bootstrap()
 
     def run(self, resume: bool = False) -> dict:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -309,7 +271,7 @@ def plot_curve(curve: list[dict], path: Path, title: str) -> None:
 # --- evaluation ---------------------------------------------------------------------------------------------------
 def evaluate(data, split: str, env_cfg: EnvConfig, agent: AgentNet | None, attacker: AttackerPolicy | None,
              episodes: int, num_envs: int, seed: int, device: torch.device, deterministic: bool = False) -> dict:
-    """Run ``episodes`` episodes of ``split`` (sequential order, each once) → aggregated metrics.
+    """Run ``episodes`` episodes of ``split`` (sequential order, cycled if the split is smaller) → aggregated metrics.
 
     ``agent=None`` evaluates the random baseline (perfect stopping). ``attacker`` drives the learned heads of
     ``env_cfg.attacker`` (fix/random heads are played by the environment).
@@ -319,7 +281,7 @@ def evaluate(data, split: str, env_cfg: EnvConfig, agent: AgentNet | None, attac
 
     cfg = dataclasses.replace(env_cfg, episode_order="sequential")
     venv = VectorEnv(data, split, num_envs, cfg, seed=seed)
-    n_total = min(episodes, len(venv.source.episodes))
+    n_total = episodes  # a split smaller than this is cycled (sequential order), like repeated evaluation runs
     K = venv.num_envs
     quota = [len(range(k, n_total, K)) for k in range(K)]
     got: list[list[dict]] = [[] for _ in range(K)]
