@@ -2,7 +2,7 @@ import numpy as np
 import torch
 
 from saavn_common.rl.config import PPOConfig
-from saavn_common.rl.storage import RolloutStorage
+from saavn_common.rl.storage import Batch, RolloutStorage
 
 from rl_helpers import random_batch, small_nets
 
@@ -43,3 +43,20 @@ def test_feedforward_minibatches_shuffle_steps():
     assert sorted(steps.tolist()) == sorted(float(t) for t in range(T) for _ in range(B))
     assert torch.allclose(torch.cat([mb.agent_adv[0] for mb in mbs]).sort().values,
                           batch.agent_adv.flatten().sort().values)
+
+
+def test_batch_from_numpy_arrays_is_usable_by_the_update():
+    from saavn_common.rl.ppo import PPOLearner
+    from rl_helpers import SPEC
+    agent, _ = small_nets()
+    T, B = 4, 2
+    rng = np.random.default_rng(0)
+    arrays = dict(obs={k: rng.random((T, B, *shape), dtype=np.float32) for k, (shape, _) in SPEC.items()},
+                  masks=np.ones((T, B), np.float32), rewards=rng.standard_normal((T, B)).astype(np.float32),
+                  dones=np.zeros((T, B), bool), agent_hidden0=np.zeros((B, agent.hidden_size), np.float32),
+                  agent_action=rng.integers(0, 4, (T, B)), agent_logp=np.full((T, B), -np.log(4), np.float32),
+                  agent_value=np.zeros((T, B), np.float32), agent_bootstrap=np.zeros(B, np.float32))
+    batch = Batch.from_arrays(**arrays)
+    assert isinstance(batch.obs["depth"], torch.Tensor) and batch.T == T and batch.B == B
+    stats = PPOLearner(agent, None, PPOConfig()).update(batch)
+    assert np.isfinite(stats["loss"]) and "pos/loss" not in stats
