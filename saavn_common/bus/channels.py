@@ -20,7 +20,7 @@ from typing import Callable
 import zenoh
 
 from . import keys
-from .wire import Control, EvalResult, Heartbeat, TrajectoryChunk, Weights, encode
+from .wire import Control, EvalResult, Heartbeat, RunConfig, TrajectoryChunk, Weights, encode
 
 log = logging.getLogger(__name__)
 
@@ -85,10 +85,24 @@ class RunBus:
 
     def fetch_latest_weights(self, timeout_s: float = 2.0) -> bytes | None:
         """What the learner serves right now (a late joiner's start), or None if nobody answered."""
-        for reply in self.session.get(keys.weights_latest(self.run_id), timeout=timeout_s):
+        return self._fetch(keys.weights_latest(self.run_id), timeout_s)
+
+    def _fetch(self, key: str, timeout_s: float) -> bytes | None:
+        for reply in self.session.get(key, timeout=timeout_s):
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
         return None
+
+    # ---------------------------------------------------------------- run configuration
+    def serve_config(self, config: RunConfig | bytes) -> zenoh.Queryable:
+        """Answer ``get`` on ``config`` with the run's configuration (the learner, once, at start)."""
+        data = config if isinstance(config, bytes) else encode(config)
+        key = keys.config(self.run_id)
+        return self._keep(self.session.declare_queryable(key, lambda q: q.reply(key, data), complete=True))
+
+    def fetch_config(self, timeout_s: float = 2.0) -> bytes | None:
+        """The run's RunConfig bytes from the learner, or None if nobody answered (yet)."""
+        return self._fetch(keys.config(self.run_id), timeout_s)
 
     def subscribe_weights(self, callback: Payload) -> zenoh.Subscriber:
         return self._keep(self.session.declare_subscriber(keys.weights(self.run_id), _raw(callback)))

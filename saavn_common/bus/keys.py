@@ -5,6 +5,7 @@
 | ``saavn/<run>/chunks/<worker_id>``          | TrajectoryChunk  | each sim_worker (put)         | learner subscribes ``chunks/*`` |
 | ``saavn/<run>/weights``                     | Weights          | learner (put, every version)  | workers, evaluator subscribe |
 | ``saavn/<run>/weights/latest``              | Weights          | learner queryable             | late joiners ``get`` it on start |
+| ``saavn/<run>/config``                      | RunConfig        | learner queryable             | workers / evaluator ``get`` it on start |
 | ``saavn/<run>/heartbeat/<role>/<id>``       | Heartbeat        | every service (put, ~1 s)     | learner / cluster ``heartbeat/**`` |
 | ``saavn/<run>/eval/<env>``                  | EvalResult       | evaluator (put)               | cluster, dashboards ``eval/*`` |
 | ``saavn/<run>/control/<target>``            | Control          | operator / ``saavn up``       | each service ``control/*`` (filters by target) |
@@ -55,6 +56,10 @@ def weights(run_id: str) -> str:
 
 def weights_latest(run_id: str) -> str:
     return f"{root(run_id)}/weights/latest"
+
+
+def config(run_id: str) -> str:
+    return f"{root(run_id)}/config"
 
 
 def heartbeat(run_id: str, role: str, instance_id: str) -> str:

@@ -14,6 +14,7 @@ wrongly shaped data into the PPO update.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -60,6 +61,7 @@ LIMITS: dict[str, int] = {
     "heartbeat": 64 << 10,
     "eval": 1 << 20,
     "control": 64 << 10,
+    "run_config": 512 << 10,
 }
 MAX_SCALARS = 256      # entries in a scalar map (meta, counters, metrics, episode dicts)
 MAX_STR = 1024         # characters in any string value
@@ -580,7 +582,41 @@ class Control(Message):
                    seq=_check_int(obj["seq"], "seq"), issued_at=_check_float(obj["issued_at"], "issued_at"))
 
 
-MESSAGE_TYPES: dict[str, type[Message]] = {c.TYPE: c for c in (TrajectoryChunk, Weights, Heartbeat, EvalResult, Control)}
+MAX_CONFIG = 256 << 10  # characters of a run's JSON configuration
+
+
+@dataclass(eq=False)
+class RunConfig(Message):
+    """The run's resolved configuration as JSON text (``to_dict`` of the learner's config dataclass): everything a
+    stateless worker or evaluator needs to build the same environments and networks. Served by the learner on the
+    ``config`` queryable; the receiver validates the content with its own dataclass (``config.from_dict``)."""
+
+    TYPE: ClassVar[str] = "run_config"
+    run_id: str
+    config: str
+    created: float = field(default_factory=time.time)
+
+    def to_wire(self) -> dict[str, Any]:
+        return {"run_id": self.run_id, "config": self.config, "created": float(self.created)}
+
+    @classmethod
+    def from_wire(cls, obj: dict) -> "RunConfig":
+        text = _check_str(obj["config"], "config", MAX_CONFIG)
+        try:
+            parsed = json.loads(text)
+        except ValueError:
+            raise WireError("bad_field", "config: not JSON text") from None
+        if not isinstance(parsed, dict):
+            raise WireError("bad_field", "config: JSON text must hold an object")
+        return cls(run_id=_check_id(obj["run_id"], "run_id"), config=text,
+                   created=_check_float(obj["created"], "created"))
+
+    def data(self) -> dict[str, Any]:
+        return json.loads(self.config)
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {c.TYPE: c for c in (TrajectoryChunk, Weights, Heartbeat, EvalResult, Control,
+                                                                RunConfig)}
 
 
 def _fields(cls: type[Message]) -> set[str]:

@@ -340,7 +340,8 @@ def final_evaluation(trainer: LocalTrainer, episodes: int) -> dict:
 
 
 def build_config(preset: str, variant: str, steps: int, overrides: list[str], seed: int, device: str,
-                 num_envs: int | None) -> TrainConfig:
+                 num_envs: int | None, *, cls: type = TrainConfig, config_file: str | Path | None = None):
+    """Preset ← variant/steps/seed/device/num_envs ← ``config_file`` (YAML/TOML/JSON) ← ``--set`` overrides."""
     if preset not in PRESETS:
         raise ConfigError(f"unknown preset '{preset}' (known: {', '.join(PRESETS)})")
     from .. import config as cfgmod
@@ -349,6 +350,4 @@ def build_config(preset: str, variant: str, steps: int, overrides: list[str], se
     base.update(variant=variant, steps=steps, seed=seed, device=device)
     if num_envs is not None:
         base["num_envs"] = num_envs
-    data = cfgmod.apply_overrides(base, overrides)
-    return from_dict(TrainConfig, data)
-
+    return cfgmod.load(cls, config_file, overrides, base=base)

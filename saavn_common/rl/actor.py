@@ -1,0 +1,105 @@
+"""The acting half of a trainer: networks built for a vector env, and the step loop that fills a RolloutStorage.
+
+Shared by the single-process trainer (``train_local.LocalTrainer``) and the distributed sim worker, so both sample
+exactly the same way (same RNG consumption, same masks / hidden-state / previous-action bookkeeping).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .acting import act_agent, act_attacker, agent_value
+from .config import ModelConfig, PPOConfig
+from .networks import HEADS, AgentNet, AttackerPolicy
+from .sa_mdp import perturb_step
+from .storage import RolloutStorage
+
+
+def tensors(obs: dict[str, np.ndarray], device: torch.device) -> dict[str, Tensor]:
+    return {k: torch.from_numpy(v).to(device) for k, v in obs.items()}
+
+
+@dataclass
+class Models:
+    agent: AgentNet
+    attacker: AttackerPolicy | None
+    learned: Tensor | None
+    """(N, 3) bool: which (attacker, head) pairs are learned (None without attackers)."""
+
+
+def build_models(venv, model_cfg: ModelConfig, device: torch.device) -> Models:
+    """The agent and (when the env has attackers) the attacker networks for this env's spaces."""
+    agent = AgentNet(venv.obs_spec, model_cfg).to(device)
+    attacker, learned = None, None
+    if venv.num_attackers:
+        attacker = AttackerPolicy(venv.obs_spec, model_cfg, venv.head_sizes, venv.num_attackers).to(device)
+        attacker.set_category_mask(venv.cat_allowed)
+        learned = torch.tensor([[h in lh for h in HEADS] for lh in venv.learned_heads], dtype=torch.bool)
+    return Models(agent, attacker, learned)
+
+
+class RolloutActor:
+    """Steps ``venv`` with the current networks, carrying the recurrent state across rollouts.
+
+    ``sa`` = (PPOConfig, generator) turns on the SA-MDP perturbation of the agent's spectrogram (the agent acts on,
+    and the storage records, s + δ).
+    """
+
+    def __init__(self, venv, agent: AgentNet, attacker: AttackerPolicy | None, device: torch.device,
+                 sa: tuple[PPOConfig, torch.Generator] | None = None) -> None:
+        self.venv, self.agent, self.attacker, self.device, self.sa = venv, agent, attacker, device, sa
+        self.B = venv.num_envs
+        self.N = venv.num_attackers if attacker is not None else 0
+
+    def restart(self, seed: int | None = None) -> None:
+        """(Re-seed and) reset every env: fresh episodes, zero recurrent state, no previous attacker action."""
+        if seed is not None:
+            self.venv.seed(seed)
+        self.obs = tensors(self.venv.reset(), self.device)
+        self.masks = torch.zeros(self.B, device=self.device)
+        self.hidden = self.agent.initial_hidden(self.B, self.device)
+        self.a_hidden: Tensor | None = None
+        if self.attacker is not None:
+            self.a_hidden = self.attacker.initial_hidden(self.B, self.device)
+            self.prev_action = torch.full((self.B, self.N, 3), -1, dtype=torch.long, device=self.device)
+
+    def rollout(self, storage: RolloutStorage) -> list[dict]:
+        """Fill ``storage`` with its T steps; returns the metric dicts of the episodes that finished."""
+        storage.reset(self.hidden, self.a_hidden)
+        episodes: list[dict] = []
+        for _ in range(storage.T):
+            obs = self.obs
+            if self.sa is not None:  # SA-MDP: the agent acts on (and learns from) s + δ^adv; vision untouched
+                obs = perturb_step(self.agent, obs, self.hidden, self.masks, self.sa[0], self.sa[1])
+            out = act_agent(self.agent, obs, self.hidden, self.masks)
+            a_out = None
+            if self.attacker is not None:
+                a_out = act_attacker(self.attacker, obs, self.a_hidden, self.masks, self.prev_action)
+            nobs, reward, done, info = self.venv.step(out["action"].cpu().numpy(),
+                                                      a_out["action"].cpu().numpy() if a_out is not None else None)
+            done_t = torch.from_numpy(done).to(self.device)
+            att = None
+            if a_out is not None:
+                applied = torch.from_numpy(info["attacker_applied"]).to(self.device)
+                att = {"action": applied, "prev_action": self.prev_action, "logp": a_out["logp"],
+                       "value": a_out["value"]}
+                self.prev_action = torch.where(done_t[:, None, None], torch.full_like(applied, -1), applied)
+                self.a_hidden = a_out["hidden"]
+            storage.insert(obs, self.masks, out, torch.from_numpy(reward).to(self.device), done_t, att)
+            self.hidden = out["hidden"]
+            self.masks = (~done_t).float()
+            self.obs = tensors(nobs, self.device)
+            episodes.extend(info["episodes"])
+        return episodes
+
+    def bootstrap(self) -> tuple[Tensor, Tensor | None]:
+        """V(s_T) of the observation after the last step: agent (B,), attacker per head (B, N, 3) or None."""
+        boot = agent_value(self.agent, self.obs, self.hidden, self.masks)
+        a_boot = None
+        if self.attacker is not None:
+            a_boot = act_attacker(self.attacker, self.obs, self.a_hidden, self.masks, self.prev_action)["value"]
+        return boot, a_boot
