@@ -270,11 +270,14 @@ def plot_curve(curve: list[dict], path: Path, title: str) -> None:
 
 # --- evaluation ---------------------------------------------------------------------------------------------------
 def evaluate(data, split: str, env_cfg: EnvConfig, agent: AgentNet | None, attacker: AttackerPolicy | None,
-             episodes: int, num_envs: int, seed: int, device: torch.device, deterministic: bool = False) -> dict:
+             episodes: int, num_envs: int, seed: int, device: torch.device, deterministic: bool = False,
+             observer=None) -> dict:
     """Run ``episodes`` episodes of ``split`` (sequential order, cycled if the split is smaller) → aggregated metrics.
 
     ``agent=None`` evaluates the random baseline (perfect stopping). ``attacker`` drives the learned heads of
-    ``env_cfg.attacker`` (fix/random heads are played by the environment).
+    ``env_cfg.attacker`` (fix/random heads are played by the environment). ``observer`` (optional) sees the
+    episodes as they are played, e.g. to record some of them: ``observer.reset(venv)`` once after the reset and
+    ``observer.step(venv, action, reward, done, info)`` after every vector step (an exception it raises aborts).
     """
     from ..env.random_policy import RandomPolicy
     from ..env.vector import VectorEnv
@@ -296,6 +299,8 @@ def evaluate(data, split: str, env_cfg: EnvConfig, agent: AgentNet | None, attac
         attacker.set_category_mask(venv.cat_allowed)  # type: ignore[union-attr]
         a_hidden = attacker.initial_hidden(K, device)  # type: ignore[union-attr]
         prev = torch.full((K, venv.num_attackers, 3), -1, dtype=torch.long, device=device)
+    if observer is not None:
+        observer.reset(venv)
     while any(len(g) < q for g, q in zip(got, quota)):
         if agent is None:
             action = rnd.act(venv.on_goal())
@@ -306,7 +311,9 @@ def evaluate(data, split: str, env_cfg: EnvConfig, agent: AgentNet | None, attac
         if needs_attacker:
             a_out = act_attacker(attacker, obs, a_hidden, masks, prev, deterministic)  # type: ignore[arg-type]
             a_hidden, a_act = a_out["hidden"], a_out["action"].cpu().numpy()
-        nobs, _, done, info = venv.step(action, a_act)
+        nobs, reward, done, info = venv.step(action, a_act)
+        if observer is not None:
+            observer.step(venv, action, reward, done, info)
         for e in info["episodes"]:
             k = int(e["env"])
             if len(got[k]) < quota[k]:
