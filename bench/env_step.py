@@ -49,12 +49,62 @@ def rss_mb() -> tuple[float, float]:
     return vals.get("VmRSS", float("nan")), vals.get("VmHWM", float("nan"))
 
 
-def make_env(root: str, dataset: str, split: str, num_envs: int, seed: int, cache_mb: int):
+def synthetic_source(sr: int, rir_seconds: float, side: int = 10, num_sounds: int = 102):
+    """In-memory replica-like world for timing when a full 44.1 kHz tree is not at hand: a side×side 0.5 m grid,
+    decaying binaural noise RIRs of ``rir_seconds`` (the generator's replica-like RIRs are ~0.23 s), 128×128
+    depth, ``num_sounds`` 1 s clips.  RIRs are memoised (as the loader's LRU would) after a first synthesis."""
+    import functools
+
+    import networkx as nx
+
+    from saavn_common.data import Episode, Scene, SoundBank
+    from saavn_common.data.layout import quaternion_from_theta
+    from saavn_common.env.sim import EnvSource
+
+    g = nx.grid_2d_graph(side, side)
+    g = nx.convert_node_labels_to_integers(g, label_attribute="rc")
+    for n, a in g.nodes(data=True):
+        a["point"] = (a["rc"][1] * 0.5, 0.0, a["rc"][0] * 0.5)
+        del a["rc"]
+    n_taps = int(sr * rir_seconds)
+    decay = np.exp(-np.arange(n_taps) / (0.05 * sr))[:, None].astype(np.float32)
+
+    @functools.lru_cache(maxsize=None)
+    def rir(r: int, s: int, az: int) -> np.ndarray:
+        x = np.random.default_rng(r * 7919 + s * 104729 + az).standard_normal((n_taps, 2)).astype(np.float32)
+        return x * decay * 0.05
+
+    depth = {}
+
+    def obs(node: int, theta: int) -> dict:
+        if (node, theta) not in depth:
+            depth[(node, theta)] = {"depth": np.random.default_rng(node * 4 + theta).random((128, 128, 1),
+                                                                                            np.float32)}
+        return depth[(node, theta)]
+
+    scene = Scene.from_graph("synthetic", g, 0.5, rir_fn=rir, obs_fn=obs)
+    t = np.arange(44100) / 44100
+    bank = SoundBank.from_waveforms({f"sound_{i:03d}": (44100, np.sin(2 * np.pi * (80 + 37 * i) * t)
+                                                        .astype(np.float32)) for i in range(num_sounds)})
+    eps = []
+    for i in range(20):
+        a, b = (i * 37) % (side * side), (i * 61 + 50) % (side * side)
+        if scene.geodesic_steps(a, b) < 4:
+            continue
+        eps.append(Episode(str(i), "synthetic", tuple(scene.positions[a]), tuple(quaternion_from_theta(90 * (i % 4))),
+                           tuple(scene.positions[b]), bank.names[i], scene.geodesic_distance(a, b), -1, {}))
+    return EnvSource.from_scenes([scene], bank, sr, eps)
+
+
+def make_env(root: str, dataset: str, split: str, num_envs: int, seed: int, cache_mb: int,
+             synthetic_rir_s: float = 0.0):
     from saavn_common.data import SoundSpacesData
     from saavn_common.env import AttackerConfig, EnvConfig, VectorEnv
 
     cfg = EnvConfig(depth=True, num_attackers=1, audio_cache_mb=cache_mb,
                     attacker=AttackerConfig(pos="random", vol="random", cat="random"))
+    if synthetic_rir_s > 0:
+        return VectorEnv(synthetic_source(44100, synthetic_rir_s), None, num_envs=num_envs, cfg=cfg, seed=seed)
     data = SoundSpacesData(root, dataset)
     return VectorEnv(data, split, num_envs=num_envs, cfg=cfg, seed=seed)
 
@@ -76,10 +126,11 @@ def stft_reference(sr: int, reps: int = 300) -> tuple[float, float]:
     return float(np.median(t_mag)), float(np.median(t_obs))
 
 
-def bench_steps(root: str, dataset: str, split: str, steps: int, warmup: int, seed: int, cache_mb: int) -> dict:
+def bench_steps(root: str, dataset: str, split: str, steps: int, warmup: int, seed: int, cache_mb: int,
+                synthetic_rir_s: float = 0.0) -> dict:
     from saavn_common.env.random_policy import RandomPolicy
 
-    env = make_env(root, dataset, split, 1, seed, cache_mb)
+    env = make_env(root, dataset, split, 1, seed, cache_mb, synthetic_rir_s)
     policy = RandomPolicy(seed)
     env.reset()
     ref_mag, ref_obs = stft_reference(env.source.sample_rate)
@@ -113,9 +164,10 @@ def bench_steps(root: str, dataset: str, split: str, steps: int, warmup: int, se
     }
 
 
-def bench_rss(root: str, dataset: str, split: str, steps: int, seed: int, cache_mb: int) -> dict:
+def bench_rss(root: str, dataset: str, split: str, steps: int, seed: int, cache_mb: int,
+              synthetic_rir_s: float = 0.0) -> dict:
     before, _ = rss_mb()
-    env = make_env(root, dataset, split, 16, seed, cache_mb)
+    env = make_env(root, dataset, split, 16, seed, cache_mb, synthetic_rir_s)
     from saavn_common.env.random_policy import RandomPolicy
 
     policy = RandomPolicy(seed)
@@ -151,26 +203,31 @@ def main() -> int:
     ap.add_argument("--cache-mb", type=int, default=256)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-rss", action="store_true")
+    ap.add_argument("--synthetic-rir-s", type=float, default=0.0,
+                    help="time an in-memory 44.1 kHz replica-like world with RIRs of this length instead of a tree")
     ap.add_argument("--rss-only", action="store_true", help=argparse.SUPPRESS)  # the child process
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if args.preset:
         args.data_root, args.dataset = ensure_preset(args.preset, Path(args.preset_dir) / args.preset)
+    if args.synthetic_rir_s > 0:
+        args.data_root, args.dataset, args.split = "(in-memory)", "replica", "synthetic"
     if not args.data_root or not args.dataset:
-        ap.error("give --data-root and --dataset, or --preset")
+        ap.error("give --data-root and --dataset, or --preset, or --synthetic-rir-s")
     pinned = pin_one_core()
     if args.rss_only:
         print(json.dumps(bench_rss(args.data_root, args.dataset, args.split, args.rss_steps, args.seed,
-                                   args.cache_mb)))
+                                   args.cache_mb, args.synthetic_rir_s)))
         return 0
     res = {"machine": f"{platform.node()} {platform.processor() or platform.machine()} "
                       f"python {platform.python_version()} numpy {np.__version__}", "cpu": pinned}
     res.update(bench_steps(args.data_root, args.dataset, args.split, args.steps, args.warmup, args.seed,
-                           args.cache_mb))
+                           args.cache_mb, args.synthetic_rir_s))
     if not args.no_rss:  # fresh process, so the number is the vector env's own footprint
         child = subprocess.run([sys.executable, __file__, "--data-root", args.data_root, "--dataset", args.dataset,
                                 "--split", args.split, "--rss-steps", str(args.rss_steps), "--cache-mb",
-                                str(args.cache_mb), "--seed", str(args.seed), "--rss-only"],
+                                str(args.cache_mb), "--seed", str(args.seed), "--synthetic-rir-s",
+                                str(args.synthetic_rir_s), "--rss-only"],
                                check=True, capture_output=True, text=True)
         res["rss_16_envs"] = json.loads(child.stdout.strip().splitlines()[-1])
     if args.json:

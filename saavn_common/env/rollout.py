@@ -22,6 +22,9 @@ def run_episodes(env: VectorEnv, policy: Callable[[VectorEnv, dict], np.ndarray]
     """
     if env.cfg.episode_order != "sequential":
         raise ValueError("run_episodes needs episode_order='sequential' (each episode counted once)")
+    if episodes > len(env.source.episodes):
+        log.warning("%d episodes asked, the split has %d: episodes are replayed (with fresh random actions)",
+                    episodes, len(env.source.episodes))
     obs = env.reset()
     done_eps: dict[int, dict] = {}
     t0, steps = time.perf_counter(), 0
