@@ -49,8 +49,12 @@ def test_wall_between_source_and_receiver_removes_the_direct_path():
     assert np.sum(occ.astype(np.float64) ** 2) > 0
 
 
-def _ild_db(rir: np.ndarray) -> float:
-    e = np.sum(rir.astype(np.float64) ** 2, axis=0)
+def _ild_db(rir: np.ndarray, dist: float) -> float:
+    # direct sound + early reflections (up to 5 ms after the direct arrival) carry the direction; the
+    # ray-traced diffuse tail is, by design, the same level in both ears
+    n0 = int(round(dist / pra.constants.get("c") * SR)) + pra.constants.get("frac_delay_length") // 2
+    e = np.sum(rir[: n0 + int(0.005 * SR)].astype(np.float64) ** 2, axis=0)
+    assert e.min() > 0
     return float(10 * np.log10(e[1] / e[0]))   # right over left
 
 
@@ -64,8 +68,8 @@ def test_left_right_level_difference_flips_when_the_agent_turns_around(theta):
     batch = acoustics.simulate_source(plan, src, SR, 2)
     facing = batch[(rcv, acoustics.azimuth_folder(theta))]
     turned = batch[(rcv, acoustics.azimuth_folder(theta + 180))]
-    assert _ild_db(facing) > 3.0
-    assert _ild_db(turned) < -3.0
+    assert _ild_db(facing, 2.0) > 3.0
+    assert _ild_db(turned, 2.0) < -3.0
     # the ears swap exactly: same microphones, opposite channels
     np.testing.assert_array_equal(facing[:, ::-1], turned)
 

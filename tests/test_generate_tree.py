@@ -24,8 +24,8 @@ from saavn_common.data.generate.presets import SPLITS, get_preset
 from saavn_common.data.generate.writer import load_floorplan, rir_path
 from saavn_common.errors import UserError
 
-# the tiny preset's code path, two scenes: a few seconds on one core
-SMALL = get_preset("tiny").with_(num_scenes=2)
+# the tiny preset's code path with two 4 x 4 m houses (16 nodes each): a few seconds on one core
+SMALL = get_preset("tiny").with_(num_scenes=2, house_cells=((4, 4), (4, 4)))
 DS = "mp3d"
 
 

@@ -1,6 +1,7 @@
 """Binaural RIRs from pyroomacoustics' image-source method in the house's non-convex (multi-room) geometry.
 
-One simulation per source node computes every receiver at once: each node carries four ear microphones at
+Early part: image sources (exact, directional); late part: pyroomacoustics' ray tracer in hybrid mode (diffuse
+tail, so sources deep in other rooms are still heard). One simulation per source node computes every receiver at once: each node carries four ear microphones at
 0.09 m from the head centre along +x, +y, -x, -y (plan frame), each a cardioid facing outwards. For agent angle
 theta the right ear points along plan azimuth theta and the left ear along theta + 180, so an agent that turns 180
 degrees swaps its ears exactly. pyroomacoustics checks every image source for obstruction by the walls, so an
@@ -13,6 +14,7 @@ import numpy as np
 import pyroomacoustics as pra
 from pyroomacoustics.directivities import Cardioid, DirectionVector
 from pyroomacoustics.simulation.ism import compute_ism_rir
+from pyroomacoustics.simulation.rt import adjust_length_and_stack, interp_hist
 
 from .floorplan import FloorPlan
 
@@ -20,6 +22,9 @@ EAR_OFFSET = 0.09        # m, head centre to each ear
 TAIL_DB = -60.0          # trim the RIR where the remaining (backward-integrated) energy falls below this
 MIC_AZIMUTHS = (0, 90, 180, 270)   # plan-frame facing of the four ear microphones of a node
 THETAS = (0, 90, 180, 270)
+RT_RAYS = 2000           # ray-tracing rays for the late diffuse tail (beyond the image-source order)
+# a cardioid's random-incidence energy response is 1/3 of an omni's; the diffuse tail is scaled accordingly
+CARDIOID_DIFFUSE_GAIN = float(np.sqrt(1.0 / 3.0))
 
 pra.constants.set("num_threads", 1)   # we parallelise over sources ourselves
 
@@ -33,12 +38,51 @@ def theta_of_folder(azimuth: int) -> int:
     return (-int(azimuth)) % 360
 
 
-def build_room(plan: FloorPlan, sample_rate: int, max_order: int) -> pra.Room:
+def build_room(plan: FloorPlan, sample_rate: int, max_order: int, ray_tracing: bool = False) -> pra.Room:
     walls = [pra.Material(float(plan.rooms[r].absorption), 0.0) for r in plan.polygon_rooms]
-    room = pra.Room.from_corners(plan.polygon.T, fs=sample_rate, max_order=max_order, materials=walls)
+    room = pra.Room.from_corners(plan.polygon.T, fs=sample_rate, max_order=max_order, materials=walls,
+                                 ray_tracing=ray_tracing)
     room.extrude(plan.wall_height, materials={"floor": pra.Material(float(plan.floor_absorption), 0.0),
                                               "ceiling": pra.Material(float(plan.ceiling_absorption), 0.0)})
     return room
+
+
+def late_tails(plan: FloorPlan, source: int, receivers: np.ndarray, sample_rate: int, max_order: int,
+               seed: int) -> list[np.ndarray]:
+    """Diffuse late reverberation per ear microphone (receiver-major, MIC_AZIMUTHS), from pyroomacoustics' ray
+    tracer in hybrid mode (it only records energy beyond the image-source order, so nothing is counted twice).
+
+    pyroomacoustics has no directional receivers for ray tracing, so one omni sphere per node collects the energy
+    histogram and each ear gets its own noise realisation (a diffuse field decorrelates across the head)."""
+    room = build_room(plan, sample_rate, max_order, ray_tracing=True)
+    room.set_ray_tracing(n_rays=RT_RAYS, receiver_radius=min(0.5, plan.grid / 2), energy_thres=1e-7,
+                         time_thres=2.0, hist_bin_size=0.004)
+    sx, sy = plan.nodes[source]
+    room.add_source([float(sx), float(sy), plan.ear_height])
+    centres = np.array([[plan.nodes[n][0], plan.nodes[n][1], plan.ear_height] for n in receivers]).T
+    room.add_microphone_array(centres)
+    # the ray tracer is random (libroom RNG) and so is the tail noise: seed both per source so lazy synthesis
+    # reproduces full mode bit for bit
+    pra.random.seed(numpy=[seed, source], libroom=int(seed) * 1_000_003 + int(source))
+    room.ray_tracing()
+    rng = np.random.default_rng([seed, source, 7])
+    fdl2 = pra.constants.get("frac_delay_length") // 2
+    hbss = int(room.rt_args["hist_bin_size_samples"])
+    tails = []
+    for i in range(len(receivers)):
+        hists = room.rt_histograms[i][0]
+        n_bins = max((int(np.nonzero(h.sum(axis=0))[0][-1]) + 1 if h.any() else 0) for h in hists)
+        if n_bins < 2:
+            tails += [np.zeros(1, np.float32)] * len(MIC_AZIMUTHS)
+            continue
+        # energy envelope per sample (as pyroomacoustics' compute_rt_rir), carried by unit-power noise: a
+        # dense Gaussian tail instead of its (pure Python, slow) sparse Poisson train
+        env = np.sqrt(np.maximum(interp_hist(adjust_length_and_stack(hists, n_bins).sum(axis=(0, 1)),
+                                             n_bins * hbss), 0.0)) * CARDIOID_DIFFUSE_GAIN
+        for _ in MIC_AZIMUTHS:
+            noise = rng.standard_normal(len(env))
+            tails.append(np.pad(noise * env, (fdl2, 0)).astype(np.float32))
+    return tails
 
 
 def ear_positions(plan: FloorPlan, receivers: np.ndarray) -> np.ndarray:
@@ -64,8 +108,11 @@ def trim_tail(rir: np.ndarray, db: float = TAIL_DB) -> np.ndarray:
 
 
 def simulate_source(plan: FloorPlan, source: int, sample_rate: int, max_order: int,
-                    receivers: np.ndarray | None = None) -> dict[tuple[int, int], np.ndarray]:
-    """All binaural RIRs from ``source``: {(receiver, azimuth_folder): float32 (T, 2) (left, right)}."""
+                    receivers: np.ndarray | None = None, late_seed: int | None = 0) -> dict[tuple[int, int], np.ndarray]:
+    """All binaural RIRs from ``source``: {(receiver, azimuth_folder): float32 (T, 2) (left, right)}.
+
+    Early part: image sources up to ``max_order`` with cardioid ears; late part: ray-traced diffuse tail
+    (``late_seed=None`` leaves it out)."""
     if receivers is None:
         receivers = np.arange(len(plan.nodes))
     room = build_room(plan, sample_rate, max_order)
@@ -87,6 +134,11 @@ def simulate_source(plan: FloorPlan, source: int, sample_rate: int, max_order: i
                                                src.directions[m, :, :], vis[m, :], fdl, room.c, room.fs,
                                                room.octave_bands, min_phase=False, air_abs_coeffs=None),
                                dtype=np.float32))
+    if late_seed is not None:
+        for m, tail in enumerate(late_tails(plan, source, receivers, sample_rate, max_order, late_seed)):
+            if len(tail) > len(mono[m]):
+                mono[m] = np.concatenate([mono[m], np.zeros(len(tail) - len(mono[m]), np.float32)])
+            mono[m][:len(tail)] += tail
     out: dict[tuple[int, int], np.ndarray] = {}
     for i, rcv in enumerate(receivers):
         for theta in THETAS:

@@ -58,7 +58,8 @@ class LazyRirSynthesizer:
             if not (0 <= receiver < n and 0 <= source < n) or azimuth not in (0, 90, 180, 270):
                 raise DataError(f"{scene}: no RIR for receiver {receiver}, source {source}, azimuth {azimuth}")
             params = meta["acoustics"]
-            batch = acoustics.simulate_source(plan, int(source), params["sample_rate"], params["ism_order"])
+            batch = acoustics.simulate_source(plan, int(source), params["sample_rate"], params["ism_order"],
+                                              late_seed=params["late_seed"])
             write_rirs(self.root, self.dataset, scene, int(source), batch, params["sample_rate"])
             self.computed_sources += 1
             self._batches[key] = batch

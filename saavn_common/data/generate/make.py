@@ -39,27 +39,28 @@ def _versions() -> dict:
             "pyroomacoustics": pyroomacoustics.__version__, "networkx": networkx.__version__}
 
 
-def _acoustic_params(p: Preset) -> dict:
-    return {"sample_rate": p.sample_rate, "ism_order": p.ism_order}
+def _acoustic_params(p: Preset, seed: int) -> dict:
+    return {"sample_rate": p.sample_rate, "ism_order": p.ism_order, "late_seed": seed, "rt_rays": acoustics.RT_RAYS}
 
 
 # ---- per-source worker (forked; the plan is handed over once per scene) ---------------------------------------
 _W: dict = {}
 
 
-def _init_worker(plan_json: dict, root: str, dataset: str, sr: int, order: int) -> None:
-    _W.update(plan=FloorPlan.from_json(plan_json), root=Path(root), dataset=dataset, sr=sr, order=order)
+def _init_worker(plan_json: dict, root: str, dataset: str, sr: int, order: int, late_seed: int) -> None:
+    _W.update(plan=FloorPlan.from_json(plan_json), root=Path(root), dataset=dataset, sr=sr, order=order,
+              late_seed=late_seed)
 
 
 def _source_job(source: int) -> int:
-    rirs = acoustics.simulate_source(_W["plan"], source, _W["sr"], _W["order"])
+    rirs = acoustics.simulate_source(_W["plan"], source, _W["sr"], _W["order"], late_seed=_W["late_seed"])
     return write_rirs(_W["root"], _W["dataset"], _W["plan"].name, source, rirs, _W["sr"])
 
 
-def compute_scene_rirs(plan_json: dict, root: Path, dataset: str, sr: int, order: int, workers: int,
-                       progress: bool) -> int:
+def compute_scene_rirs(plan_json: dict, root: Path, dataset: str, sr: int, order: int, late_seed: int,
+                       workers: int, progress: bool) -> int:
     sources = list(range(len(plan_json["nodes"])))
-    args = (plan_json, str(root), dataset, sr, order)
+    args = (plan_json, str(root), dataset, sr, order, late_seed)
     bar = tqdm(total=len(sources), desc=f"  rirs {plan_json['name']}", unit="src", disable=not progress,
                file=sys.stderr, leave=False)
     total = 0
@@ -185,7 +186,7 @@ def _make_scene(p: Preset, out: Path, seed: int, si: int, scene: str, assign: di
     # everything downstream uses the plan exactly as stored, so lazy synthesis later reproduces it bit for bit
     plan_json = json.loads(json.dumps(plan.to_json()))
     plan = FloorPlan.from_json(plan_json)
-    graph = write_metadata(out, ds, plan, {"acoustics": _acoustic_params(p)})
+    graph = write_metadata(out, ds, plan, {"acoustics": _acoustic_params(p, seed)})
     obs = render.render_all(plan, range(len(plan.nodes)), THETAS, p.obs_size)
     write_observations(out, ds, scene, obs)
     pairs, steps = ep.valid_pairs(plan, graph)
@@ -201,7 +202,7 @@ def _make_scene(p: Preset, out: Path, seed: int, si: int, scene: str, assign: di
         n_eps[s] = len(eps)
     n_rir = 0
     if rirs == "full":
-        compute_scene_rirs(plan_json, out, ds, p.sample_rate, p.ism_order, workers, progress)
+        compute_scene_rirs(plan_json, out, ds, p.sample_rate, p.ism_order, seed, workers, progress)
         n_rir = len(plan.nodes) ** 2 * 4
     return {"nodes": len(plan.nodes), "edges": len(plan.edges), "rooms": len(plan.rooms), "rir_files": n_rir,
             "valid_pairs": len(pairs), "episodes": n_eps}
