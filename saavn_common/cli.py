@@ -15,6 +15,7 @@ COMMAND_MODULES = [
     "saavn_common.env.cli",
     "saavn_common.rl.cli",
     "saavn_common.bus.cli",
+    "saavn_common.cluster_cli",
 ]
 
 

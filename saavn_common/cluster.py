@@ -1,0 +1,440 @@
+"""The embedded cluster behind ``saavn up``: router, learner, K sim workers and the evaluator as local processes.
+
+* children run in one process group of their own (terminal Ctrl-C reaches only ``saavn up``, which then stops them
+  in order) and get SIGTERM from the kernel if ``saavn up`` itself dies (``PR_SET_PDEATHSIG``): never orphans;
+* each child's stdout/stderr goes to ``RUN_DIR/logs/<name>.log``; ports, pids and logs are in ``RUN_DIR/cluster.json``;
+* one live progress line is built from what the services put on the bus (learner/worker heartbeats, eval results);
+* the run ends when the learner reaches ``--steps`` (it checkpoints and exits), or on Ctrl-C / SIGTERM (the learner
+  checkpoints on SIGTERM); then the evaluator is asked for a final evaluation on the test split and its table printed.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import logging
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .atomic import atomic_write_text
+from .errors import UserError
+
+log = logging.getLogger("saavn.cluster")
+
+
+@dataclass
+class UpOptions:
+    out: Path
+    preset: str = "tiny"
+    variant: str = "saavn:PVC"
+    workers: int = 2
+    steps: int = 20_000
+    data_root: Path | None = None
+    """default data/<preset>; generated (resumably) when missing or incomplete and the preset is a data preset."""
+    config_file: str | None = None
+    overrides: list[str] = field(default_factory=list)
+    num_envs: int | None = None
+    """environments per worker (default: the run config's num_envs)."""
+    eval_every: int = 5
+    eval_episodes: int = 8
+    final_eval: bool = True
+    final_eval_timeout_s: float = 900.0
+    device: str = "auto"
+    seed: int = 0
+    run_id: str | None = None
+    resume: bool = False
+    progress_every_s: float = 5.0
+    """without a terminal: seconds between progress lines (a terminal gets one line rewritten in place)."""
+
+
+def run_id_for(out: Path) -> str:
+    rid = re.sub(r"[^A-Za-z0-9_.-]", "-", Path(out).resolve().name).strip("-._") or "run"
+    return rid[:64] if rid[0].isalnum() else ("run-" + rid)[:64]
+
+
+def ensure_data(root: Path, preset: str) -> Path:
+    """A complete tree at ``root``: generated with ``make_dataset`` (resumable) when missing or incomplete."""
+    manifest = root / "manifest.json"
+    if manifest.is_file():
+        try:
+            status = json.loads(manifest.read_text()).get("status", "complete")
+        except (OSError, ValueError):
+            status = "incomplete"
+        if status == "complete":
+            return root
+    elif (root / "metadata").is_dir():
+        return root  # a real SoundSpaces tree (no manifest)
+    from .data.generate.presets import PRESETS as DATA_PRESETS
+    if preset not in DATA_PRESETS:
+        raise UserError(f"--data-root {root} holds no complete data set and preset {preset!r} cannot be generated; "
+                        f"run `saavn data make --preset tiny --out {root}` or point --data-root at a tree")
+    from .data.generate.make import make_dataset
+    print(f"generating the {preset} data set into {root} (resumable) ...", file=sys.stderr, flush=True)
+    make_dataset(preset, root)
+    return root
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the parent (saavn up) dies, however it dies."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+@dataclass
+class Child:
+    name: str
+    cmd: list[str]
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    metrics_port: int = 0
+
+    @property
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+
+class Cluster:
+    def __init__(self, opts: UpOptions) -> None:
+        if opts.workers < 1:
+            raise UserError("--workers must be >= 1")
+        if opts.steps < 1:
+            raise UserError("--steps must be >= 1")
+        self.opts = opts
+        self.out = Path(opts.out)
+        if (self.out / "checkpoint.pt").exists() and not opts.resume:
+            raise UserError(f"{self.out} already holds a run; pass --resume to continue it or choose another --out")
+        self.run_id = opts.run_id or run_id_for(self.out)
+        self.data_root = Path(opts.data_root) if opts.data_root else Path("data") / opts.preset
+        self.children: list[Child] = []
+        self.pgid: int | None = None
+        self.heartbeats: dict[tuple[str, str], tuple[object, float]] = {}
+        self.evals: list[tuple[object, float]] = []
+        self._lock = threading.Lock()
+        self.samples: deque[tuple[float, int]] = deque(maxlen=64)
+        self.session = self.bus = None
+        self.t0 = time.monotonic()
+
+    # -------------------------------------------------------------------------------------------- processes
+    def _commands(self) -> None:
+        o, py = self.opts, sys.executable
+        self.port = _free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        common = ["--connect", self.endpoint, "--run-id", self.run_id, "--data-root", str(self.data_root)]
+        logs = self.out / "logs"
+        sets = list(o.overrides)
+        if not any(s.split("=", 1)[0].strip() == "dist.chunks_per_update" for s in sets):
+            sets.insert(0, f"dist.chunks_per_update={o.workers}")  # synchronous: one chunk per worker per update
+
+        def child(name: str, cmd: list[str]) -> Child:
+            c = Child(name, cmd, logs / f"{name}.log", metrics_port=_free_port())
+            c.cmd += ["--metrics-port", str(c.metrics_port)]
+            self.children.append(c)
+            return c
+
+        child("router", [py, "-m", "saavn_common.bus.router", "--listen", self.endpoint])
+        learner = [py, "-m", "services.learner", *common, "--variant", o.variant, "--steps", str(o.steps),
+                   "--out", str(self.out), "--preset", o.preset, "--seed", str(o.seed), "--device", o.device]
+        for s in sets:
+            learner += ["--set", s]
+        if o.config_file:
+            learner += ["--config", str(o.config_file)]
+        if o.num_envs:
+            learner += ["--num-envs", str(o.num_envs)]
+        if o.resume:
+            learner.append("--resume")
+        child("learner", learner)
+        for i in range(o.workers):
+            w = [py, "-m", "services.sim_worker", *common]
+            if o.num_envs:
+                w += ["--num-envs", str(o.num_envs)]
+            child(f"sim_worker-{i + 1}", w)
+        child("evaluator", [py, "-m", "services.evaluator", *common, "--out", str(self.out), "--device", "cpu",
+                            "--every", str(o.eval_every), "--episodes", str(o.eval_episodes)])
+
+    def _spawn(self, c: Child) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1"))
+        repo = Path(__file__).resolve().parent.parent
+        if (repo / "services").is_dir():  # run from a checkout: make `python -m services.x` importable anywhere
+            env["PYTHONPATH"] = os.pathsep.join(p for p in (str(repo), env.get("PYTHONPATH", "")) if p)
+        c.log_path.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(c.log_path, "ab")
+        try:
+            c.proc = subprocess.Popen(c.cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+                                      process_group=self.pgid or 0, preexec_fn=_die_with_parent)
+        finally:
+            fh.close()
+        if self.pgid is None:
+            self.pgid = c.proc.pid
+
+    def _wait_router(self, c: Child, timeout_s: float = 30.0) -> None:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            self._check_crashes()
+            try:
+                with socket.create_connection(("127.0.0.1", self.port), timeout=0.5):
+                    return
+            except OSError:
+                time.sleep(0.1)
+        raise ClusterError(f"router did not listen on {self.endpoint} within {timeout_s:.0f} s (see {c.log_path})")
+
+    def _write_manifest(self) -> None:
+        info = {"run_id": self.run_id, "endpoint": self.endpoint, "data_root": str(self.data_root),
+                "children": [{"name": c.name, "pid": c.proc.pid if c.proc else None, "log": str(c.log_path),
+                              "metrics_port": c.metrics_port, "cmd": c.cmd} for c in self.children]}
+        atomic_write_text(self.out / "cluster.json", json.dumps(info, indent=1))
+
+    def _check_crashes(self, finished_ok: tuple[str, ...] = ()) -> None:
+        for c in self.children:
+            if c.proc is not None and c.proc.poll() is not None and c.name not in finished_ok:
+                rc = c.proc.returncode
+                raise ClusterError(f"{c.name} exited with code {rc} (see {c.log_path})")
+
+    def stop_children(self, timeout_s: float = 45.0) -> None:
+        """SIGTERM every service (the learner checkpoints), then the router; SIGKILL whatever is left."""
+        services = [c for c in self.children if c.name != "router"]
+        for group in (services, [c for c in self.children if c.name == "router"]):
+            for c in group:
+                if c.alive:
+                    c.proc.send_signal(signal.SIGTERM)
+            end = time.monotonic() + timeout_s
+            for c in group:
+                if c.proc is None:
+                    continue
+                try:
+                    c.proc.wait(timeout=max(0.1, end - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    log.warning("%s did not stop within %.0f s: killing it", c.name, timeout_s)
+                    c.proc.kill()
+                    c.proc.wait()
+        if self.pgid is not None:
+            try:
+                os.killpg(self.pgid, signal.SIGKILL)  # grandchildren (e.g. data workers) of any service
+            except (ProcessLookupError, PermissionError):
+                pass
+
+    # -------------------------------------------------------------------------------------------- bus side
+    def _open_bus(self) -> None:
+        from .bus.channels import RunBus
+        from .bus.session import BusConfig, open_session
+
+        self.session = open_session(BusConfig(mode="client", connect=[self.endpoint], shared_memory=False))
+        self.bus = RunBus(self.session, self.run_id)
+        self.bus.subscribe_heartbeats(self._on_heartbeat)
+        self.bus.subscribe_eval(self._on_eval)
+
+    def _on_heartbeat(self, _key: str, payload: bytes) -> None:
+        from .bus import wire
+        try:
+            hb = wire.decode(payload, wire.Heartbeat, run_id=self.run_id)
+        except wire.WireError:
+            return
+        with self._lock:
+            self.heartbeats[(hb.role, hb.id)] = (hb, time.monotonic())
+            if hb.role == "learner":
+                self.samples.append((time.monotonic(), int(hb.counters.get("step", 0))))
+
+    def _on_eval(self, _key: str, payload: bytes) -> None:
+        from .bus import wire
+        try:
+            res = wire.decode(payload, wire.EvalResult, run_id=self.run_id)
+        except wire.WireError:
+            return
+        with self._lock:
+            self.evals.append((res, time.monotonic()))
+
+    def _latest(self, role: str, window_s: float = 10.0) -> list:
+        now = time.monotonic()
+        with self._lock:
+            return [hb for (r, _), (hb, t) in self.heartbeats.items() if r == role and now - t < window_s
+                    and hb.status != "stopping"]
+
+    def learner_state(self):
+        """The learner's newest heartbeat (its last one, status 'stopping', says whether the run is done)."""
+        with self._lock:
+            hbs = [(t, hb) for (r, _), (hb, t) in self.heartbeats.items() if r == "learner"]
+        return max(hbs, key=lambda x: x[0])[1] if hbs else None
+
+    def steps_per_s(self) -> float:
+        with self._lock:
+            s = list(self.samples)
+        now = time.monotonic()
+        recent = [x for x in s if now - x[0] <= 15.0] or s[-2:]
+        if len(recent) < 2 or recent[-1][0] <= recent[0][0]:
+            return 0.0
+        return (recent[-1][1] - recent[0][1]) / (recent[-1][0] - recent[0][0])
+
+    def progress_line(self) -> str:
+        hb = self.learner_state()
+        el = time.monotonic() - self.t0
+        if hb is None:
+            return f"[{el:5.0f}s] starting: waiting for the learner ..."
+        c = hb.counters
+        step, target = int(c.get("step", 0)), int(c.get("steps_target", self.opts.steps))
+        workers = self._latest("sim_worker")
+        running = [w for w in workers if w.status == "running"]
+        vers = ",".join(f"v{w.policy_version}" for w in sorted(running, key=lambda w: w.id))
+        line = (f"[{el:5.0f}s] step {step}/{target} ({100 * step / max(target, 1):.0f}%)  "
+                f"{self.steps_per_s():6.0f} steps/s  v{hb.policy_version}  lag {float(c.get('lag', 0)):.1f}  "
+                f"workers {len(running)}/{self.opts.workers}" + (f" ({vers})" if vers else ""))
+        with self._lock:
+            evals = [e for e, _ in self.evals]
+        if evals:
+            v = max(e.policy_version for e in evals)
+            at = {e.env: e for e in evals if e.policy_version == v}
+            e = at.get("clean") or next(iter(at.values()))
+            line += (f"  eval v{v} {e.env}: SR {float(e.metrics.get('success', float('nan'))):.2f} "
+                     f"SPL {float(e.metrics.get('spl', float('nan'))):.2f}")
+        return line
+
+    # -------------------------------------------------------------------------------------------- final eval
+    def final_evaluation(self, split: str, episodes: int) -> list:
+        """Ask the evaluator for the test split on the newest version; wait for its results (bounded)."""
+        from .bus import wire
+
+        ev = next((c for c in self.children if c.name == "evaluator"), None)
+        if ev is None or not ev.alive:
+            return []
+        t_req = time.monotonic()
+        self.bus.send_control(wire.Control(run_id=self.run_id, command="eval", target="evaluator",
+                                           args={"split": split, "episodes": episodes}))
+        end = t_req + self.opts.final_eval_timeout_s
+        print(f"final evaluation on {split} ({episodes} episodes per environment) ...", file=sys.stderr, flush=True)
+        while time.monotonic() < end and ev.alive:
+            time.sleep(0.5)
+            with self._lock:
+                got = [(e, t) for e, t in self.evals if t >= t_req and e.split == split]
+                hb = self.heartbeats.get(next((k for k in self.heartbeats if k[0] == "evaluator"), ("", "")))
+            if not got or hb is None:
+                continue
+            last = max(t for _, t in got)
+            status, t_hb = hb[0].status, hb[1]
+            if t_hb > last + 0.5 and status != "evaluating" and time.monotonic() - last > 1.5:
+                return [e for e, _ in got]
+        with self._lock:
+            got = [e for e, t in self.evals if t >= t_req and e.split == split]
+        if not got:
+            print("warning: no final evaluation results arrived (see logs/evaluator.log)", file=sys.stderr)
+        return got
+
+    # -------------------------------------------------------------------------------------------- main
+    def run(self) -> int:
+        o = self.opts
+        self.out.mkdir(parents=True, exist_ok=True)
+        ensure_data(self.data_root, o.preset)
+        self._commands()
+        interrupted = {"sig": None}
+
+        def on_signal(signum, _frame):
+            interrupted["sig"] = signum
+            raise KeyboardInterrupt
+        old = signal.signal(signal.SIGTERM, on_signal)
+        tty = sys.stderr.isatty()
+        rc = 0
+        finished: tuple[str, ...] = ()
+        results: list = []
+        try:
+            try:
+                self._spawn(self.children[0])
+                self._wait_router(self.children[0])
+                for c in self.children[1:]:
+                    self._spawn(c)
+                self._write_manifest()
+                self._open_bus()
+                print(f"saavn up: run {self.run_id}, {o.workers} worker(s), router {self.endpoint}, "
+                      f"logs in {self.out / 'logs'}", file=sys.stderr, flush=True)
+                learner = self.children[1]
+                last_print = 0.0
+                while True:
+                    time.sleep(0.5)
+                    if not learner.alive and learner.proc.returncode == 0:
+                        finished = ("learner",)
+                        break
+                    self._check_crashes()
+                    now = time.monotonic()
+                    if tty:
+                        print("\r\033[K" + self.progress_line(), end="", file=sys.stderr, flush=True)
+                    elif now - last_print >= o.progress_every_s:
+                        print(self.progress_line(), file=sys.stderr, flush=True)
+                        last_print = now
+                if tty:
+                    print(file=sys.stderr)
+                print(self.progress_line(), file=sys.stderr, flush=True)
+                hb = self.learner_state()
+                done = hb is not None and bool(hb.counters.get("done"))
+                if o.final_eval and done:
+                    cfg = json.loads((self.out / "config.json").read_text())
+                    self._check_crashes(finished)
+                    results = self.final_evaluation(cfg.get("eval_split", "test_telephone"), o.eval_episodes)
+            except KeyboardInterrupt:
+                if tty:
+                    print(file=sys.stderr)
+                print("saavn up: stopping (the learner writes a checkpoint) ...", file=sys.stderr, flush=True)
+                rc = 130 if interrupted["sig"] in (None, signal.SIGINT) else 143
+            except ClusterError as exc:
+                if tty:
+                    print(file=sys.stderr)
+                print(f"error: {exc}", file=sys.stderr, flush=True)
+                rc = 1
+        finally:
+            signal.signal(signal.SIGTERM, old)
+            self.stop_children()
+            if self.bus is not None:
+                self.bus.close()
+                self.session.close()
+        if rc == 0 and results:
+            print(format_eval_table(results, self._variant()))
+        table = self.out / "eval" / "table.md"
+        if table.is_file():
+            print(f"evaluation history: {table}")
+        print(f"run directory: {self.out} (checkpoint.pt, curve.json, learning_curve.png, eval/, recordings/, logs/)")
+        return rc
+
+    def _variant(self) -> str:
+        try:
+            return json.loads((self.out / "config.json").read_text()).get("variant", self.opts.variant)
+        except (OSError, ValueError):
+            return self.opts.variant
+
+
+class ClusterError(Exception):
+    """A child failed (one line naming it and its log)."""
+
+
+def format_eval_table(results: list, variant: str) -> str:
+    """Rows = policy version, columns = environments, cells 'SPL / R_mean (SR)' (the paper's Table 2 layout)."""
+    envs: list[str] = []
+    for r in results:
+        if r.env not in envs:
+            envs.append(r.env)
+    versions = sorted({r.policy_version for r in results})
+    split = results[0].split
+    cells = {(r.policy_version, r.env): r for r in results}
+
+    def cell(r) -> str:
+        m = r.metrics
+        return f"{float(m.get('spl', float('nan'))):.3f} / {float(m.get('r_mean', float('nan'))):.2f} " \
+               f"({float(m.get('success', float('nan'))):.2f})"
+    head = [f"{variant} on {split}"] + envs
+    rows = [[f"v{v}"] + [cell(cells[(v, e)]) if (v, e) in cells else "–" for e in envs] for v in versions]
+    widths = [max(len(str(x[i])) for x in [head] + rows) for i in range(len(head))]
+    line = lambda xs: "  ".join(str(x).ljust(w) for x, w in zip(xs, widths))  # noqa: E731
+    n = results[0].episodes
+    return "\n".join([f"final evaluation: SPL / R_mean (SR), {n} episodes per environment",
+                      line(head), line(["-" * w for w in widths]), *map(line, rows)])

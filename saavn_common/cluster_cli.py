@@ -1,0 +1,42 @@
+"""``saavn up``: the whole distributed run (router, learner, workers, evaluator) as local processes."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def _up(args: argparse.Namespace) -> int:
+    from .cluster import Cluster, UpOptions
+
+    opts = UpOptions(out=Path(args.out), preset=args.preset, variant=args.variant, workers=args.workers,
+                     steps=args.steps, data_root=Path(args.data_root) if args.data_root else None,
+                     config_file=args.config, overrides=list(args.set), num_envs=args.num_envs,
+                     eval_every=args.eval_every, eval_episodes=args.eval_episodes, final_eval=not args.no_final_eval,
+                     device=args.device, seed=args.seed, run_id=args.run_id, resume=args.resume)
+    return Cluster(opts).run()
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("up", help="run router, learner, sim workers and evaluator locally (embedded cluster)",
+                              description="Starts the distributed run on this machine, shows one live progress "
+                                          "line, stops at --steps or on Ctrl-C (the learner checkpoints) and prints "
+                                          "the final evaluation table. Children log to RUN_DIR/logs/<name>.log.")
+    p.add_argument("--preset", default="tiny", help="tiny (small nets; generates data/tiny if missing) or paper")
+    p.add_argument("--variant", default="saavn:PVC", help="avn, saavn:P|V|C|PVC[,V=0.1,C=person6], idl, sa-mdp")
+    p.add_argument("--workers", type=int, default=2, help="sim worker processes (default 2)")
+    p.add_argument("--steps", type=int, required=True, help="environment steps to train")
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--data-root", default=None, help="SoundSpaces tree (default data/<preset>, generated if missing)")
+    p.add_argument("--num-envs", type=int, default=None, help="environments per worker (default: the preset's)")
+    p.add_argument("--config", default=None, help="YAML/TOML/JSON config file (ClusterConfig keys)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override, e.g. --set ppo.lr=5e-4 --set dist.max_policy_lag=2 (repeatable)")
+    p.add_argument("--eval-every", type=int, default=5, help="evaluate every E weight versions (val split)")
+    p.add_argument("--eval-episodes", type=int, default=8, help="episodes per evaluation environment")
+    p.add_argument("--no-final-eval", action="store_true", help="skip the final test-split evaluation")
+    p.add_argument("--device", default="auto", help="learner device: auto (CUDA when present), cpu, cuda")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--run-id", default=None, help="bus run id (default: from the --out directory name)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.set_defaults(func=_up)

@@ -1,0 +1,105 @@
+"""Plumbing every service main shares: logging, stop signals, instance ids, heartbeats, and the start-up wait for
+the run's configuration and weights served by the learner (``config`` and ``weights/latest`` queryables)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+import uuid
+from typing import Any, Callable
+
+from .bus import wire
+from .bus.channels import RunBus
+from .errors import UserError
+
+log = logging.getLogger(__name__)
+
+
+def setup_logging(level: str = "INFO") -> None:
+    logging.basicConfig(level=getattr(logging, str(level).upper(), logging.INFO),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+def instance_id(role: str) -> str:
+    """A unique, key-safe id for one service instance (host names can hold characters keys may not)."""
+    return f"{role.replace('_', '-')}-{uuid.uuid4().hex[:10]}"
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT/SIGTERM (the main loop polls it and shuts down cleanly)."""
+    stop = threading.Event()
+
+    def handler(signum: int, _frame: Any) -> None:
+        log.info("signal %s: stopping", signal.Signals(signum).name)
+        stop.set()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, handler)
+    return stop
+
+
+class Heartbeater:
+    """Puts a Heartbeat every ``period_s`` from a daemon thread; ``state()`` supplies (status, version, counters)."""
+
+    def __init__(self, bus: RunBus, role: str, iid: str, state: Callable[[], tuple[str, int, dict]],
+                 period_s: float = 1.0, metrics_port: int = 0) -> None:
+        self.bus, self.role, self.id, self.state, self.period = bus, role, iid, state, period_s
+        self.metrics_port = metrics_port
+        self.seq = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"heartbeat-{role}", daemon=True)
+        self._thread.start()
+
+    def beat(self) -> None:
+        status, version, counters = self.state()
+        self.seq += 1
+        try:
+            self.bus.heartbeat(wire.Heartbeat(run_id=self.bus.run_id, role=self.role, id=self.id, seq=self.seq,
+                                              status=status, policy_version=int(version), pid=os.getpid(),
+                                              host=socket.gethostname()[:255], metrics_port=self.metrics_port,
+                                              counters=counters))
+        except Exception as exc:  # a closing session: the next beat (or none) follows
+            log.debug("heartbeat failed: %s", exc)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period):
+            self.beat()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2 * self.period + 1)
+
+
+def wait_for(fetch: Callable[[float], bytes | None], what: str, stop: threading.Event, timeout_s: float | None,
+             poll_s: float = 1.0) -> bytes | None:
+    """Ask a queryable until it answers; None if ``stop`` is set first; UserError after ``timeout_s``."""
+    t0 = time.monotonic()
+    warned = False
+    while not stop.is_set():
+        data = fetch(poll_s)
+        if data is not None:
+            return data
+        if timeout_s is not None and time.monotonic() - t0 > timeout_s:
+            raise UserError(f"no {what} from the learner after {timeout_s:.0f} s (is the learner of this run up?)")
+        if not warned and time.monotonic() - t0 > 5:
+            log.info("waiting for the learner to serve the %s ...", what)
+            warned = True
+        stop.wait(0.2)
+    return None
+
+
+def fetch_run_config(bus: RunBus, stop: threading.Event, timeout_s: float | None = None):
+    """The run's ClusterConfig from the learner's ``config`` queryable (None if stopped while waiting)."""
+    from .rl.dist_config import config_from_json
+
+    data = wait_for(bus.fetch_config, "run configuration", stop, timeout_s)
+    if data is None:
+        return None
+    try:
+        msg = wire.decode(data, wire.RunConfig, run_id=bus.run_id)
+    except wire.WireError as exc:
+        raise UserError(f"the learner's run configuration was refused: {exc}") from None
+    return config_from_json(msg.config)

@@ -1,0 +1,1 @@
+"""Central learner: chunks from the bus → joint PPO update → versioned weights, checkpoints, metrics."""

@@ -1,0 +1,270 @@
+"""The learner's loop: accepted chunks → ``dist.chunks_per_update`` of them → one joint PPO update → weights v+1.
+
+Run directory (``--out``)::
+
+    config.json         the resolved ClusterConfig (also served on the bus to workers and the evaluator)
+    checkpoint.pt       nets, optimiser(s), version, steps, RNG, curve (atomic; every dist.ckpt_every updates,
+                        on SIGTERM / stop, and at the end)
+    curve.json          one row per update (steps, version, losses, training-episode SR/SPL/return)
+    learning_curve.png  return / SR / SPL against steps
+    recordings/learner-*.mcap   /train/metrics per update (Foxglove)
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import random
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from saavn_common.atomic import atomic_open, atomic_write_text
+from saavn_common.bus import wire
+from saavn_common.bus.channels import RunBus
+from saavn_common.bus.recording import Recorder
+from saavn_common.bus.telemetry import LearnerMetrics
+from saavn_common.bus.weights import module_arrays
+from saavn_common.config import to_dict
+from saavn_common.errors import UserError
+from saavn_common.rl.actor import build_models
+from saavn_common.rl.chunking import batch_from_chunks, chunk_spec, revalue_chunk
+from saavn_common.rl.dist_config import ClusterConfig
+from saavn_common.rl.networks import HEADS
+from saavn_common.rl.ppo import PPOLearner
+from saavn_common.rl.sa_mdp import make_regularizer
+from saavn_common.rl.train_local import plot_curve, resolve_device
+from saavn_common.rl.variants import parse_variant
+from saavn_common.service import Heartbeater
+
+from .ingest import ChunkIngest
+
+log = logging.getLogger("saavn.learner")
+
+BRANCHES = ("agent", *HEADS)
+
+
+class Learner:
+    def __init__(self, bus: RunBus, cfg: ClusterConfig, data_root: Path, out: Path, stop: threading.Event,
+                 metrics_port: int | None = None, resume: bool = False, threads: int = 1) -> None:
+        from saavn_common.data import SoundSpacesData
+        from saavn_common.env.vector import VectorEnv
+
+        self.bus, self.cfg, self.out, self.stop = bus, cfg, Path(out), stop
+        self.id = "learner"
+        torch.set_num_threads(threads)
+        torch.manual_seed(cfg.seed)
+        np.random.seed(cfg.seed % 2**32)
+        random.seed(cfg.seed)
+        self.device = resolve_device(cfg.device)
+        self.variant = parse_variant(cfg.variant)
+        if not self.variant.trains:
+            raise UserError("variant 'random' has nothing to train; evaluate it with `saavn train --local`")
+        data = SoundSpacesData(data_root, cfg.dataset)
+        env_cfg = self.variant.env_config(cfg.env, cfg.num_attackers)
+        probe = VectorEnv(data, cfg.train_split, 1, env_cfg, seed=cfg.seed)  # the run's spaces
+        models = build_models(probe, cfg.model, self.device)
+        self.agent, self.attacker, self.learned = models.agent, models.attacker, models.learned
+        self.T = cfg.ppo.num_steps
+        self.spec = chunk_spec(probe.obs_spec, probe.head_sizes, probe.num_attackers, self.T, cfg.model.hidden_size)
+        per_update = cfg.dist.chunks_per_update * cfg.num_envs * self.T
+        sa = self.variant.kind == "sa-mdp"
+        self.ppo = PPOLearner(self.agent, self.attacker, cfg.ppo, mode=self.variant.learner_mode,
+                              sa_regularizer=make_regularizer(cfg.ppo) if sa else None, seed=cfg.seed,
+                              total_updates=max(1, cfg.steps // per_update))
+        self.version, self.step, self.update = 0, 0, 0
+        self.curve: list[dict] = []
+        self.episodes: deque[dict] = deque(maxlen=cfg.window)
+        self.out.mkdir(parents=True, exist_ok=True)
+        ckpt = self.out / "checkpoint.pt"
+        if resume and ckpt.is_file():
+            self._load(ckpt)
+            log.info("resumed %s at version %d, step %d", self.out, self.version, self.step)
+        elif resume:
+            log.info("--resume: no checkpoint in %s yet, starting a new run", self.out)
+        elif ckpt.exists():
+            raise UserError(f"{self.out} already holds a run; pass --resume to continue it or choose another --out")
+        atomic_write_text(self.out / "config.json", json.dumps(to_dict(cfg), indent=1))
+
+        self.metrics = LearnerMetrics(bus.run_id, self.id)
+        self.port = self.metrics.serve(metrics_port) if metrics_port is not None else 0
+        self.ingest = ChunkIngest(self.spec, bus.run_id, self.metrics, cfg.dist.queue_chunks, cfg.dist.max_policy_lag,
+                                  cfg.dist.stale_chunks, correct=self._revalue)
+        self.recorder = Recorder(self.out / "recordings", "learner")
+        self.workers: dict[str, float] = {}
+        self.status = "starting"
+        self.ckpt_requested = threading.Event()
+        self.last_lag = 0.0
+        self.t_start, self.step_start = time.time(), self.step
+        self.update_seconds: list[float] = []
+
+        bus.serve_config(wire.RunConfig(run_id=bus.run_id, config=json.dumps(to_dict(cfg))))
+        bus.serve_latest_weights()
+        self._publish()
+        bus.subscribe_heartbeats(self._on_heartbeat)
+        bus.subscribe_control(self._on_control)
+        bus.subscribe_chunks(self.ingest.on_payload)
+        self.heart = Heartbeater(bus, "learner", self.id, self._state, cfg.dist.heartbeat_s, self.port)
+
+    # -------------------------------------------------------------------------------------------- bus side
+    def _state(self) -> tuple[str, int, dict]:
+        now = time.time()
+        alive = sum(1 for t in self.workers.values() if now - t < self.cfg.dist.worker_timeout_s)
+        self.metrics.workers_alive.set(alive)
+        sps = (self.step - self.step_start) / max(now - self.t_start, 1e-9)
+        return self.status, self.version, {
+            "step": self.step, "steps_target": self.cfg.steps, "update": self.update, "steps_per_s": round(sps, 2),
+            "lag": self.last_lag, "queue": self.ingest.q.qsize(), "queue_dropped": self.ingest.dropped,
+            "stale_dropped": self.ingest.stale_counts["dropped"],
+            "stale_corrected": self.ingest.stale_counts["corrected"],
+            "rejected": sum(self.ingest.rejected.values()), "workers_alive": alive,
+            "done": self.step >= self.cfg.steps}
+
+    def _on_heartbeat(self, _key: str, payload: bytes) -> None:
+        try:
+            hb = wire.decode(payload, wire.Heartbeat, run_id=self.bus.run_id)
+        except wire.WireError:
+            return
+        if hb.role == "sim_worker":
+            if hb.status == "stopping":
+                self.workers.pop(hb.id, None)
+            else:
+                self.workers[hb.id] = time.time()
+
+    def _on_control(self, _key: str, payload: bytes) -> None:
+        try:
+            ctl = wire.decode(payload, wire.Control, run_id=self.bus.run_id)
+        except wire.WireError as exc:
+            log.warning("control message refused: %s", exc)
+            return
+        if ctl.target not in ("all", "learner", self.id):
+            return
+        if ctl.command == "stop":
+            log.info("stop requested over the bus")
+            self.stop.set()
+        elif ctl.command == "checkpoint":
+            self.ckpt_requested.set()
+
+    def _publish(self) -> None:
+        tensors = {"agent": module_arrays(self.agent)}
+        if self.attacker is not None:
+            tensors["attacker"] = module_arrays(self.attacker)
+        w = wire.Weights(run_id=self.bus.run_id, version=self.version, tensors=tensors,
+                         meta={"steps": self.step, "update": self.update, "variant": self.cfg.variant,
+                               "T": self.T, "hidden_size": self.cfg.model.hidden_size})
+        data = self.bus.publish_weights(w)
+        self.metrics.weights_version.set(self.version)
+        self.metrics.weights_size.set(len(data))
+
+    def _revalue(self, c: wire.TrajectoryChunk) -> wire.TrajectoryChunk:
+        return revalue_chunk(c, self.agent, self.attacker, self.device)
+
+    # -------------------------------------------------------------------------------------------- training
+    def run(self) -> int:
+        self.status = "running"
+        pending: list[wire.TrajectoryChunk] = []
+        lags: list[int] = []
+        need = self.cfg.dist.chunks_per_update
+        log.info("learner: run %s, %s, waiting for %d chunk(s) of T=%d per update; %d/%d steps done",
+                 self.bus.run_id, self.cfg.variant, need, self.T, self.step, self.cfg.steps)
+        while not self.stop.is_set() and self.step < self.cfg.steps:
+            if self.ckpt_requested.is_set():
+                self.ckpt_requested.clear()
+                self.save()
+            got = self.ingest.next_chunk(self.version, 0.2)
+            if got is None:
+                continue
+            pending.append(got[0])
+            lags.append(got[1])
+            if len(pending) >= need:
+                self._update(pending, lags)
+                pending, lags = [], []
+                if self.update % self.cfg.dist.ckpt_every == 0:
+                    self.save()
+        self.status = "stopping"
+        self.save()
+        self.heart.beat()
+        return 0
+
+    def _update(self, chunks: list[wire.TrajectoryChunk], lags: list[int]) -> None:
+        t0 = time.perf_counter()
+        batch = batch_from_chunks(chunks, self.learned).to(self.device)
+        stats = self.ppo.update(batch)
+        self.version += 1
+        self.update += 1
+        steps = sum(c.steps for c in chunks)
+        self.step += steps
+        dt = time.perf_counter() - t0
+        self.update_seconds.append(dt)
+        self._publish()
+        eps = [e for c in chunks for e in c.episodes]
+        self.episodes.extend(eps)
+        self.metrics.record_train_episodes(eps)
+        self.last_lag = float(np.mean(lags))
+        on = [b for b in BRANCHES if f"{b}/loss" in stats]
+        self.metrics.record_update(
+            dt, steps, self.version,
+            losses={b: {"policy": stats[f"{b}/policy_loss"], "value": stats[f"{b}/value_loss"],
+                        "entropy": stats[f"{b}/entropy"], "total": stats[f"{b}/loss"]} for b in on},
+            approx_kl={b: stats[f"{b}/approx_kl"] for b in on}, clip_fraction={b: stats[f"{b}/clipfrac"] for b in on},
+            entropy={b: stats[f"{b}/entropy"] for b in on})
+        mean = lambda k: float(np.mean([e[k] for e in self.episodes])) if self.episodes else float("nan")  # noqa: E731
+        sps = (self.step - self.step_start) / max(time.time() - self.t_start, 1e-9)
+        row = {"step": self.step, "update": self.update, "version": self.version, "steps_per_s": sps,
+               "update_seconds": dt, "lag": self.last_lag, "return": mean("reward"), "success": mean("success"),
+               "spl": mean("spl"), "episodes": len(self.episodes),
+               **{k: v for k, v in stats.items() if k.endswith(("loss", "entropy", "approx_kl", "clipfrac"))}}
+        self.curve.append(row)
+        self.recorder.write_metrics({**row, "steps": self.step, "workers": sorted({c.worker_id for c in chunks})})
+        log.info("v%d step %d/%d  %.0f steps/s  update %.2f s  lag %.1f  return %.2f SR %.3f SPL %.3f  loss %.3f",
+                 self.version, self.step, self.cfg.steps, sps, dt, self.last_lag, row["return"], row["success"],
+                 row["spl"], stats["loss"])
+
+    # -------------------------------------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict:
+        return {"agent": self.agent.state_dict(),
+                "attacker": self.attacker.state_dict() if self.attacker is not None else None,
+                "learner": self.ppo.state_dict(), "version": self.version, "step": self.step, "update": self.update,
+                "curve": self.curve, "episodes": list(self.episodes), "config": to_dict(self.cfg),
+                "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
+                        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}}
+
+    def save(self) -> None:
+        with atomic_open(self.out / "checkpoint.pt", "wb") as fh:
+            torch.save(self.state_dict(), fh)
+        atomic_write_text(self.out / "curve.json", json.dumps(self.curve))
+        plot_curve(self.curve, self.out / "learning_curve.png", f"{self.cfg.variant} (distributed)")
+        self.metrics.checkpoints.inc()
+        self.metrics.checkpoint_time.set(time.time())
+        log.info("checkpoint: version %d, step %d", self.version, self.step)
+
+    def _load(self, path: Path) -> None:
+        try:
+            st = torch.load(path, map_location=self.device, weights_only=False)
+        except (OSError, RuntimeError, EOFError) as exc:
+            raise UserError(f"cannot read checkpoint {path}: {exc}") from None
+        self.agent.load_state_dict(st["agent"])
+        if self.attacker is not None:
+            self.attacker.load_state_dict(st["attacker"])
+        self.ppo.load_state_dict(st["learner"])
+        self.version, self.step, self.update = int(st["version"]), int(st["step"]), int(st["update"])
+        self.curve = list(st["curve"])
+        self.episodes = deque(st["episodes"], maxlen=self.cfg.window)
+        rng = st["rng"]
+        torch.set_rng_state(rng["torch"])
+        np.random.set_state(rng["numpy"])
+        random.setstate(rng["python"])
+        if rng.get("cuda") is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(rng["cuda"])
+
+    def close(self) -> None:
+        self.heart.close()
+        self.recorder.close()
+        self.metrics.close()
+        if self.update_seconds:
+            u = sorted(self.update_seconds)
+            log.info("learner: %d updates, median update %.3f s, %d steps", len(u), u[len(u) // 2], self.step)

@@ -1,0 +1,1 @@
+"""Stateless simulator worker: K environments, batched inference, fixed-length trajectory chunks over Zenoh."""

@@ -1,0 +1,218 @@
+"""The sim worker's loop: get the run's config and latest weights from the learner, then sample T-step chunks.
+
+Weights arrive on a zenoh thread and only the newest is kept (a slot, not a queue); they are loaded between
+chunks, so every chunk is sampled by exactly one policy version.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from saavn_common.bus import wire
+from saavn_common.bus.channels import RunBus
+from saavn_common.bus.telemetry import WorkerMetrics
+from saavn_common.bus.weights import load_arrays, template
+from saavn_common.errors import UserError
+from saavn_common.rl.actor import RolloutActor, build_models
+from saavn_common.rl.chunking import chunk_from_rollout
+from saavn_common.rl.storage import RolloutStorage
+from saavn_common.rl.train_local import resolve_device
+from saavn_common.rl.variants import parse_variant
+from saavn_common.service import Heartbeater, fetch_run_config, wait_for
+
+log = logging.getLogger("saavn.sim_worker")
+
+
+@dataclass
+class WorkerOptions:
+    run_id: str
+    worker_id: str
+    data_root: Path
+    num_envs: int | None = None
+    device: str = "cpu"
+    threads: int = 1
+    seed: int | None = None
+    max_chunks: int = 0
+    metrics_port: int | None = None
+    wait_timeout_s: float | None = None
+
+
+class _TimedEnv:
+    """The vector env with its step() wall time observed (the rest of a rollout step is inference)."""
+
+    def __init__(self, venv, hist) -> None:
+        self._venv, self._hist, self.seconds = venv, hist, 0.0
+
+    def step(self, *a):
+        t = time.perf_counter()
+        out = self._venv.step(*a)
+        dt = time.perf_counter() - t
+        self.seconds += dt
+        self._hist.observe(dt)
+        return out
+
+    def __getattr__(self, name):
+        return getattr(self._venv, name)
+
+
+class SimWorker:
+    def __init__(self, bus: RunBus, opts: WorkerOptions, stop: threading.Event) -> None:
+        self.bus, self.opts, self.stop = bus, opts, stop
+        self.id = opts.worker_id
+        self.metrics = WorkerMetrics(opts.run_id, self.id)
+        self.port = self.metrics.serve(opts.metrics_port) if opts.metrics_port is not None else 0
+        self.status, self.version, self.seq = "starting", -1, 0
+        self.steps = 0
+        self.paused = threading.Event()
+        self._slot: bytes | None = None
+        self._slot_lock = threading.Lock()
+        self.load_latency: list[float] = []
+        self.heart = Heartbeater(bus, "sim_worker", self.id, self._state, metrics_port=self.port)
+        bus.subscribe_control(self._on_control)
+
+    # -------------------------------------------------------------------------------------------- bus callbacks
+    def _state(self) -> tuple[str, int, dict]:
+        return self.status, self.version, {"steps": self.steps, "chunks": self.seq,
+                                           "envs": getattr(self, "K", 0)}
+
+    def _on_control(self, _key: str, payload: bytes) -> None:
+        try:
+            ctl = wire.decode(payload, wire.Control, run_id=self.bus.run_id)
+        except wire.WireError as exc:
+            log.warning("control message refused: %s", exc)
+            return
+        if ctl.target not in ("all", "sim_worker", self.id):
+            return
+        if ctl.command == "stop":
+            self.stop.set()
+        elif ctl.command == "pause":
+            self.paused.set()
+        elif ctl.command == "resume":
+            self.paused.clear()
+
+    def _on_weights(self, _key: str, payload: bytes) -> None:
+        with self._slot_lock:  # keep only the newest; decoding happens between chunks on the main thread
+            self._slot = payload
+
+    # -------------------------------------------------------------------------------------------- set-up
+    def setup(self) -> bool:
+        from saavn_common.data import SoundSpacesData
+        from saavn_common.env.vector import VectorEnv
+
+        cfg = fetch_run_config(self.bus, self.stop, self.opts.wait_timeout_s)
+        if cfg is None:
+            return False
+        self.cfg = cfg
+        torch.set_num_threads(self.opts.threads)
+        self.device = resolve_device(self.opts.device)
+        seed = self.opts.seed if self.opts.seed is not None else zlib.crc32(self.id.encode()) & 0x7FFFFFFF
+        torch.manual_seed(seed)
+        variant = parse_variant(cfg.variant)
+        self.K = self.opts.num_envs or cfg.num_envs
+        data = SoundSpacesData(self.opts.data_root, cfg.dataset)
+        env_cfg = variant.env_config(cfg.env, cfg.num_attackers)
+        venv = VectorEnv(data, cfg.train_split, self.K, env_cfg, seed=seed)
+        self.venv = _TimedEnv(venv, self.metrics.env_step)
+        models = build_models(venv, cfg.model, self.device)
+        self.agent, self.attacker = models.agent, models.attacker
+        self.template = {"agent": template(self.agent)}
+        if self.attacker is not None:
+            self.template["attacker"] = template(self.attacker)
+        sa = (cfg.ppo, torch.Generator().manual_seed(seed + 7)) if variant.kind == "sa-mdp" else None
+        self.actor = RolloutActor(self.venv, self.agent, self.attacker, self.device, sa=sa)
+        N = venv.num_attackers
+        self.storage = RolloutStorage(cfg.ppo.num_steps, self.K, venv.obs_spec, cfg.model.hidden_size, N,
+                                      cfg.model.hidden_size, self.device)
+        self.publisher = self.bus.chunk_publisher(self.id)
+        self.bus.subscribe_weights(self._on_weights)
+        self.status = "waiting_weights"
+        first = wait_for(self.bus.fetch_latest_weights, "weights", self.stop, self.opts.wait_timeout_s)
+        if first is None:
+            return False
+        with self._slot_lock:  # a broadcast that raced the query may already be newer
+            if self._slot is None:
+                self._slot = first
+        self._swap_weights()
+        self.actor.restart(seed)
+        log.info("worker %s: %d envs of %s (%s), T=%d, policy version %d", self.id, self.K, cfg.train_split,
+                 cfg.variant, cfg.ppo.num_steps, self.version)
+        self.status = "running"
+        return True
+
+    def _swap_weights(self) -> None:
+        with self._slot_lock:
+            payload, self._slot = self._slot, None
+        if payload is None:
+            return
+        try:
+            w = wire.decode(payload, wire.Weights, run_id=self.bus.run_id, template=self.template)
+        except wire.WireError as exc:
+            log.warning("weights refused: %s", exc)
+            return
+        if w.version <= self.version:
+            return
+        load_arrays(self.agent, w.tensors["agent"])
+        if self.attacker is not None:
+            load_arrays(self.attacker, w.tensors["attacker"])
+        latency = max(0.0, time.time() - w.created)
+        self.load_latency.append(latency)
+        self.metrics.weight_latency.observe(latency)
+        self.metrics.weight_loads.inc()
+        self.metrics.weights_version.set(w.version)
+        if self.version >= 0:
+            log.debug("loaded weights v%d (%.1f ms after publish)", w.version, latency * 1e3)
+        self.version = w.version
+
+    # -------------------------------------------------------------------------------------------- loop
+    def run(self) -> int:
+        if not self.setup():
+            return 0
+        while not self.stop.is_set():
+            if self.paused.is_set():
+                self.stop.wait(0.2)
+                continue
+            self._swap_weights()
+            self.venv.seconds = 0.0
+            t0 = time.perf_counter()
+            episodes = self.actor.rollout(self.storage)
+            boot, a_boot = self.actor.bootstrap()
+            T = self.storage.T
+            self.metrics.inference.observe(max(0.0, time.perf_counter() - t0 - self.venv.seconds) / (T + 1))
+            chunk = chunk_from_rollout(self.storage, self.actor.obs, boot, a_boot, run_id=self.bus.run_id,
+                                       worker_id=self.id, seq=self.seq, policy_version=self.version,
+                                       episodes=episodes)
+            t1 = time.perf_counter()
+            nbytes = self.publisher.put(chunk)
+            self.metrics.publish.observe(time.perf_counter() - t1)
+            self.seq += 1
+            self.steps += T * self.K
+            self.metrics.chunks_sent.inc()
+            self.metrics.sent_bytes.inc(nbytes)
+            self.metrics.steps_sampled.inc(T * self.K)
+            self.metrics.episodes.inc(len(episodes))
+            if self.opts.max_chunks and self.seq >= self.opts.max_chunks:
+                break
+        return 0
+
+    def close(self) -> None:
+        self.status = "stopping"
+        self.heart.beat()
+        self.heart.close()
+        self.metrics.close()
+        lat = sorted(self.load_latency[1:])  # the first load is the start-up fetch, not a broadcast
+        if lat:
+            log.info("worker %s: %d chunks, %d steps; weight load latency median %.1f ms over %d versions",
+                     self.id, self.seq, self.steps, lat[len(lat) // 2] * 1e3, len(lat))
+
+
+def check_data_root(root: Path) -> Path:
+    if not root.is_dir():
+        raise UserError(f"--data-root {root} does not exist (create it with `saavn data make --preset tiny`)")
+    return root
