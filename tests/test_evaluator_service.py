@@ -1,0 +1,199 @@
+"""The evaluator process against a real zenoh router: the test plays the learner (run config + weights on the
+queryables, weight broadcasts, control messages) over loopback, on a small generated data tree."""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+import torch
+
+from saavn_common.bus.channels import RunBus
+from saavn_common.bus.recording import read_episodes, render_run
+from saavn_common.bus.session import BusConfig, free_port, open_session
+from saavn_common.bus.weights import module_arrays
+from saavn_common.bus.wire import Control, EvalResult, Heartbeat, RunConfig, Weights, decode
+from saavn_common.config import to_dict
+from saavn_common.data import SoundSpacesData
+from saavn_common.data.generate.make import make_dataset
+from saavn_common.data.generate.presets import get_preset
+from saavn_common.env.vector import VectorEnv
+from saavn_common.rl.actor import build_models
+from saavn_common.rl.dist_config import build_cluster_config
+from saavn_common.rl.variants import parse_variant
+from services.evaluator.envs import DEFAULT_ENVS
+
+ROOT = Path(__file__).resolve().parents[1]
+PNG = b"\x89PNG\r\n\x1a\n"
+# one small house, 4 episodes per split, RIRs synthesised on first use (seconds to generate instead of minutes)
+PRESET = get_preset("tiny").with_(num_scenes=1, episodes={k: 4 for k in get_preset("tiny").episodes})
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="session")
+def data_root(tmp_path_factory) -> Path:
+    """Generated once per test run and shared by the xdist workers (file lock); lazy RIRs fill in as used."""
+    base = tmp_path_factory.getbasetemp()
+    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    root = shared / "evaluator-data" / "tiny1"
+    root.parent.mkdir(parents=True, exist_ok=True)
+    with open(root.parent / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        man = root / "manifest.json"
+        if not (man.is_file() and json.loads(man.read_text()).get("status") == "complete"):
+            make_dataset(PRESET, root, seed=0, rirs="lazy", progress=False, workers=1)
+    return root
+
+
+class Learner:
+    """Stand-in for the learner: a router-mode session that serves the config and weights of a real net."""
+
+    def __init__(self, data_root: Path, run_id: str, variant: str = "saavn:PVC") -> None:
+        self.run_id, self.port = run_id, free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.cfg = build_cluster_config("tiny", variant, 10_000, ["env.max_steps=40"], device="cpu")
+        data = SoundSpacesData(data_root, self.cfg.dataset)
+        env_cfg = parse_variant(variant).env_config(self.cfg.env, self.cfg.num_attackers)
+        torch.manual_seed(0)
+        self.models = build_models(VectorEnv(data, self.cfg.train_split, 1, env_cfg), self.cfg.model,
+                                   torch.device("cpu"))
+        self.session = open_session(BusConfig(mode="router", listen=[self.endpoint]))
+        self.bus = RunBus(self.session, run_id)
+        self.bus.serve_config(RunConfig(run_id=run_id, config=json.dumps(to_dict(self.cfg))))
+        self.bus.serve_latest_weights()
+        self.results: list[EvalResult] = []
+        self.heartbeats: list[Heartbeat] = []
+        self._lock = threading.Lock()
+        self.bus.subscribe_eval(lambda k, p: self._keep(self.results, decode(p, EvalResult, run_id=run_id)))
+        self.bus.subscribe_heartbeats(lambda k, p: self._keep(self.heartbeats, decode(p, Heartbeat)))
+
+    def _keep(self, into: list, msg) -> None:
+        with self._lock:
+            into.append(msg)
+
+    def publish(self, version: int) -> None:
+        tensors = {"agent": module_arrays(self.models.agent), "attacker": module_arrays(self.models.attacker)}
+        self.bus.publish_weights(Weights(run_id=self.run_id, version=version, tensors=tensors,
+                                         meta={"steps": 1000 * version, "variant": self.cfg.variant}))
+
+    def evaluated(self, split: str = "val_telephone") -> dict[int, set[str]]:
+        with self._lock:
+            out: dict[int, set[str]] = {}
+            for r in self.results:
+                if r.split == split:
+                    out.setdefault(r.policy_version, set()).add(r.env)
+            return out
+
+    def close(self) -> None:
+        self.bus.close()
+        self.session.close()
+
+
+@pytest.fixture
+def learner(data_root):
+    ln = Learner(data_root, "evtest")
+    yield ln
+    ln.close()
+
+
+def evaluator_cmd(ln: Learner, data_root: Path, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "services.evaluator", "--connect", ln.endpoint, "--run-id", ln.run_id,
+            "--data-root", str(data_root), "--out", str(out), "--metrics-port", "0", "--num-envs", "2",
+            "--episodes", "2", "--threads", "1", *extra]
+
+
+def wait_until(pred, timeout_s: float, proc: subprocess.Popen | None = None) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        if proc is not None and proc.poll() is not None:
+            return pred()
+        time.sleep(0.1)
+    return pred()
+
+
+def test_once_evaluates_every_env_and_writes_results_table_plot_and_recordings(learner, data_root, tmp_path):
+    learner.publish(4)
+    out = tmp_path / "run"
+    proc = subprocess.run(evaluator_cmd(learner, data_root, out, "--once", "--wait-s", "20"), cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [json.loads(ln) for ln in (out / "eval" / "results.jsonl").read_text().splitlines()]
+    assert [r["env"] for r in rows] == list(DEFAULT_ENVS)
+    assert all(r["policy_version"] == 4 and r["steps"] == 4000 and r["split"] == "val_telephone"
+               and r["episodes"] == 2 and r["variant"] == "saavn:PVC" for r in rows)
+    assert all(0.0 <= r["metrics"]["spl"] <= 1.0 and r["metrics"]["r_mean"] is not None for r in rows)
+    csv_lines = (out / "eval" / "results.csv").read_text().splitlines()
+    assert len(csv_lines) == 1 + len(DEFAULT_ENVS)
+    table = (out / "eval" / "table.md").read_text()
+    assert "saavn:PVC @ v4" in table and "learned PVC" in table and " / " in table
+    assert (out / "eval" / "learning_curve.png").read_bytes()[:8] == PNG
+    assert "SPL" in proc.stderr and "| policy |" in proc.stderr  # the table is logged too
+    # every env was also published on the bus
+    assert wait_until(lambda: learner.evaluated().get(4) == set(DEFAULT_ENVS), 5.0)
+    # sampled episodes: two per env, replayable without the data root
+    eps = list(read_episodes(out))
+    assert {ep.env for ep, _ in eps} == set(DEFAULT_ENVS)
+    assert all(len(ep.agent["nodes"]) == len(ep.actions) + 1 == ep.metrics["length"] + 1 for ep, _ in eps)
+    attacked = [ep for ep, _ in eps if ep.env != "clean"]
+    assert all(len(ep.attackers) == 1 and len(ep.attackers[0]["nodes"]) == len(ep.actions) + 1 for ep in attacked)
+    pngs = render_run(out, limit=2)  # what `saavn episodes render RUN_DIR` draws
+    assert len(pngs) == 2 and all(p.read_bytes()[:8] == PNG for p in pngs)
+
+
+def test_follows_versions_every_e_serves_on_demand_test_eval_metrics_and_stops(learner, data_root, tmp_path):
+    learner.publish(1)
+    out = tmp_path / "run"
+    cmd = evaluator_cmd(learner, data_root, out, "--every", "2", "--envs", "clean,learned", "--record", "0")
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert wait_until(lambda: learner.evaluated().get(1) == {"clean", "learned"}, 60, proc), "v1 not evaluated"
+        learner.publish(2)   # not due (every 2)
+        learner.publish(3)   # due
+        assert wait_until(lambda: 3 in learner.evaluated(), 30, proc), "v3 not evaluated"
+        learner.bus.send_control(Control(run_id=learner.run_id, command="eval", target="evaluator",
+                                         args={"split": "test_telephone", "envs": "clean", "episodes": 1}))
+        assert wait_until(lambda: learner.evaluated("test_telephone") == {3: {"clean"}}, 30, proc)
+        # liveness and Prometheus: the heartbeat names the metrics port
+        assert wait_until(lambda: any(h.metrics_port for h in learner.heartbeats), 10, proc)
+        port = next(h.metrics_port for h in learner.heartbeats if h.metrics_port)
+        text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read().decode()
+        assert 'saavn_eval_spl_ratio{env="learned",split="val_telephone"}' in text
+        assert "saavn_eval_policy_version 3.0" in text
+        learner.bus.send_control(Control(run_id=learner.run_id, command="stop"))
+        assert proc.wait(30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    log = proc.stdout.read()
+    assert sorted(learner.evaluated()) == [1, 3], log[-3000:]
+    rows = [json.loads(ln) for ln in (out / "eval" / "results.jsonl").read_text().splitlines()]
+    assert {(r["policy_version"], r["split"], r["env"]) for r in rows} == {
+        (1, "val_telephone", "clean"), (1, "val_telephone", "learned"), (3, "val_telephone", "clean"),
+        (3, "val_telephone", "learned"), (3, "test_telephone", "clean")}
+    assert "**test_telephone**" in (out / "eval" / "table.md").read_text()
+
+
+def test_once_without_a_learner_is_a_one_line_error(data_root, tmp_path):
+    port = free_port()
+    session = open_session(BusConfig(mode="router", listen=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        proc = subprocess.run([sys.executable, "-m", "services.evaluator", "--connect", f"tcp/127.0.0.1:{port}",
+                               "--run-id", "nobody", "--data-root", str(data_root), "--out", str(tmp_path),
+                               "--metrics-port", "-1", "--once", "--wait-s", "2"], cwd=ROOT, capture_output=True,
+                              text=True, timeout=60)
+    finally:
+        session.close()
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith("error: run nobody:")
