@@ -34,8 +34,12 @@ def chunk_spec(obs_spec: dict, head_sizes: dict[str, int], num_attackers: int, T
                               attacker_heads=HEADS if num_attackers else (), extras=extras, max_envs=max_envs)
 
 
+def _view(t: Tensor) -> np.ndarray:
+    return t.detach().cpu().numpy()  # shares memory with a CPU tensor: only for inputs of a copying op
+
+
 def _np(t: Tensor) -> np.ndarray:
-    return t.detach().cpu().numpy()
+    return np.array(_view(t))  # a copy: the chunk must not alias storage the next rollout overwrites
 
 
 def chunk_from_rollout(st: RolloutStorage, next_obs: dict[str, Tensor], agent_boot: Tensor,
@@ -44,20 +48,20 @@ def chunk_from_rollout(st: RolloutStorage, next_obs: dict[str, Tensor], agent_bo
     """A full storage (T steps) + the observation after its last step and its bootstrap values → one chunk."""
     if st.step != st.T:
         raise RuntimeError(f"rollout has {st.step} of {st.T} steps")
-    obs = {k: np.concatenate([_np(v), _np(next_obs[k])[None]]) for k, v in st.obs.items()}
+    obs = {k: np.concatenate([_view(v), _view(next_obs[k])[None]]) for k, v in st.obs.items()}
     hidden = {"agent": _np(st.agent_hidden0).astype(np.float32, copy=False)}
     actions = {"agent": _np(st.agent_action).astype(np.int64, copy=False)}
     logprobs = {"agent": _np(st.agent_logp).astype(np.float32, copy=False)}
-    values = {"agent": np.concatenate([_np(st.agent_value), _np(agent_boot)[None]]).astype(np.float32, copy=False)}
+    values = {"agent": np.concatenate([_view(st.agent_value), _view(agent_boot)[None]]).astype(np.float32, copy=False)}
     extras: dict[str, np.ndarray] = {}
     if st.N:
         assert attacker_boot is not None
         hidden["attacker"] = _np(st.attacker_hidden0).astype(np.float32, copy=False)
-        act, lp = _np(st.attacker_action), _np(st.attacker_logp)
-        val = np.concatenate([_np(st.attacker_value), _np(attacker_boot)[None]]).astype(np.float32, copy=False)
+        act, lp = _view(st.attacker_action), _view(st.attacker_logp)  # copied per head below
+        val = np.concatenate([_view(st.attacker_value), _view(attacker_boot)[None]]).astype(np.float32, copy=False)
         for k, h in enumerate(HEADS):
-            actions[h] = np.ascontiguousarray(act[..., k], dtype=np.int64)
-            logprobs[h] = np.ascontiguousarray(lp[..., k], dtype=np.float32)
+            actions[h] = np.array(act[..., k], dtype=np.int64, order="C")
+            logprobs[h] = np.array(lp[..., k], dtype=np.float32, order="C")
             values[f"attacker_{h}"] = np.ascontiguousarray(val[..., k])
         extras[PREV] = _np(st.attacker_prev_action).astype(np.int64, copy=False)
     return TrajectoryChunk(run_id=run_id, worker_id=worker_id, seq=seq, policy_version=policy_version, obs=obs,

@@ -1,0 +1,179 @@
+"""The learner's chunk → Batch assembly reproduces the local trainer's RolloutStorage batch number for number (through
+the real wire encoding), and the ingest's stale-chunk / rejection / queue-full handling counts what it does."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from saavn_common.bus import wire
+from saavn_common.bus.telemetry import LearnerMetrics
+from saavn_common.data import Scene
+from saavn_common.env.config import EnvConfig
+from saavn_common.env.sim import EnvSource
+from saavn_common.env.vector import VectorEnv
+from saavn_common.rl.actor import RolloutActor, build_models
+from saavn_common.rl.chunking import batch_from_chunks, chunk_from_rollout, chunk_spec, revalue_chunk
+from saavn_common.rl.config import ModelConfig, PPOConfig
+from saavn_common.rl.ppo import PPOLearner
+from saavn_common.rl.storage import Batch, RolloutStorage
+from saavn_common.rl.variants import parse_variant
+from services.learner.ingest import ChunkIngest
+
+import rl_helpers  # noqa: F401  (one torch thread per xdist worker)
+from env_world import episode, grid_graph, sound_bank, synthetic_rir
+
+T, K = 12, 3
+
+
+def _world() -> EnvSource:
+    def obs_fn(node: int, theta: int) -> dict:
+        return {"depth": np.full((40, 40, 1), (node % 10) / 10 + theta / 3600, np.float32)}
+
+    scene = Scene.from_graph("grid", grid_graph(3, 3), 1.0, rir_fn=lambda r, s, a: synthetic_rir(r, s, a),
+                             obs_fn=obs_fn)
+    eps = [episode(scene, s, 0, g, eid=str(i)) for i, (s, g) in enumerate([(0, 8), (2, 6), (4, 0), (7, 1)])]
+    return EnvSource.from_scenes([scene], sound_bank(), 16000, eps)
+
+
+def _setup(variant: str = "saavn:PVC", seed: int = 1):
+    torch.manual_seed(seed)
+    env_cfg = parse_variant(variant).env_config(dataclasses.replace(EnvConfig(), max_steps=5), 1)
+    venv = VectorEnv(_world(), "", K, env_cfg, seed=seed)
+    models = build_models(venv, ModelConfig.preset("small"), torch.device("cpu"))
+    actor = RolloutActor(venv, models.agent, models.attacker, torch.device("cpu"))
+    actor.restart(seed)
+    storage = RolloutStorage(T, K, venv.obs_spec, 64, venv.num_attackers, 64)
+    spec = chunk_spec(venv.obs_spec, venv.head_sizes, venv.num_attackers, T, 64)
+    return venv, models, actor, storage, spec
+
+
+def _roll(actor, storage, models, seq: int, version: int = 0):
+    """One rollout → (the local trainer's batch, a wire round-tripped chunk of the same rollout)."""
+    eps = actor.rollout(storage)
+    boot, a_boot = actor.bootstrap()
+    ref = storage.batch(boot, a_boot, models.learned)
+    def clone(v):  # the storage is refilled by the next rollout
+        if isinstance(v, dict):
+            return {k: x.clone() for k, x in v.items()}
+        return v.clone() if isinstance(v, torch.Tensor) else v
+    ref = Batch(**{f.name: clone(getattr(ref, f.name)) for f in dataclasses.fields(ref)})
+    chunk = chunk_from_rollout(storage, actor.obs, boot, a_boot, run_id="r1", worker_id="w1", seq=seq,
+                               policy_version=version, episodes=eps)
+    return ref, chunk
+
+
+def _same(a: Batch, b: Batch) -> None:
+    for f in dataclasses.fields(Batch):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if f.name in ("obs", "extra"):
+            assert x.keys() == y.keys(), f.name
+            for k in x:
+                assert torch.equal(x[k], y[k]), f"{f.name}[{k}]"
+        elif x is None or y is None:
+            assert x is None and y is None, f.name
+        else:
+            assert x.dtype == y.dtype and torch.equal(x, y), f.name
+
+
+@pytest.mark.parametrize("variant", ["saavn:PVC", "avn"])
+def test_one_chunk_through_the_wire_is_the_local_storage_batch(variant):
+    venv, models, actor, storage, spec = _setup(variant)
+    for seq in range(2):  # the second rollout starts mid-episode: hidden0, masks[0], prev actions carried over
+        ref, chunk = _roll(actor, storage, models, seq)
+        got = wire.decode(wire.encode(chunk), wire.TrajectoryChunk, spec=spec, run_id="r1")
+        assert got.steps == T * K and got.seq == seq
+        _same(ref, batch_from_chunks([got], models.learned))
+
+
+def test_two_chunks_concatenate_along_b_and_train_identically():
+    venv, models, actor, storage, spec = _setup()
+    refs, chunks = zip(*[_roll(actor, storage, models, s) for s in range(2)])
+    chunks = [wire.decode(c.encode(), wire.TrajectoryChunk, spec=spec) for c in chunks]
+    assembled = batch_from_chunks(chunks, models.learned)
+    assert assembled.B == 2 * K and assembled.T == T
+    for k in refs[0].obs:
+        assert torch.equal(assembled.obs[k], torch.cat([r.obs[k] for r in refs], 1)), k
+    for f in ("masks", "rewards", "agent_action", "attacker_action", "attacker_logp", "attacker_value"):
+        assert torch.equal(getattr(assembled, f), torch.cat([getattr(r, f) for r in refs], 1)), f
+    assert torch.equal(assembled.agent_hidden0, torch.cat([r.agent_hidden0 for r in refs], 0))
+    assert torch.equal(assembled.attacker_bootstrap, torch.cat([r.attacker_bootstrap for r in refs], 0))
+    # one chunk's update equals the local update on the storage batch (same nets, same minibatch RNG)
+    cfg = dataclasses.replace(PPOConfig(), epochs=1, num_minibatches=1)
+    state = ({k: v.clone() for k, v in models.agent.state_dict().items()},
+             {k: v.clone() for k, v in models.attacker.state_dict().items()})
+    stats = []
+    for batch in (refs[0], batch_from_chunks(chunks[:1], models.learned)):
+        models.agent.load_state_dict(state[0])
+        models.attacker.load_state_dict(state[1])
+        stats.append(PPOLearner(models.agent, models.attacker, cfg, seed=3).update(batch))
+    assert stats[0] == stats[1]
+
+
+def _ingest(spec, **kw) -> tuple[ChunkIngest, LearnerMetrics]:
+    m = LearnerMetrics("r1", "learner")
+    opts = dict(maxsize=4, max_lag=1, stale="drop")
+    opts.update(kw)
+    return ChunkIngest(spec, "r1", m, **opts), m
+
+
+def _sample(m: LearnerMetrics, name: str, **labels) -> float:
+    v = m.registry.get_sample_value(name, labels or None)
+    return 0.0 if v is None else v
+
+
+def test_stale_chunks_are_dropped_and_counted():
+    venv, models, actor, storage, spec = _setup()
+    _, chunk = _roll(actor, storage, models, 0, version=3)
+    ing, m = _ingest(spec)
+    data = chunk.encode()
+    assert ing.accept(data, version=4)[1] == 1            # lag 1 == max: accepted
+    assert ing.accept(data, version=5) is None            # lag 2: dropped
+    assert ing.accept(data, version=2) is None            # from a version this learner never had
+    assert ing.stale_counts == {"dropped": 2, "corrected": 0}
+    assert _sample(m, "saavn_learner_stale_chunks_total", action="dropped") == 2
+    assert _sample(m, "saavn_learner_steps_received_total") == T * K
+
+
+def test_stale_chunks_can_be_corrected_with_current_critics():
+    venv, models, actor, storage, spec = _setup()
+    _, chunk = _roll(actor, storage, models, 0, version=0)
+    # a version later: the critics moved (perturb the value heads)
+    with torch.no_grad():
+        for p in models.agent.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    ing, m = _ingest(spec, stale="correct",
+                     correct=lambda c: revalue_chunk(c, models.agent, models.attacker))
+    got, lag = ing.accept(chunk.encode(), version=5)
+    assert lag == 5 and ing.stale_counts == {"dropped": 0, "corrected": 1}
+    assert _sample(m, "saavn_learner_stale_chunks_total", action="corrected") == 1
+    assert not np.allclose(got.values["agent"], chunk.values["agent"])
+    # the corrected values are the current critic on the chunk's own sequence (T+1 steps from hidden0)
+    masks = np.ones((T + 1, K), np.float32)
+    masks[0] = ~chunk.first
+    masks[1:] = ~chunk.dones
+    with torch.no_grad():
+        _, v, _ = models.agent({k: torch.from_numpy(np.array(x)) for k, x in chunk.obs.items()},
+                               torch.from_numpy(np.array(chunk.hidden["agent"])), torch.from_numpy(masks))
+    assert np.allclose(got.values["agent"], v.numpy(), atol=1e-6)
+    assert np.array_equal(got.logprobs["agent"], chunk.logprobs["agent"])  # behaviour log-probs are kept
+    batch_from_chunks([got], models.learned)  # still assembles
+
+
+def test_rejections_by_reason_and_queue_drops_are_counted():
+    venv, models, actor, storage, spec = _setup()
+    _, chunk = _roll(actor, storage, models, 0)
+    ing, m = _ingest(spec, maxsize=2)
+    assert ing.accept(b"\x00garbage", 0) is None
+    other = dataclasses.replace(chunk, run_id="r2")
+    assert ing.accept(other.encode(), 0) is None
+    short = dataclasses.replace(chunk, rewards=chunk.rewards[:-1])
+    assert ing.accept(short.encode(), 0) is None
+    assert ing.rejected == {"malformed": 1, "run_id": 1, "shape": 1}
+    assert _sample(m, "saavn_learner_chunks_rejected_total", reason="run_id") == 1
+    for _ in range(3):  # the bus callback never blocks: the third payload is dropped and counted
+        ing.on_payload("saavn/r1/chunks/w1", chunk.encode())
+    assert ing.dropped == 1 and _sample(m, "saavn_learner_queue_dropped_total") == 1
+    assert _sample(m, "saavn_learner_queue_depth_chunks") == 2
+    assert ing.next_chunk(0, 0.1)[0].seq == 0
