@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 import time
@@ -27,9 +26,10 @@ from saavn_common.bus.session import add_bus_args, bus_config_from_args, open_se
 from saavn_common.bus.telemetry import EvaluatorMetrics
 from saavn_common.errors import ConfigError, UserError
 from saavn_common.rl.train_local import resolve_device
+from saavn_common.service import fetch_run_config, setup_logging, stop_on_signals
 
 from .envs import DEFAULT_ENVS, parse_env_names
-from .runspec import RunSpec, fetch_run_spec
+from .runspec import RunSpec
 from .service import Evaluator, EvaluatorOptions
 
 log = logging.getLogger("saavn.evaluator")
@@ -79,9 +79,7 @@ def options(args: argparse.Namespace) -> EvaluatorOptions:
 def run(args: argparse.Namespace) -> int:
     opts = options(args)
     torch.set_num_threads(args.threads)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     session = open_session(bus_config_from_args(args))
     bus = RunBus(session, opts.run_id)
     metrics = None
@@ -123,9 +121,14 @@ def acquire_spec(bus: RunBus, wait_s: float | None, stop: threading.Event) -> Ru
     deadline = None if wait_s is None else time.monotonic() + wait_s
     while not stop.is_set():
         left = None if deadline is None else max(0.0, deadline - time.monotonic())
-        spec = fetch_run_spec(bus, 5.0 if left is None else min(5.0, left), stop)
-        if spec is not None:
-            return spec
+        try:
+            cfg = fetch_run_config(bus, stop, timeout_s=5.0 if left is None else min(5.0, left))
+        except UserError:
+            cfg = None  # nobody answered within this slice: try the weights' meta, then ask again
+        if cfg is not None:
+            return RunSpec.from_config(cfg)
+        if stop.is_set():
+            break
         data = bus.fetch_latest_weights(timeout_s=1.0)
         if data is not None:
             try:
@@ -136,13 +139,13 @@ def acquire_spec(bus: RunBus, wait_s: float | None, stop: threading.Event) -> Ru
                 return RunSpec.from_meta(meta)
         if deadline is not None and time.monotonic() >= deadline:
             raise UserError(f"run {bus.run_id}: no learner served a run config or weights within {wait_s:g} s")
+        log.info("waiting for the learner of run %s ...", bus.run_id)
     return None
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    setup_logging(args.log_level)
     try:
         return run(args)
     except UserError as exc:

@@ -5,14 +5,12 @@ from __future__ import annotations
 
 import json
 import logging
-import time
 from dataclasses import dataclass
 
 import torch
 
-from saavn_common.bus.channels import RunBus
 from saavn_common.bus.weights import load_arrays
-from saavn_common.bus.wire import RunConfig, Weights, WireError, decode
+from saavn_common.bus.wire import Weights, WireError
 from saavn_common.errors import ConfigError
 from saavn_common.rl.actor import Models, build_models
 from saavn_common.rl.dist_config import ClusterConfig, config_from_json
@@ -57,26 +55,6 @@ class RunSpec:
                 return split
         raise ConfigError(f"no validation split for {train!r} in the data (has: {', '.join(available)}); "
                           "name one with --split")
-
-
-def fetch_run_spec(bus: RunBus, wait_s: float | None, stop=None) -> RunSpec | None:
-    """Ask the learner's config queryable until it answers (``wait_s`` None = forever); None on timeout/stop."""
-    deadline = None if wait_s is None else time.monotonic() + wait_s
-    last_log = 0.0
-    while stop is None or not stop.is_set():
-        data = bus.fetch_config(timeout_s=1.0)
-        if data is not None:
-            try:
-                return RunSpec.from_config(config_from_json(decode(data, RunConfig, run_id=bus.run_id).config))
-            except WireError as exc:
-                raise ConfigError(f"the learner's run config is unreadable: {exc}") from None
-        if deadline is not None and time.monotonic() >= deadline:
-            return None
-        if time.monotonic() - last_log > 10:
-            log.info("waiting for the learner's run configuration (run %s)", bus.run_id)
-            last_log = time.monotonic()
-        time.sleep(0.2)
-    return None
 
 
 def needs_attacker(spec: RunSpec) -> bool:

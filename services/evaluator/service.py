@@ -13,9 +13,7 @@ under ``RUN_DIR/recordings`` (``saavn episodes render RUN_DIR`` draws them).
 from __future__ import annotations
 
 import logging
-import os
 import queue
-import socket
 import threading
 import time
 from dataclasses import dataclass, field
@@ -27,11 +25,12 @@ from saavn_common.atomic import atomic_write_text
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.recording import Recorder
 from saavn_common.bus.telemetry import EvaluatorMetrics
-from saavn_common.bus.wire import Control, EvalResult, Heartbeat, Weights, WireError, decode
+from saavn_common.bus.wire import Control, EvalResult, Weights, WireError, decode
 from saavn_common.data import SoundSpacesData
 from saavn_common.env.vector import VectorEnv
 from saavn_common.errors import ConfigError, UserError
 from saavn_common.rl.train_local import evaluate
+from saavn_common.service import Heartbeater, instance_id
 
 from . import envs as envmod
 from .plot import plot_learning_curve
@@ -78,7 +77,7 @@ class Evaluator:
     def __init__(self, opts: EvaluatorOptions, bus: RunBus, spec: RunSpec,
                  metrics: EvaluatorMetrics | None = None) -> None:
         self.opts, self.bus, self.spec, self.metrics = opts, bus, spec, metrics
-        self.id = opts.instance_id or f"evaluator-{socket.gethostname()}-{os.getpid()}"
+        self.id = opts.instance_id or instance_id("evaluator")
         self.stop = threading.Event()
         self._wake = threading.Event()
         self._lock = threading.Lock()
@@ -251,7 +250,7 @@ class Evaluator:
         self.store.add([row])
         result = EvalResult(run_id=self.bus.run_id, policy_version=w.version, split=req.split, env=env.name,
                             episodes=row.episodes, metrics={**row.metrics, "steps": steps, "duration_s": dt},
-                            variant=cfg.variant, evaluator_id=self.id[:64])
+                            variant=cfg.variant, evaluator_id=self.id)
         try:
             self.bus.publish_eval(result)
         except Exception as exc:  # a closed session while stopping: the files still have the row
@@ -276,35 +275,28 @@ class Evaluator:
         log.info("evaluation table (%s):\n%s", self.eval_dir / "table.md", text)
 
     # --- liveness -------------------------------------------------------------------------------------------------
-    def heartbeat(self) -> None:
-        self._hb_seq += 1
+    def heartbeat_state(self) -> tuple[str, int, dict]:
+        """(status, policy version, counters) for ``saavn_common.service.Heartbeater``."""
         version = self._current.version if self._current is not None else -1
         status = self.status if self._current is not None or self.status == "stopping" else "waiting_weights"
-        try:
-            self.bus.heartbeat(Heartbeat(run_id=self.bus.run_id, role="evaluator", id=self.id[:64], seq=self._hb_seq,
-                                         status=status, policy_version=version, pid=os.getpid(),
-                                         host=socket.gethostname()[:255],
-                                         metrics_port=(self.metrics.port or 0) if self.metrics else 0,
-                                         counters={"evaluations": self.evaluations,
-                                                   "last_evaluated_version": self.last_version
-                                                   if self.last_version is not None else -1}))
-        except Exception as exc:
-            log.debug("heartbeat failed: %s", exc)
+        last = self.last_version if self.last_version is not None else -1
+        return status, version, {"evaluations": self.evaluations, "last_evaluated_version": last}
 
     def follow(self) -> None:
-        """Run until stopped: evaluation thread + heartbeats on this thread."""
+        """Run until stopped: the evaluation thread works, heartbeats come from their own thread."""
+        beats = Heartbeater(self.bus, "evaluator", self.id, self.heartbeat_state, self.opts.heartbeat_s,
+                            metrics_port=(self.metrics.port or 0) if self.metrics else 0)
         worker = threading.Thread(target=self.work_loop, name="evaluator-work", daemon=True)
         self.status = "running"
         worker.start()
         try:
-            while not self.stop.wait(self.opts.heartbeat_s):
-                self.heartbeat()
+            self.stop.wait()
         finally:
             self.status = "stopping"
-            self.stop.set()
-            self._wake.set()
-            self.heartbeat()
+            self.request_stop()
             worker.join(timeout=30)
+            beats.beat()  # the last one says 'stopping'
+            beats.close()
 
     def once(self, weights_bytes: bytes) -> list[ResultRow]:
         """Evaluate one version on the configured split and envs (``--once``)."""
