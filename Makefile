@@ -18,12 +18,13 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# Main job on the embedded default: tiny procedural data (resumable: skipped once complete), a short training
-# run, and the evaluation table (clean and attacked) printed at the end.
-STEPS ?= 3000
+# Main job on the embedded default: tiny procedural data (resumable: skipped once complete), then the distributed
+# run on this machine (router, learner, 2 sim workers, evaluator as processes over Zenoh; ~3 min on 2 cores) and
+# the final evaluation table (clean and each attacked environment). Re-running continues/finishes the same run.
+STEPS ?= 12000
 run: $(STAMP)
 	$(BIN)/saavn data make --preset tiny --out $(DATA)
-	$(BIN)/saavn train --local --preset tiny --variant saavn:PVC --steps $(STEPS) --data-root $(DATA) --out $(RUN)
+	$(BIN)/saavn up --preset tiny --variant saavn:PVC --workers 2 --steps $(STEPS) --data-root $(DATA) --out $(RUN) --resume
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q -m "not slow" tests

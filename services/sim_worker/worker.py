@@ -72,8 +72,10 @@ class SimWorker:
         self.steps = 0
         self.paused = threading.Event()
         self._slot: bytes | None = None
+        self._slot_t = 0.0
         self._slot_lock = threading.Lock()
         self.load_latency: list[float] = []
+        self.recv_latency: list[float] = []
         self.heart = Heartbeater(bus, "sim_worker", self.id, self._state, metrics_port=self.port)
         bus.subscribe_control(self._on_control)
 
@@ -99,7 +101,7 @@ class SimWorker:
 
     def _on_weights(self, _key: str, payload: bytes) -> None:
         with self._slot_lock:  # keep only the newest; decoding happens between chunks on the main thread
-            self._slot = payload
+            self._slot, self._slot_t = payload, time.time()
 
     # -------------------------------------------------------------------------------------------- set-up
     def setup(self) -> bool:
@@ -138,7 +140,7 @@ class SimWorker:
             return False
         with self._slot_lock:  # a broadcast that raced the query may already be newer
             if self._slot is None:
-                self._slot = first
+                self._slot, self._slot_t = first, 0.0
         self._swap_weights()
         self.actor.restart(seed)
         log.info("worker %s: %d envs of %s (%s), T=%d, policy version %d", self.id, self.K, cfg.train_split,
@@ -149,6 +151,7 @@ class SimWorker:
     def _swap_weights(self) -> None:
         with self._slot_lock:
             payload, self._slot = self._slot, None
+            arrived = self._slot_t
         if payload is None:
             return
         try:
@@ -163,6 +166,8 @@ class SimWorker:
             load_arrays(self.attacker, w.tensors["attacker"])
         latency = max(0.0, time.time() - w.created)
         self.load_latency.append(latency)
+        if arrived:  # broadcast (not the start-up query): publish -> arrival on this worker
+            self.recv_latency.append(max(0.0, arrived - w.created))
         self.metrics.weight_latency.observe(latency)
         self.metrics.weight_loads.inc()
         self.metrics.weights_version.set(w.version)
@@ -207,9 +212,11 @@ class SimWorker:
         self.heart.close()
         self.metrics.close()
         lat = sorted(self.load_latency[1:])  # the first load is the start-up fetch, not a broadcast
-        if lat:
-            log.info("worker %s: %d chunks, %d steps; weight load latency median %.1f ms over %d versions",
-                     self.id, self.seq, self.steps, lat[len(lat) // 2] * 1e3, len(lat))
+        recv = sorted(self.recv_latency)
+        if lat and recv:
+            log.info("worker %s: %d chunks, %d steps; weights publish->arrival median %.1f ms, publish->loaded "
+                     "(at the next chunk boundary) median %.1f ms over %d versions", self.id, self.seq, self.steps,
+                     recv[len(recv) // 2] * 1e3, lat[len(lat) // 2] * 1e3, len(lat))
 
 
 def check_data_root(root: Path) -> Path:
