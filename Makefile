@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DATA ?= data/tiny
 RUN ?= runs/quickstart
 
-.PHONY: install run test test-fast bench clean
+.PHONY: install run test test-all clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)

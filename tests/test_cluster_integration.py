@@ -18,7 +18,7 @@ from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.session import BusConfig, open_session
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]  # ~50-90 s on 2 shared cores
+pytestmark = pytest.mark.integration  # ~50-90 s on 2 shared cores; runs in `make test` (CI)
 
 ROOT = Path(__file__).resolve().parent.parent
 
