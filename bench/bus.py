@@ -119,7 +119,8 @@ def spawn(args: list[str]) -> subprocess.Popen:
 
 
 def bench_ingest(endpoint: str, spec: ChunkSpec, B: int, n_pub: int, seconds: float, shm: bool,
-                 as_router: bool = False) -> None:
+                 as_router: bool = False) -> float:
+    """Print and return the env steps/s absorbed (decoded + validated) in the steady window."""
     # as_router: the receiving process is itself the router (one hop less for every chunk byte)
     cfg = (BusConfig(mode="router", listen=[endpoint], shared_memory=shm) if as_router
            else BusConfig(connect=[endpoint], shared_memory=shm))
@@ -162,7 +163,7 @@ def bench_ingest(endpoint: str, spec: ChunkSpec, B: int, n_pub: int, seconds: fl
     session.close()
     if len(times) < 2:
         print("(2) ingest: no chunks arrived")
-        return
+        return 0.0
     # steady window: skip the first 10% of arrivals (publishers start staggered)
     k = len(times) // 10
     window = times[-1] - times[k]
@@ -172,6 +173,7 @@ def bench_ingest(endpoint: str, spec: ChunkSpec, B: int, n_pub: int, seconds: fl
           f"shm {'on' if shm else 'off'}: "
           f"{len(times)} chunks decoded+validated, {rate:.0f} steps/s absorbed ({rate / (spec.T * B) * mb:.0f} MB/s), "
           f"{dropped[0]} dropped at the queue (target >= 20000 steps/s)")
+    return rate
 
 
 def default_weights() -> dict[str, dict[str, np.ndarray]]:

@@ -63,7 +63,8 @@ def synthetic_batch(shapes: dict, T: int, B: int, cats: int, hidden: int, device
     return batch.to(device)
 
 
-def run(device: torch.device, dataset: str, T: int, B: int, reps: int, cats: int) -> None:
+def run(device: torch.device, dataset: str, T: int, B: int, reps: int, cats: int) -> float:
+    """Time ``reps`` updates (after a warm-up) and print them; returns the samples/s (T·B / median)."""
     shapes = DATASETS[dataset]
     spec = {k: (s, np.float32) for k, s in shapes.items()}
     cfg = ModelConfig()
@@ -88,6 +89,7 @@ def run(device: torch.device, dataset: str, T: int, B: int, reps: int, cats: int
           f"{count_parameters(attacker) / 1e6:.2f} M params | T={T} B={B} epochs={ppo.epochs} "
           f"minibatches={ppo.num_minibatches} | median {med:.3f} s/update (min {min(times):.3f}, n={reps}) | "
           f"{T * B / med:,.0f} samples/s | {ppo.epochs * T * B / med:,.0f} optimiser-samples/s")
+    return T * B / med
 
 
 def main() -> None:
