@@ -153,6 +153,11 @@ class Evaluator:
         except WireError as exc:
             log.warning("ignoring weights that do not decode: %s", exc)
             return None
+        if self.last_version is not None and w.version < self.last_version:
+            # a fresh learner in this run directory (versions restart): follow it from here
+            log.warning("weights v%d are older than the last evaluated v%d: the learner restarted; following it",
+                        w.version, self.last_version)
+            self.last_version, self._current = None, None
         if self._current is None or w.version >= self._current.version:
             self._current = w
         return w
