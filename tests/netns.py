@@ -7,6 +7,13 @@
 Namespace "a" holds 10.231.0.1/24 and "b" 10.231.0.2/24 on the two ends of one veth pair, each with its own
 loopback; nothing else is routed, so the only way between them is the link. Names carry the pid and a random
 suffix, and the veth ends are created directly inside their namespaces, so parallel tests never collide.
+
+    with NetnsStar(2) as net:                   # a hub namespace and N leaf "hosts", one veth link each
+        net.popen("hub", [...router..., "--listen", "tcp/0.0.0.0:7447"])
+        net.popen("leaf1", [...worker..., "--connect", f"tcp/{net.hub_addr(1)}:7447"])
+
+Leaf i reaches the hub over its own link 10.231.i.0/24 (hub end 10.231.i.1 on `veth<i>`, leaf end 10.231.i.2 on
+`veth0`); leaves have no route to each other, so everything between two leaves goes through the hub's processes.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import os
 import secrets
 import shutil
 import subprocess
+import time
 from typing import Sequence
 
 import pytest
@@ -80,6 +88,99 @@ class NetnsPair:
 
     def close(self) -> None:
         # deleting a namespace destroys its veth end (and with it the peer); processes in it must be gone first
+        for ns in self._created:
+            _ip("netns", "del", ns, check=False)
+        self._created.clear()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class NetnsStar:
+    """A hub namespace and ``n`` leaf namespaces, leaf i linked to the hub by its own veth pair."""
+
+    def __init__(self, n: int) -> None:
+        if not 1 <= n <= 254:
+            raise ValueError("1..254 leaves")
+        tag = f"{os.getpid()}{secrets.token_hex(3)}"
+        self.n = n
+        self.names = {"hub": f"saavn-{tag}-hub", **{f"leaf{i}": f"saavn-{tag}-l{i}" for i in range(1, n + 1)}}
+        self._created: list[str] = []
+
+    @staticmethod
+    def hub_addr(i: int) -> str:
+        """The hub's address on leaf i's link (what a process in leaf i connects to)."""
+        return f"10.231.{i}.1"
+
+    @staticmethod
+    def leaf_addr(i: int) -> str:
+        return f"10.231.{i}.2"
+
+    def __enter__(self) -> "NetnsStar":
+        if shutil.which("ip") is None:
+            pytest.skip("network namespace test needs iproute2 (`ip`), not installed here")
+        try:
+            for ns in self.names.values():
+                res = _ip("netns", "add", ns, check=False)
+                if res.returncode != 0:
+                    pytest.skip(f"`ip netns add` not permitted here: {res.stderr.strip()}")
+                self._created.append(ns)
+            hub = self.names["hub"]
+            _ip("-n", hub, "link", "set", "lo", "up")
+            for i in range(1, self.n + 1):
+                leaf = self.names[f"leaf{i}"]
+                _ip("link", "add", "name", f"veth{i}", "netns", hub, "type", "veth", "peer", "name", "veth0",
+                    "netns", leaf)
+                for ns, dev, addr in ((hub, f"veth{i}", self.hub_addr(i)), (leaf, "veth0", self.leaf_addr(i))):
+                    _ip("-n", ns, "addr", "add", f"{addr}/24", "dev", dev)
+                    _ip("-n", ns, "link", "set", dev, "up")
+                _ip("-n", leaf, "link", "set", "lo", "up")
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def command(self, where: str, cmd: Sequence[str]) -> list[str]:
+        return ["ip", "netns", "exec", self.names[where], *cmd]
+
+    def popen(self, where: str, cmd: Sequence[str], **kw) -> subprocess.Popen:
+        """``ip netns exec`` execs the command, so the Popen's pid is the service's own pid."""
+        kw.setdefault("stdout", subprocess.PIPE)
+        kw.setdefault("stderr", subprocess.STDOUT)
+        kw.setdefault("text", True)
+        return subprocess.Popen(self.command(where, cmd), **kw)
+
+    def run(self, where: str, cmd: Sequence[str], **kw) -> subprocess.CompletedProcess:
+        kw.setdefault("capture_output", True)
+        kw.setdefault("text", True)
+        kw.setdefault("timeout", 60)
+        return subprocess.run(self.command(where, cmd), **kw)
+
+    def link_bytes(self, i: int) -> dict[str, int]:
+        """rx/tx bytes of the hub's end of leaf i's link (rx = leaf -> hub)."""
+        info = json.loads(_ip("-n", self.names["hub"], "-j", "-s", "link", "show", f"veth{i}").stdout)
+        stats = info[0]["stats64"]
+        return {"rx": int(stats["rx"]["bytes"]), "tx": int(stats["tx"]["bytes"])}
+
+    def pids(self) -> list[int]:
+        """Processes still inside any of these namespaces (there must be none before they are deleted)."""
+        out: list[int] = []
+        for ns in self._created:
+            res = _ip("netns", "pids", ns, check=False)
+            out += [int(p) for p in res.stdout.split()]
+        return out
+
+    def close(self, wait_s: float = 5.0) -> None:
+        # a namespace outlives `ip netns del` while a process is still in it: kill stragglers first (tests stop
+        # their own processes; this is the safety net that keeps a failed test from leaving hosts behind)
+        end = time.monotonic() + wait_s
+        while (left := self.pids()) and time.monotonic() < end:
+            time.sleep(0.2)
+        for pid in left:
+            try:
+                os.kill(pid, 9)
+            except ProcessLookupError:
+                pass
         for ns in self._created:
             _ip("netns", "del", ns, check=False)
         self._created.clear()
