@@ -72,7 +72,11 @@ def bench_cluster(args: argparse.Namespace) -> None:
     from saavn_common.cluster import Cluster, UpOptions
     from saavn_common.rl.dist_config import build_cluster_config
 
+    from saavn_common.rl.config import ModelConfig
+
     cfg = build_cluster_config(args.preset, args.variant, args.steps, [], num_envs=args.num_envs)
+    default_nets = cfg.model == ModelConfig()  # learner_step.py times the default-size nets
+    nets = "default-size agent+attacker nets" if default_nets else "the preset's small nets"
     T, B = cfg.ppo.num_steps, args.workers * cfg.num_envs
     learner_step = _bench_module("learner_step")
     torch.set_num_threads(args.learner_threads)
@@ -107,7 +111,7 @@ def bench_cluster(args: argparse.Namespace) -> None:
         if not changes or s != changes[-1][1]:
             changes.append((t, s))
     changes = [c for c in changes if c[1] > 0]
-    print(f"(1) embedded cluster: preset {args.preset} (agent+attacker default-size nets), {args.variant}, "
+    print(f"(1) embedded cluster: preset {args.preset} ({nets}), {args.variant}, "
           f"{args.workers} workers x {cfg.num_envs} envs, T={T}, batch {T * B} steps/update, exit code {rc}, "
           f"wall {wall:.0f} s, run dir {out}")
     if len(changes) < 3:
@@ -118,7 +122,10 @@ def bench_cluster(args: argparse.Namespace) -> None:
     per_update = [(b[0] - a[0]) for a, b in zip(changes, changes[1:])]
     print(f"    end-to-end: {e2e:,.0f} env steps/s trained over {len(changes) - 1} updates "
           f"(median {statistics.median(per_update):.1f} s/update)")
-    print(f"    ratio end-to-end / learner-only = {e2e:,.0f} / {ceiling:,.0f} = {e2e / ceiling:.2f} (target >= 0.8)")
+    if default_nets:
+        print(f"    ratio end-to-end / learner-only = {e2e:,.0f} / {ceiling:,.0f} = {e2e / ceiling:.2f} (target >= 0.8)")
+    else:
+        print("    no ratio: the learner-only ceiling times default-size nets; run with --preset paper")
     curve = out / "curve.json"
     if curve.is_file():
         rows = json.loads(curve.read_text())
