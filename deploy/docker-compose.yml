@@ -9,7 +9,9 @@ x-saavn: &saavn
   build:
     context: ..
     dockerfile: deploy/Dockerfile
-  restart: unless-stopped
+  # Restarted only after a crash (or an unreachable router at start): the learner exits 0 when it reaches
+  # --steps, workers and the evaluator exit 0 only when told to stop (Control `stop`), and that must stick.
+  restart: on-failure
   volumes:
     - data:/data
     - runs:/runs
@@ -19,6 +21,7 @@ x-saavn: &saavn
 services:
   router:
     <<: *saavn
+    restart: unless-stopped   # stateless and always needed: clients reconnect after a restart
     entrypoint: ["saavn"]
     command: ["router", "--listen", "tcp/0.0.0.0:7447", "--metrics-port", "9100"]
     ports:

@@ -45,6 +45,10 @@ def test_compose_config_validates():
         # scalable with --scale: no fixed name, no host port
         assert "container_name" not in worker and "ports" not in worker
         assert "--connect=tcp/router:7447" in worker["command"]
+        # the learner exits 0 at --steps: restarting it then would loop (resume, done, exit, restart ...)
+        assert {n: services[n]["restart"] for n in ("learner", "sim_worker", "evaluator")} == \
+            dict.fromkeys(("learner", "sim_worker", "evaluator"), "on-failure")
+        assert services["router"]["restart"] == "unless-stopped"
         assert any(str(p.get("published", p) if isinstance(p, dict) else p).startswith("7447")
                    for p in services["router"]["ports"])
     assert services["learner"]["build"]["dockerfile"] == "deploy/Dockerfile.cuda"
