@@ -29,6 +29,10 @@ class DistConfig:
     stale_chunks: Literal["drop", "correct"] = "drop"
     """chunks over max_policy_lag: drop them, or keep them with their values and bootstraps re-estimated by the
     current critics (the PPO ratio against the logged behaviour log-probs is the policy's importance weight)."""
+    worker_chunks_per_version: int = 2
+    """most chunks a worker samples with one policy version before it waits for newer weights (0 = never wait).
+    With max_policy_lag 1 the default 2 keeps workers sampling while the learner updates (the second chunk is
+    used at lag 1) without burning the shared CPU on chunks that would arrive too stale and be dropped."""
     queue_chunks: int = 64
     """bound of the queue between the bus callback and the update thread; a full queue drops (and counts) chunks."""
     ckpt_every: int = 20
@@ -39,6 +43,7 @@ class DistConfig:
     """a worker without a heartbeat for this long no longer counts as alive."""
 
     _ranges: ClassVar[dict[str, tuple]] = {"chunks_per_update": (1, 4096), "max_policy_lag": (0, 1_000_000),
+                                           "worker_chunks_per_version": (0, 1_000_000),
                                            "queue_chunks": (1, 100_000), "ckpt_every": (1, None),
                                            "heartbeat_s": (0.05, 60.0), "worker_timeout_s": (0.1, 3600.0)}
 

@@ -179,11 +179,21 @@ class SimWorker:
     def run(self) -> int:
         if not self.setup():
             return 0
+        limit = self.cfg.dist.worker_chunks_per_version
+        version, used = self.version, 0
         while not self.stop.is_set():
             if self.paused.is_set():
                 self.stop.wait(0.2)
                 continue
             self._swap_weights()
+            if self.version != version:
+                version, used = self.version, 0
+            if limit and used >= limit:  # enough chunks of this version in flight: wait for the update
+                self.status = "waiting_weights"
+                self.stop.wait(0.005)
+                continue
+            self.status = "running"
+            used += 1
             self.venv.seconds = 0.0
             t0 = time.perf_counter()
             episodes = self.actor.rollout(self.storage)
