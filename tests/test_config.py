@@ -77,3 +77,20 @@ def test_field_docstrings_are_the_help_text():
 def test_round_trip_through_dict():
     cfg = config.load(Outer, None, ["ppo.epochs=7"])
     assert config.from_dict(Outer, config.to_dict(cfg)) == cfg
+
+
+def test_atomic_writes_replace_whole_files_readable_by_others(tmp_path):
+    import os
+    import stat
+
+    from saavn_common.atomic import atomic_open, atomic_write_text
+
+    p = tmp_path / "out.json"
+    atomic_write_text(p, "one")
+    assert p.read_text() == "one" and stat.S_IMODE(os.stat(p).st_mode) == 0o644
+    with pytest.raises(RuntimeError):
+        with atomic_open(p, "w") as fh:
+            fh.write("partial")
+            raise RuntimeError("crash mid-write")
+    assert p.read_text() == "one"  # the old file survives a failed write, no temp file left behind
+    assert [f.name for f in tmp_path.iterdir()] == ["out.json"]
