@@ -21,10 +21,10 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
     try:
         # mkstemp creates 0600; keep the replaced file's mode, else the usual 0644 (others read eval/, data/)
         try:
-            mode = path.stat().st_mode & 0o777
+            perms = path.stat().st_mode & 0o777
         except FileNotFoundError:
-            mode = 0o644
-        os.fchmod(fd, mode)
+            perms = 0o644
+        os.fchmod(fd, perms)
         with os.fdopen(fd, mode) as fh:
             yield fh
             fh.flush()
