@@ -74,6 +74,7 @@ class SimWorker:
         self._slot: bytes | None = None
         self._slot_t = 0.0
         self._slot_lock = threading.Lock()
+        self._weights_arrived = threading.Event()
         self.load_latency: list[float] = []
         self.recv_latency: list[float] = []
         self.heart = Heartbeater(bus, "sim_worker", self.id, self._state, metrics_port=self.port)
@@ -102,6 +103,7 @@ class SimWorker:
     def _on_weights(self, _key: str, payload: bytes) -> None:
         with self._slot_lock:  # keep only the newest; decoding happens between chunks on the main thread
             self._slot, self._slot_t = payload, time.time()
+        self._weights_arrived.set()
 
     # -------------------------------------------------------------------------------------------- set-up
     def setup(self) -> bool:
@@ -190,7 +192,8 @@ class SimWorker:
                 version, used = self.version, 0
             if limit and used >= limit:  # enough chunks of this version in flight: wait for the update
                 self.status = "waiting_weights"
-                self.stop.wait(0.005)
+                self._weights_arrived.wait(0.2)  # woken by the broadcast; the timeout re-checks stop/pause
+                self._weights_arrived.clear()
                 continue
             self.status = "running"
             used += 1
