@@ -16,8 +16,6 @@ Prints the machine and medians.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import queue
 import statistics
 import subprocess
@@ -30,6 +28,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/: machine_info
+from machine_info import describe  # noqa: E402
 
 from saavn_common.bus.channels import RunBus  # noqa: E402
 from saavn_common.bus.session import BusConfig, free_port, open_session  # noqa: E402
@@ -40,15 +40,7 @@ HEADS = {"pos": 4, "vol": 11, "cat": 102}
 
 
 def machine() -> str:
-    cpu = platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.node()} | {cpu} | {os.cpu_count()} logical CPUs | python {platform.python_version()}"
+    return describe()
 
 
 def spec_for(T: int) -> ChunkSpec:

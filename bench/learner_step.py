@@ -10,8 +10,6 @@ and samples/s = T·B / median (rollout samples consumed per second) and optimise
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import sys
 import time
@@ -21,6 +19,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/: machine_info
+from machine_info import describe  # noqa: E402
 
 from saavn_common.rl.config import ModelConfig, PPOConfig  # noqa: E402
 from saavn_common.rl.networks import AgentNet, AttackerPolicy, count_parameters  # noqa: E402
@@ -34,17 +34,8 @@ DATASETS = {
 
 
 def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none"
-    return (f"{platform.node()} | {cpu} | {os.cpu_count()} logical CPUs | torch {torch.__version__} "
-            f"threads {torch.get_num_threads()} | GPU {gpu}")
+    return f"{describe()} | torch {torch.__version__} threads {torch.get_num_threads()} | GPU {gpu}"
 
 
 def synthetic_batch(shapes: dict, T: int, B: int, cats: int, hidden: int, device: torch.device) -> Batch:

@@ -25,7 +25,6 @@ import argparse
 import importlib.util
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -36,6 +35,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/: machine_info
+from machine_info import describe  # noqa: E402
 
 
 def _bench_module(name: str):
@@ -47,16 +48,7 @@ def _bench_module(name: str):
 
 
 def machine() -> str:
-    cpu = platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (f"{platform.node()} | {platform.platform()} | {cpu} | {os.cpu_count()} logical CPUs | "
-            f"python {platform.python_version()}")
+    return describe()
 
 
 def load() -> str:

@@ -7,9 +7,11 @@ import logging
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 import uuid
+from pathlib import Path
 from typing import Any, Callable
 
 from .bus import wire
@@ -103,3 +105,31 @@ def fetch_run_config(bus: RunBus, stop: threading.Event, timeout_s: float | None
     except wire.WireError as exc:
         raise UserError(f"the learner's run configuration was refused: {exc}") from None
     return config_from_json(msg.config)
+
+
+def check_data_root(root: str | os.PathLike) -> Path:
+    """The ``--data-root`` of a service: it must exist (UserError with the command that makes one)."""
+    path = Path(root)
+    if not path.is_dir():
+        raise UserError(f"--data-root {path} does not exist (create it with `saavn data make --preset tiny`)")
+    return path
+
+
+def decode_control(bus: RunBus, payload: bytes, role: str, iid: str) -> "wire.Control | None":
+    """A well-formed Control for this run addressed to ``all``, ``role`` or this instance; else None (logged)."""
+    try:
+        ctl = wire.decode(payload, wire.Control, run_id=bus.run_id)
+    except wire.WireError as exc:
+        log.warning("control message refused: %s", exc)
+        return None
+    return ctl if ctl.target in ("all", role, iid) else None
+
+
+def exit_on_user_error(body: Callable[[], int]) -> int:
+    """Run a service main: a user mistake is one ``error:`` line on stderr and its exit code, never a traceback."""
+    try:
+        return body()
+    except UserError as exc:
+        log.error("%s", exc)
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.exit_code

@@ -12,7 +12,7 @@ import pytest
 
 from saavn_common.data import SoundSpacesData, layout
 from saavn_common.data.check import check_tree
-from saavn_common.data.safe_pickle import safe_load, safe_loads
+from saavn_common.data.safe_pickle import safe_loads
 from saavn_common.errors import DataError
 
 from handmade_tree import write_tree

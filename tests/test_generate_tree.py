@@ -6,7 +6,6 @@ import gzip
 import json
 import math
 import multiprocessing as mp
-import os
 import pickle
 from pathlib import Path
 

@@ -102,7 +102,7 @@ def test_update_improves_surrogate_and_reports_stats():
     before, _ = joint_loss(agent, attacker, batch, cfg, learned_branches(batch))
     stats = learner.update(batch)
     after, _ = joint_loss(agent, attacker, batch, cfg, learned_branches(batch))
-    assert float(after) < float(before)
+    assert float(after.detach()) < float(before.detach())
     for j in ("agent", *HEADS):
         for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac"):
             assert np.isfinite(stats[f"{j}/{k}"])

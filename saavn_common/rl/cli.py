@@ -29,7 +29,7 @@ def _train_gym(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     from ..data import SoundSpacesData
     from .train_local import LocalTrainer, build_config, evaluate, final_evaluation, resolve_device
-    from ..env.config import AttackerConfig, EnvConfig
+    from ..env.config import AttackerConfig
     from ..env.metrics import format_table
     from ..atomic import atomic_write_text
     import dataclasses

@@ -29,12 +29,13 @@ import numpy as np
 import torch
 
 from ..atomic import atomic_open, atomic_write_text
-from ..config import from_dict, to_dict
+from ..config import to_dict
 from ..env.config import AttackerConfig, EnvConfig
 from ..env.metrics import aggregate
 from ..errors import ConfigError, UserError
 from .acting import act_agent, act_attacker
 from .actor import RolloutActor, build_models, tensors as _tensors
+from .checkpoint import load_model_state, model_state, read_checkpoint, rng_state, set_rng_state, write_checkpoint
 from .config import ModelConfig, PPOConfig
 from .networks import HEADS, AgentNet, AttackerPolicy
 from .ppo import PPOLearner
@@ -160,40 +161,24 @@ class LocalTrainer:
         self.actor.restart(self.cfg.seed * 1_000_003 + self.update)
 
     def state_dict(self) -> dict:
-        return {"agent": self.agent.state_dict(),
-                "attacker": self.attacker.state_dict() if self.attacker is not None else None,
-                "learner": self.learner.state_dict(), "step": self.step, "update": self.update,
-                "curve": self.curve, "episodes": list(self.episodes),
-                "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
-                        "sa": self.sa_gen.get_state(),
-                        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None},
-                "config": to_dict(self.cfg)}
+        rng = rng_state()
+        rng["sa"] = self.sa_gen.get_state()
+        return {**model_state(self.agent, self.attacker, self.learner), "step": self.step, "update": self.update,
+                "curve": self.curve, "episodes": list(self.episodes), "rng": rng, "config": to_dict(self.cfg)}
 
     def save(self) -> None:
-        with atomic_open(self.out / "checkpoint.pt", "wb") as fh:
-            torch.save(self.state_dict(), fh)
+        write_checkpoint(self.out / "checkpoint.pt", self.state_dict())
         atomic_write_text(self.out / "curve.json", json.dumps(self.curve))
         plot_curve(self.curve, self.out / "learning_curve.png", self.cfg.variant)
 
     def load(self, path: Path) -> None:
-        try:
-            st = torch.load(path, map_location=self.device, weights_only=False)
-        except (OSError, RuntimeError, EOFError) as exc:
-            raise UserError(f"cannot read checkpoint {path}: {exc}") from None
-        self.agent.load_state_dict(st["agent"])
-        if self.attacker is not None:
-            self.attacker.load_state_dict(st["attacker"])
-        self.learner.load_state_dict(st["learner"])
+        st = read_checkpoint(path, self.device)
+        load_model_state(st, self.agent, self.attacker, self.learner)
         self.step, self.update = int(st["step"]), int(st["update"])
         self.curve = list(st["curve"])
         self.episodes = deque(st["episodes"], maxlen=self.cfg.window)
-        rng = st["rng"]
-        torch.set_rng_state(rng["torch"])
-        np.random.set_state(rng["numpy"])
-        random.setstate(rng["python"])
-        self.sa_gen.set_state(rng["sa"])
-        if rng.get("cuda") is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(rng["cuda"])
+        set_rng_state(st["rng"])
+        self.sa_gen.set_state(st["rng"]["sa"])
 
     # --- rollout + update -------------------------------------------------------------------------------------
     def _rollout(self) -> None:

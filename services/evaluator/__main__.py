@@ -26,7 +26,7 @@ from saavn_common.bus.session import add_bus_args, bus_config_from_args, open_se
 from saavn_common.bus.telemetry import EvaluatorMetrics
 from saavn_common.errors import ConfigError, UserError
 from saavn_common.rl.train_local import resolve_device
-from saavn_common.service import fetch_run_config, setup_logging, stop_on_signals
+from saavn_common.service import exit_on_user_error, fetch_run_config, setup_logging, stop_on_signals
 
 from .envs import DEFAULT_ENVS, parse_env_names
 from .runspec import RunSpec
@@ -146,11 +146,7 @@ def acquire_spec(bus: RunBus, wait_s: float | None, stop: threading.Event) -> Ru
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging(args.log_level)
-    try:
-        return run(args)
-    except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return exc.exit_code
+    return exit_on_user_error(lambda: run(args))
 
 
 if __name__ == "__main__":

@@ -18,9 +18,8 @@ from pathlib import Path
 from saavn_common import config as cfgmod
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.session import add_bus_args, bus_config_from_args, open_session
-from saavn_common.errors import UserError
 from saavn_common.rl.dist_config import ClusterConfig, build_cluster_config
-from saavn_common.service import setup_logging, stop_on_signals
+from saavn_common.service import check_data_root, exit_on_user_error, setup_logging, stop_on_signals
 
 from .learner import Learner
 
@@ -67,10 +66,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setup_logging(args.log_level)
     stop = stop_on_signals()
-    try:
-        root = Path(args.data_root)
-        if not root.is_dir():
-            raise UserError(f"--data-root {root} does not exist (create it with `saavn data make --preset tiny`)")
+
+    def body() -> int:
+        root = check_data_root(args.data_root)
         cfg = resolve_config(args)
         session = open_session(bus_config_from_args(args))
         bus = RunBus(session, args.run_id)
@@ -84,11 +82,8 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             bus.close()
             session.close()
-    except UserError as exc:
-        log.error("%s", exc)
-        print(f"error: {exc}", file=sys.stderr)
-        return exc.exit_code
 
+    return exit_on_user_error(body)
 
 if __name__ == "__main__":
     sys.exit(main())

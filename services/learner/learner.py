@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from saavn_common.atomic import atomic_open, atomic_write_text
+from saavn_common.atomic import atomic_write_text
 from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.recording import Recorder
@@ -39,7 +39,9 @@ from saavn_common.rl.ppo import PPOLearner
 from saavn_common.rl.sa_mdp import make_regularizer
 from saavn_common.rl.train_local import plot_curve, resolve_device
 from saavn_common.rl.variants import parse_variant
-from saavn_common.service import Heartbeater
+from saavn_common.rl.checkpoint import (load_model_state, model_state, read_checkpoint, rng_state,
+                                         set_rng_state, write_checkpoint)
+from saavn_common.service import Heartbeater, decode_control
 
 from .ingest import ChunkIngest
 
@@ -136,12 +138,8 @@ class Learner:
                 self.workers[hb.id] = time.time()
 
     def _on_control(self, _key: str, payload: bytes) -> None:
-        try:
-            ctl = wire.decode(payload, wire.Control, run_id=self.bus.run_id)
-        except wire.WireError as exc:
-            log.warning("control message refused: %s", exc)
-            return
-        if ctl.target not in ("all", "learner", self.id):
+        ctl = decode_control(self.bus, payload, "learner", self.id)
+        if ctl is None:
             return
         if ctl.command == "stop":
             log.info("stop requested over the bus")
@@ -226,16 +224,12 @@ class Learner:
 
     # -------------------------------------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
-        return {"agent": self.agent.state_dict(),
-                "attacker": self.attacker.state_dict() if self.attacker is not None else None,
-                "learner": self.ppo.state_dict(), "version": self.version, "step": self.step, "update": self.update,
-                "curve": self.curve, "episodes": list(self.episodes), "config": to_dict(self.cfg),
-                "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
-                        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}}
+        return {**model_state(self.agent, self.attacker, self.ppo), "version": self.version, "step": self.step,
+                "update": self.update, "curve": self.curve, "episodes": list(self.episodes),
+                "config": to_dict(self.cfg), "rng": rng_state()}
 
     def save(self) -> None:
-        with atomic_open(self.out / "checkpoint.pt", "wb") as fh:
-            torch.save(self.state_dict(), fh)
+        write_checkpoint(self.out / "checkpoint.pt", self.state_dict())
         atomic_write_text(self.out / "curve.json", json.dumps(self.curve))
         plot_curve(self.curve, self.out / "learning_curve.png", f"{self.cfg.variant} (distributed)")
         self.metrics.checkpoints.inc()
@@ -243,23 +237,12 @@ class Learner:
         log.info("checkpoint: version %d, step %d", self.version, self.step)
 
     def _load(self, path: Path) -> None:
-        try:
-            st = torch.load(path, map_location=self.device, weights_only=False)
-        except (OSError, RuntimeError, EOFError) as exc:
-            raise UserError(f"cannot read checkpoint {path}: {exc}") from None
-        self.agent.load_state_dict(st["agent"])
-        if self.attacker is not None:
-            self.attacker.load_state_dict(st["attacker"])
-        self.ppo.load_state_dict(st["learner"])
+        st = read_checkpoint(path, self.device)
+        load_model_state(st, self.agent, self.attacker, self.ppo)
         self.version, self.step, self.update = int(st["version"]), int(st["step"]), int(st["update"])
         self.curve = list(st["curve"])
         self.episodes = deque(st["episodes"], maxlen=self.cfg.window)
-        rng = st["rng"]
-        torch.set_rng_state(rng["torch"])
-        np.random.set_state(rng["numpy"])
-        random.setstate(rng["python"])
-        if rng.get("cuda") is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(rng["cuda"])
+        set_rng_state(st["rng"])
 
     def close(self) -> None:
         self.heart.close()

@@ -10,14 +10,13 @@ import argparse
 import logging
 import os
 import sys
-from pathlib import Path
 
 from saavn_common.bus.session import add_bus_args, bus_config_from_args, open_session
 from saavn_common.bus.channels import RunBus
 from saavn_common.errors import UserError
-from saavn_common.service import instance_id, setup_logging, stop_on_signals
+from saavn_common.service import check_data_root, exit_on_user_error, instance_id, setup_logging, stop_on_signals
 
-from .worker import SimWorker, WorkerOptions, check_data_root
+from .worker import SimWorker, WorkerOptions
 
 log = logging.getLogger("saavn.sim_worker")
 
@@ -44,11 +43,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     setup_logging(args.log_level)
     stop = stop_on_signals()
-    try:
+
+    def body() -> int:
         if args.num_envs is not None and not 1 <= args.num_envs <= 1024:
             raise UserError("--num-envs must be in 1..1024")
         opts = WorkerOptions(run_id=args.run_id, worker_id=args.id or instance_id("sim_worker"),
-                             data_root=check_data_root(Path(args.data_root)), num_envs=args.num_envs,
+                             data_root=check_data_root(args.data_root), num_envs=args.num_envs,
                              device=args.device, threads=args.threads, seed=args.seed, max_chunks=args.max_chunks,
                              metrics_port=args.metrics_port, wait_timeout_s=args.wait_timeout)
         session = open_session(bus_config_from_args(args))
@@ -60,11 +60,8 @@ def main(argv: list[str] | None = None) -> int:
             worker.close()
             bus.close()
             session.close()
-    except UserError as exc:
-        log.error("%s", exc)
-        print(f"error: {exc}", file=sys.stderr)
-        return exc.exit_code
 
+    return exit_on_user_error(body)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -19,13 +19,12 @@ from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.telemetry import WorkerMetrics
 from saavn_common.bus.weights import load_arrays, template
-from saavn_common.errors import UserError
 from saavn_common.rl.actor import RolloutActor, build_models
 from saavn_common.rl.chunking import chunk_from_rollout
 from saavn_common.rl.storage import RolloutStorage
 from saavn_common.rl.train_local import resolve_device
 from saavn_common.rl.variants import parse_variant
-from saavn_common.service import Heartbeater, fetch_run_config, wait_for
+from saavn_common.service import Heartbeater, decode_control, fetch_run_config, wait_for
 
 log = logging.getLogger("saavn.sim_worker")
 
@@ -86,12 +85,8 @@ class SimWorker:
                                            "envs": getattr(self, "K", 0)}
 
     def _on_control(self, _key: str, payload: bytes) -> None:
-        try:
-            ctl = wire.decode(payload, wire.Control, run_id=self.bus.run_id)
-        except wire.WireError as exc:
-            log.warning("control message refused: %s", exc)
-            return
-        if ctl.target not in ("all", "sim_worker", self.id):
+        ctl = decode_control(self.bus, payload, "sim_worker", self.id)
+        if ctl is None:
             return
         if ctl.command == "stop":
             self.stop.set()
@@ -231,8 +226,3 @@ class SimWorker:
                      "(at the next chunk boundary) median %.1f ms over %d versions", self.id, self.seq, self.steps,
                      recv[len(recv) // 2] * 1e3, lat[len(lat) // 2] * 1e3, len(lat))
 
-
-def check_data_root(root: Path) -> Path:
-    if not root.is_dir():
-        raise UserError(f"--data-root {root} does not exist (create it with `saavn data make --preset tiny`)")
-    return root
