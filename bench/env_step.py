@@ -6,6 +6,8 @@ and the memory (RSS) of a 16-env VectorEnv in a fresh process.
 
     .venv/bin/python bench/env_step.py --data-root data/replica-like --dataset replica
     .venv/bin/python bench/env_step.py --preset replica-like      # generates the tree first (saavn data make)
+    .venv/bin/python bench/env_step.py --preset replica-small     # one small 44.1 kHz house, real loader (~1 min)
+    .venv/bin/python bench/env_step.py --synthetic-rir-s 0.23     # in-memory stand-in (its rir() synthesises)
 """
 
 from __future__ import annotations
@@ -26,7 +28,18 @@ from pathlib import Path
 
 import numpy as np
 
-PRESET_DATASET = {"tiny": "mp3d", "mp3d-like": "mp3d", "replica-like": "replica"}
+PRESET_DATASET = {"tiny": "mp3d", "mp3d-like": "mp3d", "replica-like": "replica", "replica-small": "replica"}
+
+
+def replica_small():
+    """The replica-like preset (44.1 kHz, 0.5 m grid, 128 px, same acoustics) cut to one small house of ~35 nodes,
+    so its full RIR set (~0.6 GB) is generated in about a minute on 2 cores and the bench times the real loader."""
+    from saavn_common.data.generate.presets import get_preset
+
+    return get_preset("replica-like").with_(
+        name="replica-small", num_scenes=1, house_cells=((6, 7), (5, 6)), min_room_cells=3, max_room_cells=5,
+        scene_splits=(0, 0, 0), episodes={"train_telephone": 40, "val_telephone": 8, "test_telephone": 40,
+                                          "train_multiple": 40, "val_multiple": 8, "test_multiple_unheard": 8})
 
 
 def pin_one_core() -> str:
@@ -184,6 +197,15 @@ def bench_rss(root: str, dataset: str, split: str, steps: int, seed: int, cache_
 
 def ensure_preset(preset: str, out: Path) -> tuple[str, str]:
     dataset = PRESET_DATASET[preset]
+    if preset == "replica-small":
+        import json as _json
+
+        from saavn_common.data.generate.make import make_dataset
+
+        man = out / "manifest.json"
+        if not man.is_file() or _json.loads(man.read_text()).get("status") != "complete":
+            make_dataset(replica_small(), out, workers=2)
+        return str(out), dataset
     if not (out / "metadata" / dataset).is_dir():
         saavn = Path(sys.executable).with_name("saavn")
         subprocess.run([str(saavn), "data", "make", "--preset", preset, "--out", str(out)], check=True)

@@ -7,8 +7,9 @@ padding; then a 4×4 block mean zero-padded at the edges (as skimage ``block_red
 Sources are mixed linearly — in the waveform domain or, equivalently, on complex STFTs — never on magnitudes.
 What makes a step cheap (see :class:`AudioRenderer`): each source's heard waveform ``conv(sound, rir)[:sr]`` is
 cached per (scene, source node, receiver node, azimuth, sound) in a byte-bounded LRU, so a step costs the floor —
-one STFT magnitude of the mixture ``Σ α_i y_i`` — plus, for a source not heard before, one irfft (``conv`` as
-``irfft(rfft(sound)·rfft(rir))`` from cached RIR and sound spectra).  By linearity this equals mixing complex STFTs,
+one STFT magnitude of the mixture ``Σ α_i y_i`` — plus, for a source not heard before, one rfft of its RIR and a
+few short irffts (``conv`` by overlap-save in B blocks at a fast FFT length, see :func:`conv_plan`, from cached
+sound-segment spectra).  By linearity this equals mixing complex STFTs,
 ``|Z_goal + Σ α_i Z_i|``; the waveform is cached rather than the complex STFT because at 44.1 kHz it is 3.2× smaller
 (353 KB vs 1.13 MB), so three times as many sources stay cached, and the mixture's STFT is needed anyway whenever
 any source is fresh (a random attacker changes position or category nearly every step).
@@ -19,6 +20,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
@@ -63,12 +65,17 @@ def stft(x: np.ndarray, work: np.ndarray | None = None) -> np.ndarray:
     return sfft.rfft(work, axis=-1, workers=1, overwrite_x=True)
 
 
-def block_log(mag: np.ndarray) -> np.ndarray:
-    """(C, frames, 257) magnitudes → (65, ceil(frames/4), C) float32: zero-padded 4×4 block mean, then log1p."""
-    c, f, b = mag.shape
-    fb, bb = -(-f // BLOCK), -(-b // BLOCK)
-    padded = np.zeros((c, fb * BLOCK, bb * BLOCK), np.float32)
-    padded[:, :f, :b] = mag
+def block_log(mag: np.ndarray, padded: np.ndarray | None = None) -> np.ndarray:
+    """(C, frames, 257) magnitudes → (65, ceil(frames/4), C) float32: zero-padded 4×4 block mean, then log1p.
+
+    ``padded`` is an optional (C, 4·⌈frames/4⌉, 260) float32 buffer that already holds ``mag`` in its corner and
+    zeros elsewhere (the renderer writes |Z| straight into it); then ``mag`` may be None.
+    """
+    if padded is None:
+        c, f, b = mag.shape
+        fb, bb = -(-f // BLOCK), -(-b // BLOCK)
+        padded = np.zeros((c, fb * BLOCK, bb * BLOCK), np.float32)
+        padded[:, :f, :b] = mag
     # strided adds instead of reshape().sum(): ~10x faster on these small arrays, same zero-padded mean
     s = padded[:, 0::4] + padded[:, 1::4]
     s += padded[:, 2::4]
@@ -143,8 +150,14 @@ class AudioRenderer:
         self._seen: OrderedDict[tuple, None] = OrderedDict()
         self._seen_max = 1 << 15
         self.stats = {"hits": 0, "misses": 0}
-        self._mix_buf: np.ndarray | None = None
-        self._frame_buf: np.ndarray | None = None
+        # reused buffers (no fresh pages every step): the mixture lives inside a zero-bordered STFT input
+        pad = N_FFT // 2
+        self._pad_buf = np.zeros((2, self.sr + 2 * pad), np.float32)
+        self._mix_buf = self._pad_buf[:, pad: pad + self.sr]
+        self._tmp_buf = np.empty((2, self.sr), np.float32)
+        nf = num_frames(self.sr)
+        self._frame_buf = np.empty((2, nf, N_FFT), np.float32)
+        self._bl_buf = np.zeros((2, -(-nf // BLOCK) * BLOCK, -(-N_BINS // BLOCK) * BLOCK), np.float32)
 
     @property
     def cache_bytes(self) -> int:
@@ -164,26 +177,33 @@ class AudioRenderer:
         return False
 
     # --- per-source pieces --------------------------------------------------------------------------------------
-    def _rir_spectrum(self, scene: str, receiver: int, source: int, azimuth: int) -> tuple[np.ndarray, int] | None:
-        """rfft of the RIR (truncated to sr: later taps cannot reach the first second) at a fast length."""
+    def _rir_spectrum(self, scene: str, receiver: int, source: int, azimuth: int) -> tuple[np.ndarray, tuple] | None:
+        """rfft of the RIR (truncated to sr: later taps cannot reach the first second) at its block plan's length."""
         key = (scene, receiver, source, azimuth)
         hit = self.rir_cache.get(key)
         if hit is not None:
-            return hit if hit[1] > 0 else None
+            return hit if hit[1] else None
         rir = np.asarray(self._scenes(scene).rir(receiver, source, azimuth), dtype=np.float32)[: self.sr]
         if rir.size == 0 or not np.any(rir):
-            self.rir_cache.put(key, (np.zeros(0, np.complex64), 0))  # silent RIR: remembered, costs nothing later
+            self.rir_cache.put(key, (_SILENT_C, ()))  # silent RIR: remembered, costs nothing later
             return None
-        n = sfft.next_fast_len(self.sr + rir.shape[0] - 1, real=True)
-        spec = sfft.rfft(rir.T, n=n, axis=-1, workers=1)
-        self.rir_cache.put(key, (spec, n))
-        return spec, n
+        plan = conv_plan(self.sr, rir.shape[0])
+        spec = sfft.rfft(rir.T, n=plan[2], axis=-1, workers=1)
+        self.rir_cache.put(key, (spec, plan))
+        return spec, plan
 
-    def _sound_spectrum(self, sound: int, n: int) -> np.ndarray:
-        key = (sound, n)
+    def _sound_spectrum(self, sound: int, plan: tuple) -> np.ndarray:
+        """(B, N//2+1) spectra of the sound's overlap-save segments for ``plan`` = (B, M, N)."""
+        key = (sound, plan)
         hit = self.sound_cache.get(key)
         if hit is None:
-            hit = sfft.rfft(self._sounds.waveform(int(sound), self.sr), n=n, workers=1)
+            b, m, n = plan
+            p = n - m
+            xp = np.zeros(p + b * m, np.float32)
+            w = np.asarray(self._sounds.waveform(int(sound), self.sr), dtype=np.float32)[: self.sr]
+            xp[p: p + w.shape[0]] = w
+            segs = np.lib.stride_tricks.sliding_window_view(xp, n)[::m][:b]
+            hit = sfft.rfft(segs, axis=-1, workers=1)
             self.sound_cache.put(key, hit)
         return hit
 
@@ -199,9 +219,15 @@ class AudioRenderer:
         if h is None:
             self.wave_cache.put(key, _SILENT)
             return None
-        spec, n = h
-        y = sfft.irfft(spec * self._sound_spectrum(src.sound, n), n=n, axis=-1, workers=1)[:, : self.sr]
-        y = np.ascontiguousarray(y, dtype=np.float32)
+        spec, (b, m, n) = h
+        prod = spec[:, None, :] * self._sound_spectrum(src.sound, (b, m, n))  # (2, B, K)
+        out = sfft.irfft(prod, n=n, axis=-1, workers=1, overwrite_x=True)
+        # overlap-save: block i's circular outputs [n - m, n) are the linear y[i·m : (i+1)·m]
+        y = np.empty((2, b, m), np.float32)
+        y[...] = out[:, :, n - m:]
+        y = y.reshape(2, b * m)[:, : self.sr]
+        if b * m != self.sr:
+            y = np.ascontiguousarray(y)
         y.setflags(write=False)
         if src.recurring or self._admit(key):
             self.wave_cache.put(key, y)
@@ -224,12 +250,11 @@ class AudioRenderer:
             return None
         if len(items) == 1 and items[0][0] == 1.0:
             return items[0][1]
-        if self._mix_buf is None:
-            self._mix_buf = np.empty((2, self.sr), np.float32)  # reused: no fresh pages every step
-        acc = self._mix_buf
+        acc, tmp = self._mix_buf, self._tmp_buf
         np.multiply(items[0][1], np.float32(items[0][0]), out=acc)
         for g, y in items[1:]:
-            acc += np.float32(g) * y
+            np.multiply(y, np.float32(g), out=tmp)
+            acc += tmp
         return acc
 
     def mixed_stft(self, sources: Sequence[Source]) -> np.ndarray:
@@ -244,9 +269,42 @@ class AudioRenderer:
         y = self.mixed_waveform(sources)
         if y is None:
             return np.zeros(self.shape, np.float32)
-        if self._frame_buf is None:
-            self._frame_buf = np.empty((2, num_frames(self.sr), N_FFT), np.float32)
-        return block_log(np.abs(stft(y, self._frame_buf)))
+        if y is not self._mix_buf:
+            np.copyto(self._mix_buf, y)  # into the zero-bordered STFT input (the centred-frame padding)
+        frames = np.lib.stride_tricks.sliding_window_view(self._pad_buf, N_FFT, axis=-1)[..., ::HOP, :]
+        np.multiply(frames, _WIN_PAD, out=self._frame_buf)
+        z = sfft.rfft(self._frame_buf, axis=-1, workers=1, overwrite_x=True)
+        f = z.shape[1]
+        np.abs(z, out=self._bl_buf[:, :f, :N_BINS])
+        return block_log(None, self._bl_buf)
 
 
 _SILENT = np.zeros(0, np.float32)
+_SILENT_C = np.zeros(0, np.complex64)
+
+
+def _smooth_len(n: int) -> int:
+    """Smallest 2^k·m ≥ n with m in a few 3/5-smooth odd factors (lengths pocketfft transforms fastest)."""
+    best = 1 << max(0, (n - 1).bit_length())
+    for m in (3, 5, 9, 15, 25, 27, 45, 75):
+        k = max(0, -(-n // m) - 1).bit_length()
+        best = min(best, m << k)
+    return best
+
+
+@lru_cache(maxsize=256)
+def conv_plan(sr: int, rir_len: int) -> tuple[int, int, int]:
+    """(B, M, N) for ``conv(sound, rir)[:sr]`` by overlap-save: B output blocks of M samples, FFTs of length N.
+
+    One transform of the RIR plus B inverse transforms of N ≥ M + L − 1 samples; a few blocks at a fast length beat
+    one long transform of ≥ sr + L − 1 (about 2× on 44.1 kHz, 0.23 s RIRs).  Chosen by a fixed cost model (not
+    timed), so the plan — and every bit of the result — is the same on every machine.
+    """
+    best = None
+    for b in range(1, 7):
+        m = -(-sr // b)
+        n = _smooth_len(m + rir_len - 1)
+        cost = (b + 1) * n * math.log2(n)
+        if best is None or cost < best[0]:
+            best = (cost, b, m, n)
+    return best[1], best[2], best[3]
