@@ -21,6 +21,7 @@ import subprocess
 import sys
 import threading
 import time
+import types
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -399,12 +400,28 @@ class Cluster:
                 self.bus.close()
                 self.session.close()
         if rc == 0 and results:
-            print(format_eval_table(results, self._variant()))
+            print(format_eval_table(self._baseline_rows(results[0].split) + list(results), self._variant()))
         table = self.out / "eval" / "table.md"
         if table.is_file():
             print(f"evaluation history: {table}")
         print(f"run directory: {self.out} (checkpoint.pt, curve.json, learning_curve.png, eval/, recordings/, logs/)")
         return rc
+
+    def _baseline_rows(self, split: str) -> list:
+        """The evaluator's random-policy reference rows for ``split`` (policy_version -1) from its results file."""
+        path = self.out / "eval" / "results.jsonl"
+        rows = []
+        try:
+            for line in path.read_text().splitlines():
+                d = json.loads(line)
+                if d.get("variant") == "random" and d.get("split") == split:
+                    rows.append(types.SimpleNamespace(env=d["env"], policy_version=-1, split=split,
+                                                      episodes=int(d["episodes"]),
+                                                      metrics={k: float("nan") if v is None else v
+                                                               for k, v in d["metrics"].items()}))
+        except (OSError, ValueError, KeyError):
+            return []
+        return rows
 
     def _variant(self) -> str:
         try:
@@ -432,9 +449,9 @@ def format_eval_table(results: list, variant: str) -> str:
         return f"{float(m.get('spl', float('nan'))):.3f} / {float(m.get('r_mean', float('nan'))):.2f} " \
                f"({float(m.get('success', float('nan'))):.2f})"
     head = [f"{variant} on {split}"] + envs
-    rows = [[f"v{v}"] + [cell(cells[(v, e)]) if (v, e) in cells else "–" for e in envs] for v in versions]
+    rows = [["random (baseline)" if v < 0 else f"v{v}"] + [cell(cells[(v, e)]) if (v, e) in cells else "–" for e in envs] for v in versions]
     widths = [max(len(str(x[i])) for x in [head] + rows) for i in range(len(head))]
     line = lambda xs: "  ".join(str(x).ljust(w) for x, w in zip(xs, widths))  # noqa: E731
-    n = results[0].episodes
+    n = results[-1].episodes
     return "\n".join([f"final evaluation: SPL / R_mean (SR), {n} episodes per environment",
                       line(head), line(["-" * w for w in widths]), *map(line, rows)])

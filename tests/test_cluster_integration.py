@@ -96,6 +96,7 @@ def test_saavn_up_trains_broadcasts_and_evaluates(small_tree, tmp_path):
     # the evaluator published results (and the final test-split table was printed)
     assert evals and {e.split for e in evals} >= {"test_telephone"}
     assert "final evaluation" in text and (run / "eval" / "results.jsonl").is_file()
+    assert "random (baseline)" in text  # the random-policy reference row of the final table
     # every service's metrics endpoint answered with its own metrics
     assert "saavn_learner_updates_total" in scraped["learner"]
     assert "saavn_eval_runs_total" in scraped["evaluator"]

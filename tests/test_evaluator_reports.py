@@ -128,3 +128,24 @@ def test_env_names_map_to_the_paper_attacker_settings():
 def test_bad_env_names_are_one_line_config_errors(bad):
     with pytest.raises(ConfigError, match="--envs"):
         envmod.parse_env_names(bad)
+
+
+def test_random_baseline_row_stays_on_top_and_is_drawn_as_a_reference(tmp_path):
+    import dataclasses
+
+    from services.evaluator.results import BASELINE, BASELINE_VERSION
+
+    rows = [row(v, "clean", 0.1 * v, float(v)) for v in range(1, 6)]
+    base = dataclasses.replace(row(0, "clean", 0.15, 6.5), variant=BASELINE, policy_version=BASELINE_VERSION,
+                               steps=-1)
+    text = render_table(rows + [base], "val_telephone", max_rows=2)
+    body = [ln for ln in text.splitlines() if ln.startswith("| ")][1:]
+    assert body[0].startswith("| random (baseline) | – | 0.150±0.029 / 6.5")
+    assert [b.split("|")[1].strip() for b in body[1:]] == ["saavn:PVC @ v4", "saavn:PVC @ v5"]
+    assert "perfect stopping" in text
+    store = ResultsStore(tmp_path / "eval")
+    store.add(rows + [base])
+    assert store.has_baseline("val_telephone", "clean") and not store.has_baseline("val_telephone", "P_random")
+    assert BASELINE_VERSION not in store.evaluated("val_telephone")  # the schedule ignores the reference row
+    out = plot_learning_curve(store.rows, tmp_path / "curve.png", "val_telephone")
+    assert out is not None and out.read_bytes()[:8] == PNG

@@ -128,14 +128,18 @@ def test_once_evaluates_every_env_and_writes_results_table_plot_and_recordings(l
     proc = subprocess.run(evaluator_cmd(learner, data_root, out, "--once", "--wait-s", "20"), cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    rows = [json.loads(ln) for ln in (out / "eval" / "results.jsonl").read_text().splitlines()]
+    every = [json.loads(ln) for ln in (out / "eval" / "results.jsonl").read_text().splitlines()]
+    rows = [r for r in every if r["variant"] != "random"]
+    base = [r for r in every if r["variant"] == "random"]  # the random-policy reference, once per env
     assert [r["env"] for r in rows] == list(DEFAULT_ENVS)
+    assert [r["env"] for r in base] == list(DEFAULT_ENVS) and all(r["policy_version"] == -1 for r in base)
     assert all(r["policy_version"] == 4 and r["steps"] == 4000 and r["split"] == "val_telephone"
                and r["episodes"] == 2 and r["variant"] == "saavn:PVC" for r in rows)
     assert all(0.0 <= r["metrics"]["spl"] <= 1.0 and r["metrics"]["r_mean"] is not None for r in rows)
     csv_lines = (out / "eval" / "results.csv").read_text().splitlines()
-    assert len(csv_lines) == 1 + len(DEFAULT_ENVS)
+    assert len(csv_lines) == 1 + 2 * len(DEFAULT_ENVS)
     table = (out / "eval" / "table.md").read_text()
+    assert "random (baseline)" in table
     assert "saavn:PVC @ v4" in table and "learned PVC" in table and " / " in table
     assert (out / "eval" / "learning_curve.png").read_bytes()[:8] == PNG
     assert "SPL" in proc.stderr and "| policy |" in proc.stderr  # the table is logged too
@@ -179,6 +183,7 @@ def test_follows_versions_every_e_serves_on_demand_test_eval_metrics_and_stops(l
     log = proc.stdout.read()
     assert sorted(learner.evaluated()) == [1, 3], log[-3000:]
     rows = [json.loads(ln) for ln in (out / "eval" / "results.jsonl").read_text().splitlines()]
+    rows = [r for r in rows if r["variant"] != "random"]  # baseline rows are checked in the --once test
     assert {(r["policy_version"], r["split"], r["env"]) for r in rows} == {
         (1, "val_telephone", "clean"), (1, "val_telephone", "learned"), (3, "val_telephone", "clean"),
         (3, "val_telephone", "learned"), (3, "test_telephone", "clean")}

@@ -9,14 +9,15 @@ import numpy as np
 
 from saavn_common.atomic import atomic_write_bytes
 
-from .results import ResultRow
+from .results import BASELINE, ResultRow
 from .table import env_order
 
 
 def plot_learning_curve(rows: list[ResultRow], path: str | Path, split: str, title: str = "") -> Path | None:
     """One line per env with a ±1 s.e. band; x = learner steps when every row knows them, else the version.
     Written atomically; returns None when ``split`` has no rows."""
-    rows = [r for r in rows if r.split == split]
+    baselines = {r.env: r for r in rows if r.split == split and r.variant == BASELINE}
+    rows = [r for r in rows if r.split == split and r.variant != BASELINE]
     if not rows:
         return None
     import matplotlib
@@ -38,13 +39,16 @@ def plot_learning_curve(rows: list[ResultRow], path: str | Path, split: str, tit
                 se = np.nan_to_num(np.array([r.metric(key + "_se") for r in ordered]))
                 (line,) = ax.plot(x, y, "-o", ms=3, label=env)
                 ax.fill_between(x, y - se, y + se, color=line.get_color(), alpha=0.15, lw=0)
+                if env in baselines:  # the random policy in the same env, as a dashed reference
+                    ax.axhline(baselines[env].metric(key), color=line.get_color(), ls="--", lw=0.8, alpha=0.7)
         for ax, name in zip(axes, ("SPL", "SR (success rate)")):
             ax.set_xlabel("learner steps" if by_steps else "policy version")
             ax.set_ylabel(name)
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
         axes[1].legend(fontsize=8, loc="best")
-        fig.suptitle(title or f"evaluation on {split}")
+        suffix = " (dashed: random baseline)" if baselines else ""
+        fig.suptitle((title or f"evaluation on {split}") + suffix)
         fig.tight_layout()
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=90)

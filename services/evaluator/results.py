@@ -68,6 +68,11 @@ class ResultRow:
         return float(self.metrics.get(key, float("nan")))
 
 
+BASELINE = "random"
+"""variant label of the random-policy reference rows (uniform motion, perfect stopping), as the paper's 'Random'."""
+BASELINE_VERSION = -1
+"""policy_version of baseline rows: they belong to no trained version."""
+
 BASE_COLUMNS = ("time", "run_id", "variant", "policy_version", "steps", "split", "env", "episodes", "duration_s")
 
 
@@ -121,4 +126,7 @@ class ResultsStore:
         atomic_write_text(self.csv, csv_text(self.rows))
 
     def evaluated(self, split: str) -> set[int]:
-        return {r.policy_version for r in self.rows if r.split == split}
+        return {r.policy_version for r in self.rows if r.split == split and r.variant != BASELINE}
+
+    def has_baseline(self, split: str, env: str) -> bool:
+        return any(r.variant == BASELINE and r.split == split and r.env == env for r in self.rows)

@@ -34,7 +34,7 @@ from saavn_common.service import Heartbeater, instance_id
 
 from . import envs as envmod
 from .plot import plot_learning_curve
-from .results import ResultRow, ResultsStore
+from .results import BASELINE, BASELINE_VERSION, ResultRow, ResultsStore
 from .runspec import RunSpec, build_nets, load_weights, needs_attacker, weights_steps
 from .sampling import EpisodeSampler, Interrupted
 from .table import render_report
@@ -228,6 +228,10 @@ class Evaluator:
                        f"evaluator-v{w.version:06d}-{req.split}-{int(time.time() * 1000)}") if self.opts.record else None
         rows: list[ResultRow] = []
         try:
+            if cfg.variant != BASELINE:  # first, so the reference is on disk before this version's results go out
+                for env in eval_envs:
+                    if not self.stop.is_set() and not self.store.has_baseline(req.split, env.name):
+                        self._evaluate_baseline(w, env, req)
             for env in eval_envs:
                 rows.append(self._evaluate_env(w, env, req, steps, rec))
         finally:
@@ -271,6 +275,20 @@ class Evaluator:
                  row.metric("spl"), row.metric("spl_se"), row.metric("success"), row.metric("r_mean"),
                  row.metric("r_mean_se"), row.episodes, dt)
         return row
+
+    def _evaluate_baseline(self, w: Weights, env: envmod.EvalEnv, req: Request) -> None:
+        """The random policy with perfect stopping in the same env (once per split and env): the reference row of
+        the table, like the paper's 'Random'. In the learned-attacker env it faces this version's attacker."""
+        cfg = self.spec.cfg
+        t0 = time.monotonic()
+        agg = evaluate(self.data, req.split, env.cfg, None, self.models.attacker if env.uses_attacker_net else None,
+                       req.episodes, self.opts.num_envs, cfg.seed + 1, self.opts.device)
+        row = ResultRow.from_aggregate(agg, run_id=self.bus.run_id, policy_version=BASELINE_VERSION,
+                                       split=req.split, env=env.name, variant=BASELINE, steps=-1,
+                                       duration_s=time.monotonic() - t0)
+        self.store.add([row])
+        log.info("baseline %-10s SPL %.3f  SR %.3f  R_mean %.2f  (random policy, perfect stopping)", env.name,
+                 row.metric("spl"), row.metric("success"), row.metric("r_mean"))
 
     def write_reports(self) -> None:
         text = render_report(self.store.rows, self.opts.table_rows, self.spec.variant)

@@ -7,7 +7,7 @@ import math
 from collections import OrderedDict
 
 from .envs import DEFAULT_ENVS, column_label
-from .results import ResultRow
+from .results import BASELINE, ResultRow
 
 
 def _num(mean: float, se: float, digits: int) -> str:
@@ -38,9 +38,10 @@ def render_table(rows: list[ResultRow], split: str, max_rows: int = 20, labels: 
     latest: dict[tuple[str, int], dict[str, ResultRow]] = OrderedDict()
     for r in sorted(rows, key=lambda r: (r.policy_version, r.time)):
         latest.setdefault((r.variant, r.policy_version), {})[r.env] = r  # a re-evaluation replaces the older cell
-    keys = list(latest)
+    base = [k for k in latest if k[0] == BASELINE]  # the reference row always stays, on top
+    keys = [k for k in latest if k[0] != BASELINE]
     dropped = max(0, len(keys) - max_rows)
-    keys = keys[dropped:]
+    keys = base + keys[dropped:]
     labels = labels or {}
     episodes = sorted({r.episodes for r in rows})
     head = [f"**{split}** — cells: SPL / R_mean (± standard error over episodes), "
@@ -50,11 +51,14 @@ def render_table(rows: list[ResultRow], split: str, max_rows: int = 20, labels: 
     for variant, version in keys:
         cells = latest[(variant, version)]
         steps = max((c.steps for c in cells.values()), default=-1)
-        name = f"{variant or '?'} @ v{version}"
+        name = "random (baseline)" if variant == BASELINE else f"{variant or '?'} @ v{version}"
         lines.append("| " + " | ".join([name, str(steps) if steps >= 0 else "–",
                                         *(cell(cells[e]) if e in cells else "–" for e in envs)]) + " |")
     if dropped:
         lines.append(f"\n({dropped} older version{'s' if dropped > 1 else ''} in results.csv)")
+    if any(v == BASELINE for v, _ in keys):
+        lines.append("\nrandom (baseline): uniform motion with perfect stopping (STOP on the goal), as the paper's "
+                     "'Random' row")
     return "\n".join(head + lines)
 
 
