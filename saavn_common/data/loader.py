@@ -12,6 +12,7 @@ import gzip
 import json
 import logging
 import math
+import struct
 import threading
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -237,6 +238,41 @@ def _read_wav(path: Path) -> tuple[int, np.ndarray]:
     return int(sr), x
 
 
+# (format tag, bits per sample) → little-endian sample dtype of the wav layouts read without scipy
+_WAV_DTYPES = {(1, 16): "<i2", (1, 32): "<i4", (3, 32): "<f4", (3, 64): "<f8"}
+
+
+def _read_wav_samples(path: Path | str) -> tuple[int, np.ndarray]:
+    """(rate, samples) exactly as ``scipy.io.wavfile.read`` returns them ((T, C), or (T,) for mono).
+
+    A plain PCM-16/32 or float-32/64 RIFF file is parsed here from one read of the whole file — RIR misses are on
+    the step's path and scipy's chunk-by-chunk reading costs several times more; anything else (other formats,
+    odd or truncated chunks) goes to scipy, which reads it or raises as before.
+    """
+    with open(path, "rb") as fh:
+        buf = fh.read()
+    fmt = None
+    if len(buf) >= 12 and buf[:4] == b"RIFF" and buf[8:12] == b"WAVE":
+        pos = 12
+        while pos + 8 <= len(buf):
+            cid, size = struct.unpack_from("<4sI", buf, pos)
+            body = pos + 8
+            if cid == b"fmt " and size >= 16 and body + size <= len(buf):
+                tag, channels, rate, _, align, bits = struct.unpack_from("<HHIIHH", buf, body)
+                if tag == 0xFFFE and size >= 26:  # WAVE_FORMAT_EXTENSIBLE: the sub-format GUID starts with the tag
+                    tag = struct.unpack_from("<H", buf, body + 24)[0]
+                fmt = (tag, channels, rate, align, bits)
+            elif cid == b"data":
+                dtype = _WAV_DTYPES.get((fmt[0], fmt[4])) if fmt else None
+                if (dtype is None or fmt[1] < 1 or fmt[3] != fmt[1] * fmt[4] // 8 or body + size > len(buf)
+                        or size % fmt[3]):
+                    break
+                x = np.frombuffer(buf, dtype=dtype, count=size // np.dtype(dtype).itemsize, offset=body)
+                return int(fmt[2]), (x.reshape(-1, fmt[1]) if fmt[1] > 1 else x)
+            pos = body + size + (size & 1)
+    return wavfile.read(path)
+
+
 def _read_json_gz(path: Path) -> Any:
     try:
         with gzip.open(path, "rt") as fh:
@@ -275,6 +311,7 @@ class SoundSpacesData:
         self.version = version or self._detect_version()
         self.rir_warnings = 0
         self._rir_cache: ByteLRU[np.ndarray] = ByteLRU(rir_cache_bytes)
+        self._rir_dirs: dict[str, str] = {}
         self._scenes: dict[str, Scene] = {}
         self._obs: dict[str, dict] = {}
         self._lock = threading.RLock()
@@ -345,7 +382,10 @@ class SoundSpacesData:
         hit = self._rir_cache.get(key)
         if hit is not None:
             return hit
-        path = layout.rir_path(self.root, self.dataset, scene, azimuth, receiver, source)
+        rdir = self._rir_dirs.get(scene)
+        if rdir is None:  # layout.rir_path as a plain string: pathlib costs ~60 µs a miss
+            rdir = self._rir_dirs[scene] = str(layout.rir_dir(self.root, self.dataset, scene))
+        path = f"{rdir}/{int(azimuth)}/{int(receiver)}_{int(source)}.wav"
         rir = self._read_rir(path)
         if rir is None and self.lazy_rirs:
             rir = self._synthesizer().synthesize(scene, receiver, source, azimuth)
@@ -361,9 +401,9 @@ class SoundSpacesData:
         self._rir_cache.put(key, rir)
         return rir
 
-    def _read_rir(self, path: Path) -> np.ndarray | None:
+    def _read_rir(self, path: Path | str) -> np.ndarray | None:
         try:
-            sr, x = wavfile.read(path)
+            sr, x = _read_wav_samples(path)
         except FileNotFoundError:
             return None
         except (ValueError, OSError, EOFError):

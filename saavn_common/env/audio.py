@@ -142,9 +142,12 @@ class AudioRenderer:
         self.sr = int(sample_rate)
         self.shape = spectrogram_shape(self.sr)
         # Separate budgets, so a churning random attacker cannot evict the goal's waveforms or the RIR spectra.
-        self.wave_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.60))
-        self.rir_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.35))
-        self.sound_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.05))
+        # The sound share holds a 102-clip bank's segment spectra at 44.1 kHz (~0.3 MB a clip per plan, RIR
+        # lengths give ~3 plans): at 5 % it thrashed (hit rate 0.5) and each miss is another RIR-sized rfft,
+        # while the wave share's hit rate (the goal's poses) stayed the same from 60 % down to 20 %.
+        self.wave_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.45))
+        self.rir_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.40))
+        self.sound_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.15))
         # Admission filter for waveforms: a key is stored the second time it is asked for within a window of
         # recent keys, so one-off sources (a random attacker's fresh pose/category) do not flush recurring ones.
         self._seen: OrderedDict[tuple, None] = OrderedDict()
@@ -157,6 +160,7 @@ class AudioRenderer:
         self._tmp_buf = np.empty((2, self.sr), np.float32)
         nf = num_frames(self.sr)
         self._frame_buf = np.empty((2, nf, N_FFT), np.float32)
+        self._frames = np.lib.stride_tricks.sliding_window_view(self._pad_buf, N_FFT, axis=-1)[..., ::HOP, :]
         self._bl_buf = np.zeros((2, -(-nf // BLOCK) * BLOCK, -(-N_BINS // BLOCK) * BLOCK), np.float32)
 
     @property
@@ -271,8 +275,7 @@ class AudioRenderer:
             return np.zeros(self.shape, np.float32)
         if y is not self._mix_buf:
             np.copyto(self._mix_buf, y)  # into the zero-bordered STFT input (the centred-frame padding)
-        frames = np.lib.stride_tricks.sliding_window_view(self._pad_buf, N_FFT, axis=-1)[..., ::HOP, :]
-        np.multiply(frames, _WIN_PAD, out=self._frame_buf)
+        np.multiply(self._frames, _WIN_PAD, out=self._frame_buf)  # the view over _pad_buf is built once
         z = sfft.rfft(self._frame_buf, axis=-1, workers=1, overwrite_x=True)
         f = z.shape[1]
         np.abs(z, out=self._bl_buf[:, :f, :N_BINS])
@@ -292,7 +295,7 @@ def _smooth_len(n: int) -> int:
     return best
 
 
-@lru_cache(maxsize=256)
+@lru_cache(maxsize=1 << 14)  # one entry per distinct RIR length
 def conv_plan(sr: int, rir_len: int) -> tuple[int, int, int]:
     """(B, M, N) for ``conv(sound, rir)[:sr]`` by overlap-save: B output blocks of M samples, FFTs of length N.
 
