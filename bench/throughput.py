@@ -78,7 +78,7 @@ def bench_cluster(args: argparse.Namespace) -> None:
     out = Path(args.out or tempfile.mkdtemp(prefix="saavn-throughput-"))
     opts = UpOptions(out=out, preset=args.preset, variant=args.variant, workers=args.workers, steps=args.steps,
                      data_root=Path(args.data_root), num_envs=args.num_envs, eval_every=10 ** 6, eval_episodes=1,
-                     final_eval=False, device="cpu", progress_every_s=10.0)
+                     final_eval=False, device="cpu", progress_every_s=10.0, actor_nice=args.actor_nice)
     cluster = Cluster(opts)
     seen: list[tuple[float, int]] = []
     done = threading.Event()
@@ -248,6 +248,7 @@ def main() -> None:
     ap.add_argument("--preset", default="paper", help="paper = default-size nets (appendix G); tiny = small nets")
     ap.add_argument("--variant", default="saavn:PVC")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--actor-nice", type=int, default=10, help="niceness of workers/evaluator (saavn up's default)")
     ap.add_argument("--num-envs", type=int, default=4, help="environments per worker")
     ap.add_argument("--steps", type=int, default=6000, help="cluster run length in env steps")
     ap.add_argument("--out", default=None, help="cluster run dir (default: a fresh temp dir)")

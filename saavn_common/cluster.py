@@ -53,6 +53,9 @@ class UpOptions:
     seed: int = 0
     run_id: str | None = None
     resume: bool = False
+    actor_nice: int = 10
+    """scheduling niceness added to sim workers and the evaluator: on a machine with few cores the learner's update
+    (the throughput ceiling) keeps its core, and actors sample with the CPU it leaves (0 = equal priority)."""
     progress_every_s: float = 5.0
     """without a terminal: seconds between progress lines (a terminal gets one line rewritten in place)."""
 
@@ -98,6 +101,15 @@ def _die_with_parent() -> None:
         pass
 
 
+def _prepare_child(nice: int) -> None:
+    _die_with_parent()
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+
+
 @dataclass
 class Child:
     name: str
@@ -105,6 +117,7 @@ class Child:
     log_path: Path
     proc: subprocess.Popen | None = None
     metrics_port: int = 0
+    nice: int = 0
 
     @property
     def alive(self) -> bool:
@@ -143,8 +156,8 @@ class Cluster:
         if not any(s.split("=", 1)[0].strip() == "dist.chunks_per_update" for s in sets):
             sets.insert(0, f"dist.chunks_per_update={o.workers}")  # synchronous: one chunk per worker per update
 
-        def child(name: str, cmd: list[str]) -> Child:
-            c = Child(name, cmd, logs / f"{name}.log", metrics_port=_free_port())
+        def child(name: str, cmd: list[str], nice: int = 0) -> Child:
+            c = Child(name, cmd, logs / f"{name}.log", metrics_port=_free_port(), nice=nice)
             c.cmd += ["--metrics-port", str(c.metrics_port)]
             self.children.append(c)
             return c
@@ -165,9 +178,9 @@ class Cluster:
             w = [py, "-m", "services.sim_worker", *common]
             if o.num_envs:
                 w += ["--num-envs", str(o.num_envs)]
-            child(f"sim_worker-{i + 1}", w)
+            child(f"sim_worker-{i + 1}", w, nice=o.actor_nice)
         child("evaluator", [py, "-m", "services.evaluator", *common, "--out", str(self.out), "--device", "cpu",
-                            "--every", str(o.eval_every), "--episodes", str(o.eval_episodes)])
+                            "--every", str(o.eval_every), "--episodes", str(o.eval_episodes)], nice=o.actor_nice)
 
     def _spawn(self, c: Child) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1"))
@@ -178,7 +191,7 @@ class Cluster:
         fh = open(c.log_path, "ab")
         try:
             c.proc = subprocess.Popen(c.cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                      process_group=self.pgid or 0, preexec_fn=_die_with_parent)
+                                      process_group=self.pgid or 0, preexec_fn=lambda: _prepare_child(c.nice))
         finally:
             fh.close()
         if self.pgid is None:

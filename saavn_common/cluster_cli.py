@@ -13,7 +13,8 @@ def _up(args: argparse.Namespace) -> int:
                      steps=args.steps, data_root=Path(args.data_root) if args.data_root else None,
                      config_file=args.config, overrides=list(args.set), num_envs=args.num_envs,
                      eval_every=args.eval_every, eval_episodes=args.eval_episodes, final_eval=not args.no_final_eval,
-                     device=args.device, seed=args.seed, run_id=args.run_id, resume=args.resume)
+                     device=args.device, seed=args.seed, run_id=args.run_id, resume=args.resume,
+                     actor_nice=args.actor_nice)
     return Cluster(opts).run()
 
 
@@ -39,4 +40,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--run-id", default=None, help="bus run id (default: from the --out directory name)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--actor-nice", type=int, default=10,
+                   help="niceness added to sim workers and the evaluator so the learner keeps its core (0 = off)")
     p.set_defaults(func=_up)
