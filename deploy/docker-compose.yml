@@ -63,6 +63,9 @@ services:
       - --data-root=/data/${SAAVN_PRESET:-tiny}
       - --num-envs=${SAAVN_ENVS_PER_WORKER:-4}
       - --metrics-port=9102
+    # a quarter of the learner's CPU weight (default 1024) when they compete: the update is the throughput
+    # ceiling; workers sample with what it leaves (saavn up does the same with niceness)
+    cpu_shares: 256
     depends_on:
       router:
         condition: service_started
@@ -78,6 +81,7 @@ services:
       - --data-root=/data/${SAAVN_PRESET:-tiny}
       - --out=/runs/${SAAVN_RUN_ID:-compose}
       - --metrics-port=9103
+    cpu_shares: 256
     depends_on:
       router:
         condition: service_started
