@@ -71,3 +71,15 @@ def source(episodes=None, rows: int = 3, cols: int = 3, sr: int = SR, **kw) -> E
     scene = make_scene(rows=rows, cols=cols, sr=sr, **kw)
     eps = episodes(scene) if episodes is not None else [episode(scene, 0, 0, rows * cols - 1)]
     return EnvSource.from_scenes([scene], sound_bank(sr), sr, eps)
+
+
+def nine_node_world() -> EnvSource:
+    """A 3×3 grid with 40×40 depth, synthetic RIRs and four episodes: small enough for trainer/learner tests."""
+
+    def obs_fn(node: int, theta: int) -> dict:
+        return {"depth": np.full((40, 40, 1), (node % 10) / 10 + theta / 3600, np.float32)}
+
+    scene = Scene.from_graph("grid", grid_graph(3, 3), 1.0, rir_fn=lambda r, s, a: synthetic_rir(r, s, a),
+                             obs_fn=obs_fn)
+    eps = [episode(scene, s, 0, g, eid=str(i)) for i, (s, g) in enumerate([(0, 8), (2, 6), (4, 0), (7, 1)])]
+    return EnvSource.from_scenes([scene], sound_bank(), 16000, eps)

@@ -35,7 +35,29 @@ def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20, check=check)
 
 
-class NetnsPair:
+class _Namespaces:
+    """What both topologies share: run a command inside one of ``self.names``' namespaces."""
+
+    names: dict[str, str]
+
+    def command(self, where: str, cmd: Sequence[str]) -> list[str]:
+        return ["ip", "netns", "exec", self.names[where], *cmd]
+
+    def popen(self, where: str, cmd: Sequence[str], **kw) -> subprocess.Popen:
+        """``ip netns exec`` execs the command, so the Popen's pid is the service's own pid."""
+        kw.setdefault("stdout", subprocess.PIPE)
+        kw.setdefault("stderr", subprocess.STDOUT)
+        kw.setdefault("text", True)
+        return subprocess.Popen(self.command(where, cmd), **kw)
+
+    def run(self, where: str, cmd: Sequence[str], **kw) -> subprocess.CompletedProcess:
+        kw.setdefault("capture_output", True)
+        kw.setdefault("text", True)
+        kw.setdefault("timeout", 60)
+        return subprocess.run(self.command(where, cmd), **kw)
+
+
+class NetnsPair(_Namespaces):
     def __init__(self, delay_ms: float | None = None) -> None:
         tag = f"{os.getpid()}{secrets.token_hex(3)}"
         self.names = {"a": f"saavn-{tag}-a", "b": f"saavn-{tag}-b"}
@@ -66,21 +88,6 @@ class NetnsPair:
             raise
         return self
 
-    def command(self, side: str, cmd: Sequence[str]) -> list[str]:
-        return ["ip", "netns", "exec", self.names[side], *cmd]
-
-    def popen(self, side: str, cmd: Sequence[str], **kw) -> subprocess.Popen:
-        kw.setdefault("stdout", subprocess.PIPE)
-        kw.setdefault("stderr", subprocess.STDOUT)
-        kw.setdefault("text", True)
-        return subprocess.Popen(self.command(side, cmd), **kw)
-
-    def run(self, side: str, cmd: Sequence[str], **kw) -> subprocess.CompletedProcess:
-        kw.setdefault("capture_output", True)
-        kw.setdefault("text", True)
-        kw.setdefault("timeout", 60)
-        return subprocess.run(self.command(side, cmd), **kw)
-
     def rx_bytes(self, side: str) -> int:
         """Bytes received on this side's end of the veth (proof that traffic crossed the link)."""
         info = json.loads(_ip("-n", self.names[side], "-j", "-s", "link", "show", "veth0").stdout)
@@ -96,7 +103,7 @@ class NetnsPair:
         self.close()
 
 
-class NetnsStar:
+class NetnsStar(_Namespaces):
     """A hub namespace and ``n`` leaf namespaces, leaf i linked to the hub by its own veth pair."""
 
     def __init__(self, n: int) -> None:
@@ -139,22 +146,6 @@ class NetnsStar:
             self.close()
             raise
         return self
-
-    def command(self, where: str, cmd: Sequence[str]) -> list[str]:
-        return ["ip", "netns", "exec", self.names[where], *cmd]
-
-    def popen(self, where: str, cmd: Sequence[str], **kw) -> subprocess.Popen:
-        """``ip netns exec`` execs the command, so the Popen's pid is the service's own pid."""
-        kw.setdefault("stdout", subprocess.PIPE)
-        kw.setdefault("stderr", subprocess.STDOUT)
-        kw.setdefault("text", True)
-        return subprocess.Popen(self.command(where, cmd), **kw)
-
-    def run(self, where: str, cmd: Sequence[str], **kw) -> subprocess.CompletedProcess:
-        kw.setdefault("capture_output", True)
-        kw.setdefault("text", True)
-        kw.setdefault("timeout", 60)
-        return subprocess.run(self.command(where, cmd), **kw)
 
     def link_bytes(self, i: int) -> dict[str, int]:
         """rx/tx bytes of the hub's end of leaf i's link (rx = leaf -> hub)."""

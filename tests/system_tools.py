@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
 
 import pytest
@@ -29,3 +30,17 @@ def require_tool(name: str) -> str:
         if path:
             return path
     pytest.skip(f"{name} not found and `apt-get install -y {pkg}` was not possible here")
+
+
+def stop_process(proc: "subprocess.Popen | None", timeout_s: float) -> int | None:
+    """SIGTERM, wait; SIGKILL if it overstays. Returns the exit code of a clean stop, None if it had to be killed."""
+    if proc is None:
+        return None
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        return proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(10)
+        return None

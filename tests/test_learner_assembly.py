@@ -9,9 +9,7 @@ import torch
 
 from saavn_common.bus import wire
 from saavn_common.bus.telemetry import LearnerMetrics
-from saavn_common.data import Scene
 from saavn_common.env.config import EnvConfig
-from saavn_common.env.sim import EnvSource
 from saavn_common.env.vector import VectorEnv
 from saavn_common.rl.actor import RolloutActor, build_models
 from saavn_common.rl.chunking import batch_from_chunks, chunk_from_rollout, chunk_spec, revalue_chunk
@@ -22,19 +20,10 @@ from saavn_common.rl.variants import parse_variant
 from services.learner.ingest import ChunkIngest
 
 import rl_helpers  # noqa: F401  (one torch thread per xdist worker)
-from env_world import episode, grid_graph, sound_bank, synthetic_rir
+from env_world import nine_node_world as _world
 
 T, K = 12, 3
 
-
-def _world() -> EnvSource:
-    def obs_fn(node: int, theta: int) -> dict:
-        return {"depth": np.full((40, 40, 1), (node % 10) / 10 + theta / 3600, np.float32)}
-
-    scene = Scene.from_graph("grid", grid_graph(3, 3), 1.0, rir_fn=lambda r, s, a: synthetic_rir(r, s, a),
-                             obs_fn=obs_fn)
-    eps = [episode(scene, s, 0, g, eid=str(i)) for i, (s, g) in enumerate([(0, 8), (2, 6), (4, 0), (7, 1)])]
-    return EnvSource.from_scenes([scene], sound_bank(), 16000, eps)
 
 
 def _setup(variant: str = "saavn:PVC", seed: int = 1):

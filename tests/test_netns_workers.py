@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
 import time
@@ -17,6 +16,7 @@ import pytest
 
 from netns import NetnsStar
 from proc_lines import Lines
+from system_tools import stop_process
 from saavn_common.bus.recording import find_recordings, read_messages
 from test_cluster_integration import small_tree  # noqa: F401  (the shared generated tree fixture)
 
@@ -28,18 +28,6 @@ ENV = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1", OMP_NUM_THREA
 PORT = 7447  # every namespace has its own port space: fixed ports cannot collide with parallel tests
 RUN_ID = "nsrun"
 SETS = ["dist.chunks_per_update=2", "ppo.num_steps=16", "ppo.epochs=2", "env.max_steps=60"]
-
-
-def _stop(proc: subprocess.Popen, timeout_s: float) -> int | None:
-    """SIGTERM, wait; SIGKILL if it overstays. Returns the exit code of a clean stop, None if it had to be killed."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-    try:
-        return proc.wait(timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(10)
-        return None
 
 
 def _metric(text: str, name: str) -> float:
@@ -99,7 +87,7 @@ def test_workers_in_own_namespaces_train_the_learner_over_veth(small_tree, tmp_p
 
             # everything else stops cleanly on SIGTERM within the bound
             t_stop = time.monotonic()
-            codes = {name: _stop(procs[name], 30) for name in ("w1", "w2", "evaluator", "watch", "router")}
+            codes = {name: stop_process(procs[name], 30) for name in ("w1", "w2", "evaluator", "watch", "router")}
             stop_s = time.monotonic() - t_stop
             assert codes == dict.fromkeys(codes, 0), codes
             assert stop_s < 40

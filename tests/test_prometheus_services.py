@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -20,7 +19,7 @@ import pytest
 import yaml
 
 from saavn_common.bus.session import free_port
-from system_tools import require_tool
+from system_tools import require_tool, stop_process
 from test_cluster_integration import small_tree  # noqa: F401  (the shared generated tree fixture)
 from test_deploy import DEPLOY, dashboard_queries
 
@@ -53,19 +52,6 @@ def _scrape_config(ports: dict[str, list[int]], path: Path) -> None:
         job.pop("dns_sd_configs", None)
         job["static_configs"] = [{"targets": [f"127.0.0.1:{p}" for p in ports[job["job_name"]]]}]
     path.write_text(yaml.safe_dump(cfg))
-
-
-def _terminate(proc: subprocess.Popen | None, timeout_s: float) -> int | None:
-    if proc is None:
-        return None
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-    try:
-        return proc.wait(timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(10)
-        return None
 
 
 @pytest.mark.timeout(240)
@@ -132,8 +118,8 @@ def test_prometheus_scrapes_real_services_and_answers_every_panel(small_tree, tm
             res = subprocess.run([promtool, "check", "metrics"], input=text, capture_output=True, timeout=30)
             assert res.returncode == 0, (c["name"], res.stdout.decode() + res.stderr.decode())
     finally:
-        rc = _terminate(up, 90)  # saavn up stops its children (the learner checkpoints) and exits
-        _terminate(prom, 20)
+        rc = stop_process(up, 90)  # saavn up stops its children (the learner checkpoints) and exits
+        stop_process(prom, 20)
     assert rc == 143, "".join(up_out)  # stopped by SIGTERM, cleanly
     for c in info.get("children", []):
         with pytest.raises(ProcessLookupError):

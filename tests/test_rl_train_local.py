@@ -1,26 +1,14 @@
 import dataclasses
 
-import numpy as np
 import pytest
 import torch
 
-from saavn_common.data import Scene
-from saavn_common.env.sim import EnvSource
 from saavn_common.rl.config import ModelConfig, PPOConfig
 from saavn_common.rl.train_local import LocalTrainer, TrainConfig, evaluate
 
 import rl_helpers  # noqa: F401  (one torch thread per xdist worker)
-from env_world import episode, grid_graph, sound_bank, synthetic_rir
+from env_world import nine_node_world as _world
 
-
-def _world() -> EnvSource:
-    def obs_fn(node: int, theta: int) -> dict:
-        return {"depth": np.full((40, 40, 1), (node % 10) / 10 + theta / 3600, np.float32)}
-
-    scene = Scene.from_graph("grid", grid_graph(3, 3), 1.0, rir_fn=lambda r, s, a: synthetic_rir(r, s, a),
-                             obs_fn=obs_fn)
-    eps = [episode(scene, s, 0, g, eid=str(i)) for i, (s, g) in enumerate([(0, 8), (2, 6), (4, 0), (7, 1)])]
-    return EnvSource.from_scenes([scene], sound_bank(), 16000, eps)
 
 
 def _cfg(variant: str, **kw) -> TrainConfig:

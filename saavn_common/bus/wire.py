@@ -13,6 +13,7 @@ wrongly shaped data into the PPO update.
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 import json
 import math
@@ -258,11 +259,14 @@ class ChunkSpec:
 
 # --------------------------------------------------------------------------------------------- messages
 
-class Message:
+class Message(abc.ABC):
+    """Base of every wire message: ``TYPE`` names it on the wire, ``to_wire`` gives its plain msgpack map."""
+
     TYPE: ClassVar[str]
 
+    @abc.abstractmethod
     def to_wire(self) -> dict[str, Any]:
-        raise NotImplementedError
+        ...
 
     def encode(self) -> bytes:
         return encode(self)
