@@ -39,6 +39,17 @@ class _Namespaces:
     """What both topologies share: run a command inside one of ``self.names``' namespaces."""
 
     names: dict[str, str]
+    _created: list[str]
+
+    def _add_namespaces(self) -> None:
+        """Create every namespace in ``names`` (recorded for close); skip the test where that is not permitted."""
+        if shutil.which("ip") is None:
+            pytest.skip("network namespace test needs iproute2 (`ip`), not installed here")
+        for ns in self.names.values():
+            res = _ip("netns", "add", ns, check=False)
+            if res.returncode != 0:
+                pytest.skip(f"`ip netns add` not permitted here: {res.stderr.strip()}")
+            self._created.append(ns)
 
     def command(self, where: str, cmd: Sequence[str]) -> list[str]:
         return ["ip", "netns", "exec", self.names[where], *cmd]
@@ -66,14 +77,8 @@ class NetnsPair(_Namespaces):
         self._created: list[str] = []
 
     def __enter__(self) -> "NetnsPair":
-        if shutil.which("ip") is None:
-            pytest.skip("network namespace test needs iproute2 (`ip`), not installed here")
         try:
-            for ns in self.names.values():
-                res = _ip("netns", "add", ns, check=False)
-                if res.returncode != 0:
-                    pytest.skip(f"`ip netns add` not permitted here: {res.stderr.strip()}")
-                self._created.append(ns)
+            self._add_namespaces()
             a, b = self.names["a"], self.names["b"]
             _ip("link", "add", "name", "veth0", "netns", a, "type", "veth", "peer", "name", "veth0", "netns", b)
             for ns, addr in ((a, self.addr_a), (b, self.addr_b)):
@@ -124,14 +129,8 @@ class NetnsStar(_Namespaces):
         return f"10.231.{i}.2"
 
     def __enter__(self) -> "NetnsStar":
-        if shutil.which("ip") is None:
-            pytest.skip("network namespace test needs iproute2 (`ip`), not installed here")
         try:
-            for ns in self.names.values():
-                res = _ip("netns", "add", ns, check=False)
-                if res.returncode != 0:
-                    pytest.skip(f"`ip netns add` not permitted here: {res.stderr.strip()}")
-                self._created.append(ns)
+            self._add_namespaces()
             hub = self.names["hub"]
             _ip("-n", hub, "link", "set", "lo", "up")
             for i in range(1, self.n + 1):

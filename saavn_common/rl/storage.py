@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Iterator, Mapping
+from typing import Callable, Iterator, Mapping
 
 import numpy as np
 import torch
@@ -134,43 +134,37 @@ class Batch:
             out = dataclasses.replace(out, attacker_adv=a_adv, attacker_ret=a_ret)
         return out
 
-    def select_envs(self, idx: Tensor) -> "Batch":
-        """Whole sequences of the chosen env columns, with their initial hidden states."""
+    def _map(self, tb: Callable[[Tensor], Tensor], other: Callable[[str, Tensor], Tensor | None]) -> "Batch":
+        """A new Batch with ``tb`` applied to every (T, B, ...) tensor (obs and extra included) and ``other`` to the
+        rest (initial hidden states, bootstraps); ``attacker_learned`` and absent fields are kept as they are."""
         kw: dict[str, object] = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if v is None or f.name == "attacker_learned":
                 kw[f.name] = v
             elif f.name in ("obs", "extra"):
-                kw[f.name] = {k: x[:, idx] for k, x in v.items()}
+                kw[f.name] = {k: tb(x) for k, x in v.items()}
             elif f.name in _TB_FIELDS:
-                kw[f.name] = v[:, idx]
-            else:  # hidden0 / bootstrap: leading B axis
-                kw[f.name] = v[idx]
+                kw[f.name] = tb(v)
+            else:
+                kw[f.name] = other(f.name, v)
         return Batch(**kw)  # type: ignore[arg-type]
+
+    def select_envs(self, idx: Tensor) -> "Batch":
+        """Whole sequences of the chosen env columns, with their initial hidden states."""
+        return self._map(lambda x: x[:, idx], lambda _name, x: x[idx])  # hidden0 / bootstrap: leading B axis
 
     def flatten_steps(self) -> "Batch":
         """(T, B) → (1, T·B) for feed-forward policies: every step becomes its own length-1 sequence."""
         T, B = self.T, self.B
 
-        def fl(x: Tensor) -> Tensor:
-            return x.reshape(1, T * B, *x.shape[2:])
-        kw: dict[str, object] = {}
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if v is None or f.name == "attacker_learned":
-                kw[f.name] = v
-            elif f.name in ("obs", "extra"):
-                kw[f.name] = {k: fl(x) for k, x in v.items()}
-            elif f.name in _TB_FIELDS:
-                kw[f.name] = fl(v)
-            elif f.name in ("agent_hidden0", "attacker_hidden0"):
+        def other(name: str, v: Tensor) -> Tensor | None:
+            if name in ("agent_hidden0", "attacker_hidden0"):
                 if v.shape[-1] != 0:
                     raise ValueError("flatten_steps is only valid for feed-forward policies (hidden size 0)")
-                kw[f.name] = v.new_zeros((T * B, *v.shape[1:]))
-            else:  # bootstraps are only needed before flattening (GAE)
-                kw[f.name] = None
-        out = Batch(**kw)  # type: ignore[arg-type]
+                return v.new_zeros((T * B, *v.shape[1:]))
+            return None  # bootstraps are only needed before flattening (GAE)
+        out = self._map(lambda x: x.reshape(1, T * B, *x.shape[2:]), other)
         out.masks = torch.ones_like(out.masks)
         return out
 
