@@ -81,3 +81,40 @@ def test_rir_tail_is_trimmed_at_minus_60_db():
     out = acoustics.trim_tail(rir)
     assert out.shape == (11, 2) and out.dtype == np.float32
     assert acoustics.trim_tail(np.zeros((50, 2), np.float32)).shape == (1, 2)
+
+
+def test_standing_on_the_source_is_louder_than_one_step_away():
+    # v1's full-cardioid ears put the head centre in both ears' rear null: on the goal the direct sound vanished
+    plan = _plan([(0, 0, 6, 6)], [])
+    src = _node(plan, 2.5, 2.5)
+    batch = acoustics.simulate_source(plan, src, SR, 2)
+    energy = lambda r: np.sum(r.astype(np.float64) ** 2, axis=0)  # noqa: E731  per ear
+    for az in (0, 90, 180, 270):
+        on_goal = energy(batch[(src, az)])
+        for nb in (_node(plan, 2.5 + dx, 2.5 + dy) for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1))):
+            assert np.all(10 * np.log10(on_goal / energy(batch[(nb, az)])) > 6.0), (az, nb)
+
+
+def test_diffuse_tail_has_the_energy_of_pyroomacoustics_hybrid_model():
+    # Our dense-noise tail must carry the ray tracer's energy as pyroomacoustics' own hybrid RIR does (v1 carried
+    # hbss times more: +18 dB at 16 kHz). Reference: omni microphone, pyroomacoustics' compute_rir with ray
+    # tracing, minus its image-source part (uncorrelated, so energies add).
+    plan = _plan([(0, 0, 6, 5)], [])
+    src, rcv, order = _node(plan, 1.5, 1.5), _node(plan, 4.5, 3.5), 2
+    ours = acoustics.late_tails(plan, src, np.array([rcv]), SR, order, seed=0)
+    e_ours = np.mean([np.sum(t.astype(np.float64) ** 2) for t in ours]) / acoustics.CARDIOID_DIFFUSE_GAIN ** 2
+
+    def pra_rir(rt: bool) -> np.ndarray:
+        room = acoustics.build_room(plan, SR, order, ray_tracing=rt)
+        if rt:
+            room.set_ray_tracing(n_rays=acoustics.RT_RAYS, receiver_radius=0.5, energy_thres=1e-7, time_thres=2.0,
+                                 hist_bin_size=0.004)
+        room.add_source([*map(float, plan.nodes[src]), plan.ear_height])
+        room.add_microphone_array(np.array([[*map(float, plan.nodes[rcv]), plan.ear_height]]).T)
+        pra.random.seed(numpy=[0, src], libroom=src)
+        room.compute_rir()
+        return np.asarray(room.rir[0][0], np.float64)
+
+    e_ref = np.sum(pra_rir(True) ** 2) - np.sum(pra_rir(False) ** 2)
+    assert e_ref > 0
+    assert abs(10 * np.log10(e_ours / e_ref)) < 3.0, (e_ours, e_ref)

@@ -12,19 +12,26 @@ from __future__ import annotations
 
 import numpy as np
 import pyroomacoustics as pra
-from pyroomacoustics.directivities import Cardioid, DirectionVector
+from pyroomacoustics.directivities import CardioidFamily, DirectionVector
 from pyroomacoustics.simulation.ism import compute_ism_rir
 from pyroomacoustics.simulation.rt import adjust_length_and_stack, interp_hist
 
 from .floorplan import FloorPlan
 
+MODEL_VERSION = 2        # bump when the RIRs of a given (plan, seed) change; trees of another version are refused
+# v1 (before 2026-12-15): diffuse tail hbss× too energetic (see late_tails), full-cardioid ears (goal in the null).
+# v2: tail energy as pyroomacoustics' hybrid model, sub-cardioid ears.
 EAR_OFFSET = 0.09        # m, head centre to each ear
 TAIL_DB = -60.0          # trim the RIR where the remaining (backward-integrated) energy falls below this
 MIC_AZIMUTHS = (0, 90, 180, 270)   # plan-frame facing of the four ear microphones of a node
 THETAS = (0, 90, 180, 270)
 RT_RAYS = 2000           # ray-tracing rays for the late diffuse tail (beyond the image-source order)
-# a cardioid's random-incidence energy response is 1/3 of an omni's; the diffuse tail is scaled accordingly
-CARDIOID_DIFFUSE_GAIN = float(np.sqrt(1.0 / 3.0))
+# Ear pattern p + (1 - p)·cos(angle): a sub-cardioid (rear gain 2p - 1 = 0.5, ILD up to 9.5 dB). v1 used a full
+# cardioid (p = 0.5), whose rear null sits exactly on the head centre: standing on the goal, both ears faced away
+# from the source and the direct sound vanished, so the goal was quieter than its neighbours.
+EAR_PATTERN_P = 0.75
+# random-incidence energy response of that pattern relative to an omni (p² + (1 - p)²/3); scales the diffuse tail
+CARDIOID_DIFFUSE_GAIN = float(np.sqrt(EAR_PATTERN_P ** 2 + (1.0 - EAR_PATTERN_P) ** 2 / 3.0))
 
 pra.constants.set("num_threads", 1)   # we parallelise over sources ourselves
 
@@ -75,10 +82,13 @@ def late_tails(plan: FloorPlan, source: int, receivers: np.ndarray, sample_rate:
         if n_bins < 2:
             tails += [np.zeros(1, np.float32)] * len(MIC_AZIMUTHS)
             continue
-        # energy envelope per sample (as pyroomacoustics' compute_rt_rir), carried by unit-power noise: a
-        # dense Gaussian tail instead of its (pure Python, slow) sparse Poisson train
+        # The histogram holds energy per bin of hbss samples. pyroomacoustics' compute_rt_rir scales its carrier to
+        # unit energy *per bin* before multiplying by sqrt(hist); we use a dense Gaussian carrier (instead of its
+        # pure-Python sparse Poisson train) with the same per-bin energy, i.e. power 1/hbss per sample. (A
+        # unit-power-per-sample carrier made the tail hbss× too energetic: +18 dB at 16 kHz, +22 dB at 44.1 kHz,
+        # drowning the direct path even at the source, so the goal sounded like its neighbours.)
         env = np.sqrt(np.maximum(interp_hist(adjust_length_and_stack(hists, n_bins).sum(axis=(0, 1)),
-                                             n_bins * hbss), 0.0)) * CARDIOID_DIFFUSE_GAIN
+                                             n_bins * hbss), 0.0) / hbss) * CARDIOID_DIFFUSE_GAIN
         for _ in MIC_AZIMUTHS:
             noise = rng.standard_normal(len(env))
             tails.append(np.pad(noise * env, (fdl2, 0)).astype(np.float32))
@@ -118,7 +128,7 @@ def simulate_source(plan: FloorPlan, source: int, sample_rate: int, max_order: i
     room = build_room(plan, sample_rate, max_order)
     sx, sy = plan.nodes[source]
     room.add_source([float(sx), float(sy), plan.ear_height])
-    dirs = [Cardioid(DirectionVector(azimuth=float(az), colatitude=90.0, degrees=True))
+    dirs = [CardioidFamily(DirectionVector(azimuth=float(az), colatitude=90.0, degrees=True), p=EAR_PATTERN_P)
             for _ in receivers for az in MIC_AZIMUTHS]
     room.add_microphone_array(ear_positions(plan, receivers), directivity=dirs)
     room.image_source_model()
