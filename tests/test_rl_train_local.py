@@ -30,17 +30,24 @@ def test_local_training_runs_each_variant(tmp_path, variant):
     assert res["episodes"]["n"] == 4 and 0.0 <= res["success"]["mean"] <= 1.0
 
 
-def test_resume_continues_exactly(tmp_path):
-    full = LocalTrainer(_world(), _cfg("saavn:PVC", steps=64), tmp_path / "full")
+@pytest.mark.parametrize("variant,split_steps", [("saavn:PVC", 32), ("avn", 48)])
+def test_resume_replays_the_uninterrupted_curve(tmp_path, variant, split_steps):
+    """A run stopped at any update (here off the checkpoint period, episodes in flight) and resumed gives the very
+    curve of the uninterrupted run: every row (returns, SR, losses), the parameters and the optimiser."""
+    full = LocalTrainer(_world(), _cfg(variant, steps=96, ckpt=4), tmp_path / "full")
     full.run()
-    part = LocalTrainer(_world(), _cfg("saavn:PVC", steps=32), tmp_path / "part")
+    part = LocalTrainer(_world(), _cfg(variant, steps=split_steps, ckpt=4), tmp_path / "part")
     part.run()
-    resumed = LocalTrainer(_world(), _cfg("saavn:PVC", steps=64), tmp_path / "part")
+    assert part.update % 4 != 0 and any(s.stats.steps for s in part.venv.sims)  # really mid-period, mid-episode
+    resumed = LocalTrainer(_world(), _cfg(variant, steps=96, ckpt=4), tmp_path / "part")
     resumed.run(resume=True)
-    assert resumed.step == full.step == 64 and resumed.update == full.update == 4
+    assert resumed.step == full.step == 96 and resumed.update == full.update == 6
     for a, b in zip(full.agent.parameters(), resumed.agent.parameters()):
         assert torch.equal(a, b)
-    for a, b in zip(full.attacker.parameters(), resumed.attacker.parameters()):
-        assert torch.equal(a, b)
-    assert [r["step"] for r in resumed.curve] == [r["step"] for r in full.curve]
-    assert [r["loss"] for r in resumed.curve] == [r["loss"] for r in full.curve]
+    if full.attacker is not None:
+        for a, b in zip(full.attacker.parameters(), resumed.attacker.parameters()):
+            assert torch.equal(a, b)
+    drop = ("steps_per_s",)
+    rows = lambda tr: [{k: v for k, v in r.items() if k not in drop} for r in tr.curve]  # noqa: E731
+    assert rows(resumed) == rows(full)
+    assert [r["episodes"] for r in full.curve][-1] > 0

@@ -135,6 +135,35 @@ class NavSim:
         for i, a in enumerate(self.attackers):
             self.applied[i] = (0, a.vol, a.cat)
 
+    # --- exact resume -------------------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """Everything that decides this env's future (plain ints/floats/dicts, safe for ``weights_only`` loading):
+        the three RNG streams, the episode being played and its running stats, the agent and attacker poses."""
+        if self.episode is None:
+            raise RuntimeError("state_dict() before reset()")
+        st = self.stats
+        return {"rng": [g.bit_generator.state for g in (self.rng, self.attacker_rng, self.noise_rng)],
+                "next_seq": self._next_seq, "episode_seq": getattr(self, "episode_seq", -1),
+                "episode": self.source.episodes.index(self.episode), "node": self.node, "theta": self.theta,
+                "stats": {"start_distance": st.start_distance, "path_length": st.path_length, "reward": st.reward,
+                          "steps": st.steps, "collisions": st.collisions, "success": st.success},
+                "distance": self.distance,
+                "attackers": [[a.node, a.theta, a.vol, a.cat] for a in self.attackers],
+                "applied": self.applied.tolist()}
+
+    def load_state_dict(self, state: dict) -> None:
+        for gen, rs in zip((self.rng, self.attacker_rng, self.noise_rng), state["rng"]):
+            gen.bit_generator.state = rs
+        self._next_seq = int(state["next_seq"])
+        self.reset(self.source.episodes[int(state["episode"])])  # scene, goal, sound; draws from no RNG stream...
+        self.episode_seq = int(state["episode_seq"])
+        self.node, self.theta, self.distance = int(state["node"]), int(state["theta"]), float(state["distance"])
+        self.stats = EpisodeStats(**state["stats"])
+        # ...except the attackers' reset above: their saved poses replace it, and the stream is restored after
+        self.attackers = [AttackerState(*map(int, a)) for a in state["attackers"]]
+        self.attacker_rng.bit_generator.state = state["rng"][1]
+        self.applied[...] = np.asarray(state["applied"], np.int64).reshape(self.applied.shape)
+
     # --- stepping -----------------------------------------------------------------------------------------------
     def step(self, action: int, attacker_action: np.ndarray | None = None) -> tuple[float, bool, bool]:
         """Apply the agent's and the attackers' actions simultaneously → (reward, done, truncated)."""

@@ -60,6 +60,20 @@ class VectorEnv:
         self._started = True
         return obs
 
+    def state_dict(self) -> dict:
+        """Per-env simulator state (see :meth:`NavSim.state_dict`); the observations are the caller's to keep."""
+        if not self._started:
+            raise RuntimeError("call reset() before state_dict()")
+        return {"sims": [sim.state_dict() for sim in self.sims]}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue exactly where :meth:`state_dict` was taken (same data, split, num_envs and env config)."""
+        if len(state["sims"]) != self.num_envs:
+            raise ValueError(f"env state holds {len(state['sims'])} envs, this vector env has {self.num_envs}")
+        for sim, st in zip(self.sims, state["sims"]):
+            sim.load_state_dict(st)
+        self._started = True
+
     def attacker_state(self) -> np.ndarray:
         """(K, N, 4) int64: node, theta, volume index, category index of every attacker now."""
         out = np.zeros((self.num_envs, self.num_attackers, 4), np.int64)

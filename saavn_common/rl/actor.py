@@ -67,6 +67,23 @@ class RolloutActor:
             self.a_hidden = self.attacker.initial_hidden(self.B, self.device)
             self.prev_action = torch.full((self.B, self.N, 3), -1, dtype=torch.long, device=self.device)
 
+    def state_dict(self) -> dict:
+        """The env state plus what the actor carries between steps (last observation, masks, recurrent states,
+        previous attacker action): with it a resumed run continues mid-episode, bit for bit."""
+        st = {"env": self.venv.state_dict(), "obs": {k: v.cpu() for k, v in self.obs.items()},
+              "masks": self.masks.cpu(), "hidden": self.hidden.cpu()}
+        if self.attacker is not None:
+            st.update(a_hidden=self.a_hidden.cpu(), prev_action=self.prev_action.cpu())
+        return st
+
+    def load_state_dict(self, st: dict) -> None:
+        self.venv.load_state_dict(st["env"])
+        self.obs = {k: v.to(self.device) for k, v in st["obs"].items()}
+        self.masks, self.hidden = st["masks"].to(self.device), st["hidden"].to(self.device)
+        self.a_hidden = None
+        if self.attacker is not None:
+            self.a_hidden, self.prev_action = st["a_hidden"].to(self.device), st["prev_action"].to(self.device)
+
     def rollout(self, storage: RolloutStorage) -> list[dict]:
         """Fill ``storage`` with its T steps; returns the metric dicts of the episodes that finished."""
         storage.reset(self.hidden, self.a_hidden)

@@ -8,9 +8,9 @@ Run directory layout::
     RUN_DIR/learning_curve.png return / SR / SPL against steps
     RUN_DIR/eval.json          final evaluation on the test split (clean and attacked, plus the random baseline)
 
-Exact resume: at every checkpoint boundary the environments are re-seeded from (seed, update) and reset, in an
-uninterrupted run as well as after ``--resume``, so a resumed run replays the same steps bit for bit (CPU). The price
-is that episodes in flight at a checkpoint are cut (not counted in the metrics).
+Exact resume: the checkpoint holds the environments' state (RNG streams, episodes in flight, poses) and the actor's
+(last observation, recurrent states), so ``--resume`` continues mid-episode and replays the uninterrupted run bit for
+bit (CPU), whatever update the previous run stopped at.
 """
 
 from __future__ import annotations
@@ -156,15 +156,12 @@ class LocalTrainer:
         np.random.seed(seed % 2**32)
         random.seed(seed)
 
-    def _restart_envs(self) -> None:
-        """Re-seed from (seed, update) and start fresh episodes with zero recurrent state (checkpoint boundary)."""
-        self.actor.restart(self.cfg.seed * 1_000_003 + self.update)
-
     def state_dict(self) -> dict:
         rng = rng_state()
         rng["sa"] = self.sa_gen.get_state()
         return {**model_state(self.agent, self.attacker, self.learner), "step": self.step, "update": self.update,
-                "curve": self.curve, "episodes": list(self.episodes), "rng": rng, "config": to_dict(self.cfg)}
+                "curve": self.curve, "episodes": list(self.episodes), "rng": rng, "config": to_dict(self.cfg),
+                "actor": self.actor.state_dict()}
 
     def save(self) -> None:
         write_checkpoint(self.out / "checkpoint.pt", self.state_dict())
@@ -179,6 +176,9 @@ class LocalTrainer:
         self.episodes = deque(st["episodes"], maxlen=self.cfg.window)
         set_rng_state(st["rng"])
         self.sa_gen.set_state(st["rng"]["sa"])
+        if "actor" not in st:
+            raise UserError(f"{path} predates exact resume (no environment state); start a new run")
+        self.actor.load_state_dict(st["actor"])
 
     # --- rollout + update -------------------------------------------------------------------------------------
     def _rollout(self) -> None:
@@ -196,8 +196,9 @@ class LocalTrainer:
                 raise UserError(f"--resume: no checkpoint at {ckpt}")
             self.load(ckpt)
             log.info("resumed %s at step %d (update %d)", self.out, self.step, self.update)
+        else:
+            self.actor.restart(self.cfg.seed * 1_000_003)
         atomic_write_text(self.out / "config.json", json.dumps(to_dict(self.cfg), indent=1))
-        self._restart_envs()
         t0, s0 = time.time(), self.step
         while self.step < self.cfg.steps:
             self._rollout()
@@ -209,7 +210,6 @@ class LocalTrainer:
             self.curve.append(row)
             if self.update % self.cfg.ckpt_every == 0 or self.step >= self.cfg.steps:
                 self.save()
-                self._restart_envs()
         return self.curve[-1] if self.curve else {}
 
     def _progress(self, stats: dict, sps: float) -> dict:
