@@ -44,7 +44,7 @@ class UpOptions:
     config_file: str | None = None
     overrides: list[str] = field(default_factory=list)
     num_envs: int | None = None
-    """environments per worker (default: the run config's num_envs)."""
+    """environments per worker (default: the run config's num_envs split over the workers, dist.envs_per_worker)."""
     eval_every: int = 5
     eval_episodes: int = 8
     final_eval: bool = True

@@ -29,7 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, required=True, help="environment steps to train")
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--data-root", default=None, help="SoundSpaces tree (default data/<preset>, generated if missing)")
-    p.add_argument("--num-envs", type=int, default=None, help="environments per worker (default: the preset's)")
+    p.add_argument("--num-envs", type=int, default=None,
+                   help="environments per worker (default: the preset's num_envs split over the workers)")
     p.add_argument("--config", default=None, help="YAML/TOML/JSON config file (ClusterConfig keys)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="config override, e.g. --set ppo.lr=5e-4 --set dist.max_policy_lag=2 (repeatable)")

@@ -31,3 +31,12 @@ def test_unknown_config_keys_are_refused_in_one_line():
         config_from_json(json.dumps({"dist": {"chunks_per_updat": 2}}))
     with pytest.raises(ConfigError):
         build_cluster_config("tiny", "saavn:PVC", 100, ["dist.stale_chunks=maybe"])
+
+
+def test_workers_split_the_run_envs_so_an_update_matches_the_local_batch():
+    from saavn_common.rl.dist_config import build_cluster_config
+
+    cfg = build_cluster_config("tiny", "avn", 1000, ["dist.chunks_per_update=2"])
+    assert cfg.num_envs == 8 and cfg.worker_envs() == 4   # 2 chunks x 4 envs x T = the local 8 x T batch
+    assert build_cluster_config("tiny", "avn", 1000, ["dist.chunks_per_update=16"]).worker_envs() == 1
+    assert build_cluster_config("tiny", "avn", 1000, ["dist.envs_per_worker=6"]).worker_envs() == 6

@@ -33,6 +33,10 @@ class DistConfig:
     """most chunks a worker samples with one policy version before it waits for newer weights (0 = never wait).
     With max_policy_lag 1 the default 2 keeps workers sampling while the learner updates (the second chunk is
     used at lag 1) without burning the shared CPU on chunks that would arrive too stale and be dropped."""
+    envs_per_worker: int = 0
+    """environments K of a worker started without --num-envs. 0 = num_envs // chunks_per_update, so that one
+    update consumes num_envs × T steps from chunks_per_update workers: the local trainer's batch (8 envs locally
+    = 2 workers × 4 under `saavn up`)."""
     queue_chunks: int = 64
     """bound of the queue between the bus callback and the update thread; a full queue drops (and counts) chunks."""
     ckpt_every: int = 20
@@ -43,7 +47,7 @@ class DistConfig:
     """a worker without a heartbeat for this long no longer counts as alive."""
 
     _ranges: ClassVar[dict[str, tuple]] = {"chunks_per_update": (1, 4096), "max_policy_lag": (0, 1_000_000),
-                                           "worker_chunks_per_version": (0, 1_000_000),
+                                           "worker_chunks_per_version": (0, 1_000_000), "envs_per_worker": (0, 1024),
                                            "queue_chunks": (1, 100_000), "ckpt_every": (1, None),
                                            "heartbeat_s": (0.05, 60.0), "worker_timeout_s": (0.1, 3600.0)}
 
@@ -54,6 +58,10 @@ class ClusterConfig(TrainConfig):
 
     dist: DistConfig = field(default_factory=DistConfig)
     """the distributed learner's batching and stale-chunk policy (see DistConfig)."""
+
+    def worker_envs(self) -> int:
+        """K of a worker that was not given --num-envs (see DistConfig.envs_per_worker)."""
+        return self.dist.envs_per_worker or max(1, self.num_envs // self.dist.chunks_per_update)
 
 
 def build_cluster_config(preset: str, variant: str, steps: int, overrides: list[str] | None = None, seed: int = 0,

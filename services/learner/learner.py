@@ -73,7 +73,7 @@ class Learner:
         self.agent, self.attacker, self.learned = models.agent, models.attacker, models.learned
         self.T = cfg.ppo.num_steps
         self.spec = chunk_spec(probe.obs_spec, probe.head_sizes, probe.num_attackers, self.T, cfg.model.hidden_size)
-        per_update = cfg.dist.chunks_per_update * cfg.num_envs * self.T
+        per_update = cfg.dist.chunks_per_update * cfg.worker_envs() * self.T
         sa = self.variant.kind == "sa-mdp"
         self.ppo = PPOLearner(self.agent, self.attacker, cfg.ppo, mode=self.variant.learner_mode,
                               sa_regularizer=make_regularizer(cfg.ppo) if sa else None, seed=cfg.seed,

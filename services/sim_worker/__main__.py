@@ -26,7 +26,8 @@ def parser() -> argparse.ArgumentParser:
     add_bus_args(p)
     p.add_argument("--run-id", default=os.environ.get("SAAVN_RUN_ID", "default"), help="run to join")
     p.add_argument("--data-root", required=True, help="SoundSpaces tree (the learner's dataset)")
-    p.add_argument("--num-envs", type=int, default=None, help="environments K (default: the run's num_envs)")
+    p.add_argument("--num-envs", type=int, default=None, help="environments K (default: the run's dist.envs_per_worker, "
+                   "i.e. num_envs / chunks_per_update)")
     p.add_argument("--metrics-port", type=int, default=None, help="Prometheus port (0 = any free port)")
     p.add_argument("--device", default="cpu", help="torch device for inference (cpu by default)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")

@@ -114,7 +114,7 @@ class SimWorker:
         seed = self.opts.seed if self.opts.seed is not None else zlib.crc32(self.id.encode()) & 0x7FFFFFFF
         torch.manual_seed(seed)
         variant = parse_variant(cfg.variant)
-        self.K = self.opts.num_envs or cfg.num_envs
+        self.K = self.opts.num_envs or cfg.worker_envs()
         data = SoundSpacesData(self.opts.data_root, cfg.dataset)
         env_cfg = variant.env_config(cfg.env, cfg.num_attackers)
         venv = VectorEnv(data, cfg.train_split, self.K, env_cfg, seed=seed)
