@@ -1,0 +1,217 @@
+"""Learning reproducibility on the tiny preset: AVN and SAAVN:PVC, local and distributed, several seeds.
+
+Trains every (variant, path, seed) run that is not finished yet (a run directory whose checkpoint reached --steps is
+reused, an unfinished one is resumed), then scores every run's final checkpoint on the same test episodes (clean and
+PVC_random, sampled actions with a fixed seed) and writes, under --report:
+
+    learning.json           per-run metrics (mean ± s.e. over the evaluation episodes) and wall times
+    learning.md             per-seed table + mean ± s.e. over seeds, random-baseline row, machine line, commands
+    learning_curves.png     training SR and return (running mean of the last 50 episodes) against env steps
+
+    python bench/learning.py --seeds 0 1 2 --steps 300000 --out runs/learning --report docs/results/learning
+
+Local runs go --jobs at a time (one torch thread each); a distributed run (`saavn up`: router, learner, 2 sim
+workers, evaluator) takes the whole machine, so those run one after another.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from bench.machine_info import describe  # noqa: E402
+
+VARIANTS = {"avn": "avn", "pvc": "saavn:PVC"}
+PATHS = ("local", "dist")
+
+
+def run_dir(out: Path, variant: str, path: str, seed: int) -> Path:
+    return out / f"{variant}-{path}-s{seed}"
+
+
+def finished_steps(d: Path) -> int:
+    curve = d / "curve.json"
+    try:
+        rows = json.loads(curve.read_text())
+    except (OSError, ValueError):
+        return 0
+    return int(rows[-1]["step"]) if rows else 0
+
+
+def train_cmd(variant: str, path: str, seed: int, steps: int, d: Path, data_root: Path) -> list[str]:
+    saavn = [sys.executable, "-m", "saavn_common.cli"]
+    resume = ["--resume"] if (d / "checkpoint.pt").exists() else []
+    if path == "local":
+        if resume:
+            return [*saavn, "train", "--local", "--out", str(d), "--data-root", str(data_root), "--steps",
+                    str(steps), "--no-eval", *resume]
+        return [*saavn, "train", "--local", "--preset", "tiny", "--variant", VARIANTS[variant], "--steps", str(steps),
+                "--seed", str(seed), "--out", str(d), "--data-root", str(data_root), "--no-eval",
+                "--set", "log_every=50"]
+    return [*saavn, "up", "--preset", "tiny", "--variant", VARIANTS[variant], "--workers", "2", "--steps", str(steps),
+            "--seed", str(seed), "--out", str(d), "--data-root", str(data_root), "--eval-every", "100000",
+            "--no-final-eval", *resume]
+
+
+def train(variant: str, path: str, seed: int, steps: int, out: Path, data_root: Path) -> float:
+    d = run_dir(out, variant, path, seed)
+    if finished_steps(d) >= steps:
+        return float(json.loads((d / "wall.json").read_text())["wall_s"]) if (d / "wall.json").is_file() else 0.0
+    d.mkdir(parents=True, exist_ok=True)
+    cmd = train_cmd(variant, path, seed, steps, d, data_root)
+    t0 = time.time()
+    with open(d / "bench.log", "ab") as log:
+        rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    wall = time.time() - t0
+    if rc != 0:
+        raise SystemExit(f"error: {' '.join(cmd)} exited {rc} (see {d / 'bench.log'})")
+    (d / "wall.json").write_text(json.dumps({"wall_s": wall, "cmd": cmd[2:]}))
+    print(f"trained {d.name} in {wall:.0f} s", flush=True)
+    return wall
+
+
+def evaluate_all(runs: list[tuple[str, str, int]], out: Path, data_root: Path, episodes: int) -> dict:
+    import torch
+
+    from saavn_common.data import SoundSpacesData
+    from saavn_common.rl.run_eval import evaluate_run
+    from saavn_common.rl.train_local import evaluate
+    from saavn_common.rl.run_eval import eval_env
+    from saavn_common.env.config import EnvConfig
+
+    torch.set_num_threads(1)
+    data = SoundSpacesData(data_root, "mp3d")
+    res: dict = {"runs": {}}
+    for variant, path, seed in runs:
+        d = run_dir(out, variant, path, seed)
+        r = evaluate_run(d, data, "test_telephone", episodes)
+        res["runs"][d.name] = {"variant": VARIANTS[variant], "path": path, "seed": seed, "steps": finished_steps(d),
+                               "wall_s": json.loads((d / "wall.json").read_text())["wall_s"]
+                               if (d / "wall.json").is_file() else None,
+                               **{env: {m: r[env][m] for m in ("success", "spl", "sspl", "reward", "dtg")}
+                                  for env in r}}
+        print(f"evaluated {d.name}: clean SR {r['clean']['success']['mean']:.2f} SPL {r['clean']['spl']['mean']:.3f}"
+              f" | PVC_random SR {r['PVC_random']['success']['mean']:.2f} SPL {r['PVC_random']['spl']['mean']:.3f}",
+              flush=True)
+    torch.manual_seed(1)
+    rnd = evaluate(data, "test_telephone", eval_env("clean", EnvConfig(), 1), None, None, episodes, 8, 1,
+                   torch.device("cpu"))
+    res["random"] = {m: rnd[m] for m in ("success", "spl", "sspl", "reward", "dtg")}
+    return res
+
+
+def report(res: dict, out: Path, report_dir: Path, steps: int, episodes: int, commit: str, argv: list[str]) -> None:
+    import numpy as np
+
+    report_dir.mkdir(parents=True, exist_ok=True)
+    (report_dir / "learning.json").write_text(json.dumps({"commit": commit, "machine": describe(), **res}, indent=1))
+    cell = lambda m: f"{m['success']['mean']:.2f} / {m['spl']['mean']:.3f}"  # noqa: E731
+    lines = [f"Commit `{commit}`, {steps} env steps per run, test split `test_telephone`, {episodes} episodes per "
+             f"cell (sampled actions, seed 1). Cells: SR / SPL.", "",
+             f"Machine: {describe()}", "", f"Command: `python bench/learning.py {' '.join(argv)}`", "",
+             "| run | seed | clean SR / SPL | PVC_random SR / SPL | wall (s) |", "|---|---|---|---|---|"]
+    rnd = res["random"]
+    lines.append(f"| random (perfect stopping) | – | {cell(rnd)} | {cell(rnd)} | – |")
+    groups: dict[str, list[dict]] = {}
+    for name, r in res["runs"].items():
+        key = f"{r['variant']} {r['path']}"
+        groups.setdefault(key, []).append(r)
+        wall = f"{r['wall_s']:.0f}" if r.get("wall_s") else "–"
+        lines.append(f"| {key} | {r['seed']} | {cell(r['clean'])} | {cell(r['PVC_random'])} | {wall} |")
+    lines += ["", "Mean ± s.e. over seeds:", "", "| run | seeds | clean SR | clean SPL | PVC_random SR | "
+              "PVC_random SPL |", "|---|---|---|---|---|---|"]
+    for key, rs in groups.items():
+        def ms(env: str, m: str) -> str:
+            v = np.array([r[env][m]["mean"] for r in rs])
+            se = v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0
+            return f"{v.mean():.3f} ± {se:.3f}"
+        lines.append(f"| {key} | {len(rs)} | {ms('clean', 'success')} | {ms('clean', 'spl')} | "
+                     f"{ms('PVC_random', 'success')} | {ms('PVC_random', 'spl')} |")
+    (report_dir / "learning.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    plot(res, out, report_dir / "learning_curves.png")
+
+
+def plot(res: dict, out: Path, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.2))
+    colors = {("avn", "local"): "tab:blue", ("avn", "dist"): "tab:cyan", ("saavn:PVC", "local"): "tab:red",
+              ("saavn:PVC", "dist"): "tab:orange"}
+    seen = set()
+    for name, r in res["runs"].items():
+        rows = json.loads((out / name / "curve.json").read_text())
+        steps = [x["step"] for x in rows]
+        key = (r["variant"], r["path"])
+        label = None if key in seen else f"{r['variant']} {'saavn up, 2 workers' if r['path'] == 'dist' else 'local'}"
+        seen.add(key)
+        a1.plot(steps, [x["success"] for x in rows], color=colors[key], alpha=0.8, lw=1, label=label)
+        a2.plot(steps, [x["return"] for x in rows], color=colors[key], alpha=0.8, lw=1, label=label)
+    for ax, what in ((a1, "training SR (last 50 episodes)"), (a2, "training return (last 50 episodes)")):
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(what)
+        ax.xaxis.set_major_formatter(EngFormatter())
+        ax.grid(alpha=0.3)
+    a1.set_ylim(0, 1.02)
+    a1.axhline(res["random"]["success"]["mean"], color="gray", ls="--", lw=1, label="random (perfect stopping)")
+    a1.legend(loc="lower right", fontsize=8)
+    fig.suptitle("tiny preset: AVN and SAAVN:PVC, local and distributed, one line per seed")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--steps", type=int, default=300_000)
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    ap.add_argument("--paths", nargs="+", default=list(PATHS), choices=list(PATHS))
+    ap.add_argument("--out", type=Path, default=Path("runs/learning"))
+    ap.add_argument("--data-root", type=Path, default=Path("data/tiny"))
+    ap.add_argument("--report", type=Path, default=Path("runs/learning/report"))
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--jobs", type=int, default=2, help="local runs trained at once")
+    ap.add_argument("--train-only", action="store_true")
+    ap.add_argument("--eval-only", action="store_true",
+                    help="train nothing: evaluate and report the runs of the matrix that reached --steps")
+    args = ap.parse_args()
+    if not (args.data_root / "manifest.json").is_file():
+        subprocess.check_call([sys.executable, "-m", "saavn_common.cli", "data", "make", "--preset", "tiny", "--out",
+                               str(args.data_root)])
+    print(f"machine: {describe()}", flush=True)
+    runs = [(v, p, s) for v in args.variants for p in args.paths for s in args.seeds]
+    if args.eval_only:
+        runs = [r for r in runs if finished_steps(run_dir(args.out, *r)) >= args.steps]
+        if not runs:
+            raise SystemExit(f"error: no run under {args.out} reached {args.steps} steps")
+    else:
+        local = [r for r in runs if r[1] == "local"]
+        with ThreadPoolExecutor(max(1, args.jobs)) as pool:
+            list(pool.map(lambda r: train(*r, args.steps, args.out, args.data_root), local))
+        for r in runs:
+            if r[1] == "dist":
+                train(*r, args.steps, args.out, args.data_root)
+    if args.train_only:
+        return 0
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    res = evaluate_all(runs, args.out, args.data_root, args.episodes)
+    report(res, args.out, args.report, args.steps, args.episodes, commit, sys.argv[1:])
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

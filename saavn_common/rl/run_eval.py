@@ -1,0 +1,83 @@
+"""Evaluate a finished run directory (local or distributed) on a split: its checkpoint's agent, clean and attacked.
+
+Both trainers write ``config.json`` and ``checkpoint.pt`` with the same ``agent`` / ``attacker`` state dicts, so one
+loader serves both and runs trained either way are scored by the very same episodes (``train_local.evaluate``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from .. import config as cfgmod
+from ..env.config import AttackerConfig, EnvConfig
+from ..errors import UserError
+from .actor import build_models
+from .checkpoint import read_checkpoint
+from .networks import AgentNet, AttackerPolicy
+
+# evaluation environments by name: the env config a run's own env config turns into
+EVAL_ENVS = ("clean", "PVC_random")
+
+
+@dataclass
+class RunModels:
+    cfg: object
+    """the run's TrainConfig (local) or ClusterConfig (distributed)."""
+    agent: AgentNet
+    attacker: AttackerPolicy | None
+    steps: int
+
+
+def load_run(run_dir: Path, data, device: torch.device) -> RunModels:
+    """The trained networks of ``run_dir`` (config.json + checkpoint.pt)."""
+    from ..env.vector import VectorEnv
+    from .dist_config import ClusterConfig
+    from .train_local import TrainConfig
+    from .variants import parse_variant
+
+    run_dir = Path(run_dir)
+    try:
+        raw = json.loads((run_dir / "config.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise UserError(f"{run_dir}: no readable config.json ({exc})") from None
+    cfg = cfgmod.from_dict(ClusterConfig if "dist" in raw else TrainConfig, raw)
+    env_cfg = parse_variant(cfg.variant).env_config(cfg.env, cfg.num_attackers)
+    probe = VectorEnv(data, cfg.train_split, 1, env_cfg, seed=cfg.seed)
+    models = build_models(probe, cfg.model, device)
+    st = read_checkpoint(run_dir / "checkpoint.pt", device)
+    models.agent.load_state_dict(st["agent"])
+    if models.attacker is not None and st.get("attacker") is not None:
+        models.attacker.load_state_dict(st["attacker"])
+    return RunModels(cfg, models.agent, models.attacker, int(st["step"]))
+
+
+def eval_env(name: str, base: EnvConfig, num_attackers: int) -> EnvConfig:
+    """``clean`` (no attacker) or ``PVC_random`` (``num_attackers`` attackers, every head random)."""
+    if name == "clean":
+        return dataclasses.replace(base, num_attackers=0)
+    if name == "PVC_random":
+        return dataclasses.replace(base, num_attackers=num_attackers, attacker=AttackerConfig())
+    raise UserError(f"unknown evaluation environment {name!r} (known: {', '.join(EVAL_ENVS)})")
+
+
+def evaluate_run(run_dir: Path, data, split: str, episodes: int = 100, envs: tuple[str, ...] = EVAL_ENVS,
+                 seed: int = 1, num_envs: int = 8, device: torch.device | None = None,
+                 random_baseline: bool = False) -> dict[str, dict]:
+    """{env name: aggregated metrics} for the run's agent (and ``random/<env>`` rows when asked)."""
+    from .train_local import evaluate
+
+    dev = device or torch.device("cpu")
+    run = load_run(run_dir, data, dev)
+    out: dict[str, dict] = {}
+    for name in envs:
+        env_cfg = eval_env(name, run.cfg.env, run.cfg.num_attackers)
+        torch.manual_seed(seed)  # the policy samples its actions: same draws for every run and rerun
+        out[name] = evaluate(data, split, env_cfg, run.agent, None, episodes, num_envs, seed, dev)
+        if random_baseline:
+            out[f"random/{name}"] = evaluate(data, split, env_cfg, None, None, episodes, num_envs, seed, dev)
+    return out
