@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DATA ?= data/tiny
 RUN ?= runs/quickstart
 
-.PHONY: install run test test-all clean
+.PHONY: install run test test-learning test-all clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -27,7 +27,11 @@ run: $(STAMP)
 	$(BIN)/saavn up --preset tiny --variant saavn:PVC --workers 2 --steps $(STEPS) --data-root $(DATA) --out $(RUN) --resume
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q -m "not slow" tests
+	$(BIN)/python -m pytest -n 2 -q -m "not slow and not learning" tests
+
+# bounded learning regression check (AVN on a fresh tiny tree, ~3 min on one core)
+test-learning: $(STAMP)
+	$(BIN)/python -m pytest -q -m learning tests
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q tests
