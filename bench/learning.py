@@ -84,7 +84,7 @@ def evaluate_all(runs: list[tuple[str, str, int]], out: Path, data_root: Path, e
 
     from saavn_common.data import SoundSpacesData
     from saavn_common.rl.run_eval import evaluate_run
-    from saavn_common.rl.train_local import evaluate
+    from saavn_common.rl.evaluation import evaluate
     from saavn_common.rl.run_eval import eval_env
     from saavn_common.env.config import EnvConfig
 

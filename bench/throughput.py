@@ -62,7 +62,7 @@ def bench_cluster(args: argparse.Namespace) -> None:
     import torch
 
     from saavn_common.cluster import Cluster, UpOptions
-    from saavn_common.rl.dist_config import build_cluster_config
+    from saavn_common.run_config import build_cluster_config
 
     from saavn_common.rl.config import ModelConfig
 

@@ -95,7 +95,7 @@ def wait_for(fetch: Callable[[float], bytes | None], what: str, stop: threading.
 
 def fetch_run_config(bus: RunBus, stop: threading.Event, timeout_s: float | None = None):
     """The run's ClusterConfig from the learner's ``config`` queryable (None if stopped while waiting)."""
-    from .rl.dist_config import config_from_json
+    from .run_config import config_from_json
 
     data = wait_for(bus.fetch_config, "run configuration", stop, timeout_s)
     if data is None:

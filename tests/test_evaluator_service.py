@@ -27,7 +27,7 @@ from saavn_common.data.generate.make import make_dataset
 from saavn_common.data.generate.presets import get_preset
 from saavn_common.env.vector import VectorEnv
 from saavn_common.rl.actor import build_models
-from saavn_common.rl.dist_config import build_cluster_config
+from saavn_common.run_config import build_cluster_config
 from saavn_common.rl.variants import parse_variant
 from services.evaluator.envs import DEFAULT_ENVS
 

@@ -56,7 +56,7 @@ def _roll(actor, storage, models, seq: int, version: int = 0):
 def _same(a: Batch, b: Batch) -> None:
     for f in dataclasses.fields(Batch):
         x, y = getattr(a, f.name), getattr(b, f.name)
-        if f.name in ("obs", "extra"):
+        if f.name == "obs":
             assert x.keys() == y.keys(), f.name
             for k in x:
                 assert torch.equal(x[k], y[k]), f"{f.name}[{k}]"

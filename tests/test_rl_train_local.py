@@ -4,7 +4,9 @@ import pytest
 import torch
 
 from saavn_common.rl.config import ModelConfig, PPOConfig
-from saavn_common.rl.train_local import LocalTrainer, TrainConfig, evaluate
+from saavn_common.rl.evaluation import evaluate
+from saavn_common.rl.train_local import LocalTrainer
+from saavn_common.run_config import TrainConfig
 
 import rl_helpers  # noqa: F401  (one torch thread per xdist worker)
 from env_world import nine_node_world as _world

@@ -7,7 +7,7 @@ import pytest
 from saavn_common.bus import wire
 from saavn_common.config import to_dict
 from saavn_common.errors import ConfigError
-from saavn_common.rl.dist_config import build_cluster_config, config_from_json
+from saavn_common.run_config import build_cluster_config, config_from_json
 
 
 def test_cluster_config_round_trips_through_a_run_config_message():
@@ -34,7 +34,7 @@ def test_unknown_config_keys_are_refused_in_one_line():
 
 
 def test_workers_split_the_run_envs_so_an_update_matches_the_local_batch():
-    from saavn_common.rl.dist_config import build_cluster_config
+    from saavn_common.run_config import build_cluster_config
 
     cfg = build_cluster_config("tiny", "avn", 1000, ["dist.chunks_per_update=2"])
     assert cfg.num_envs == 8 and cfg.worker_envs() == 4   # 2 chunks x 4 envs x T = the local 8 x T batch

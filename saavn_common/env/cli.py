@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 
 from .. import config as cfgmod
 from ..errors import ConfigError, UserError
 from .config import HEADS, AttackerConfig, EnvConfig
-from .metrics import LABELS, METRICS, aggregate, format_table
-from .random_policy import RandomPolicy
+from .metrics import LABELS, METRICS, format_table
+
+log = logging.getLogger(__name__)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -53,9 +55,10 @@ def _env_config(args) -> EnvConfig:
 
 
 def cmd_rollout(args) -> int:
+    import torch
+
     from ..data import SoundSpacesData
-    from .rollout import run_episodes
-    from .vector import VectorEnv
+    from ..rl.evaluation import evaluate
 
     if args.episodes < 1:
         raise UserError("--episodes must be >= 1")
@@ -63,10 +66,12 @@ def cmd_rollout(args) -> int:
         raise UserError("--num-envs must be >= 1")
     cfg = _env_config(args)
     data = SoundSpacesData(args.data_root, args.dataset)
-    env = VectorEnv(data, args.split, num_envs=args.num_envs, cfg=cfg, seed=args.seed)
-    policy = RandomPolicy(args.seed)
-    eps = run_episodes(env, lambda e, obs: policy.act(e.on_goal()), args.episodes)
-    agg = aggregate(eps)
+    n_split = len(data.episodes(args.split))
+    if args.episodes > n_split:
+        log.warning("%d episodes asked, the split has %d: episodes are replayed (with fresh random actions)",
+                    args.episodes, n_split)
+    agg = evaluate(data, args.split, cfg, None, None, args.episodes, args.num_envs, args.seed, torch.device("cpu"))
+    eps = range(int(agg["episodes"]["n"]))
     if args.json:
         out = {LABELS[k]: agg[k]["mean"] for k in METRICS}
         out["se"] = {LABELS[k]: agg[k]["se"] for k in METRICS}

@@ -49,7 +49,7 @@ class RolloutActor:
     and the storage records, s + δ).
     """
 
-    def __init__(self, venv, agent: AgentNet, attacker: AttackerPolicy | None, device: torch.device,
+    def __init__(self, venv, agent: AgentNet | None, attacker: AttackerPolicy | None, device: torch.device,
                  sa: tuple[PPOConfig, torch.Generator] | None = None) -> None:
         self.venv, self.agent, self.attacker, self.device, self.sa = venv, agent, attacker, device, sa
         self.B = venv.num_envs
@@ -61,7 +61,7 @@ class RolloutActor:
             self.venv.seed(seed)
         self.obs = tensors(self.venv.reset(), self.device)
         self.masks = torch.zeros(self.B, device=self.device)
-        self.hidden = self.agent.initial_hidden(self.B, self.device)
+        self.hidden = self.agent.initial_hidden(self.B, self.device) if self.agent is not None else None
         self.a_hidden: Tensor | None = None
         if self.attacker is not None:
             self.a_hidden = self.attacker.initial_hidden(self.B, self.device)
@@ -84,33 +84,46 @@ class RolloutActor:
         if self.attacker is not None:
             self.a_hidden, self.prev_action = st["a_hidden"].to(self.device), st["prev_action"].to(self.device)
 
+    def step(self, deterministic: bool = False, random_policy=None) -> dict:
+        """Act on the current observation, step the env, carry the state over → what the step consumed and gave:
+        obs / masks (before the step), agent and attacker outputs, reward, done, info. ``random_policy`` (with
+        ``agent=None``) plays the random baseline instead of the agent network."""
+        obs, masks = self.obs, self.masks
+        if self.sa is not None:  # SA-MDP: the agent acts on (and learns from) s + δ^adv; vision untouched
+            obs = perturb_step(self.agent, obs, self.hidden, masks, self.sa[0], self.sa[1])
+        out = None
+        if random_policy is not None:
+            action = random_policy.act(self.venv.on_goal())
+        else:
+            out = act_agent(self.agent, obs, self.hidden, masks, deterministic)
+            action = out["action"].cpu().numpy()
+        a_out = None
+        if self.attacker is not None:
+            a_out = act_attacker(self.attacker, obs, self.a_hidden, masks, self.prev_action, deterministic)
+        nobs, reward, done, info = self.venv.step(action, a_out["action"].cpu().numpy() if a_out is not None else None)
+        done_t = torch.from_numpy(done).to(self.device)
+        att = None
+        if a_out is not None:
+            applied = torch.from_numpy(info["attacker_applied"]).to(self.device)
+            att = {"action": applied, "prev_action": self.prev_action, "logp": a_out["logp"], "value": a_out["value"]}
+            self.prev_action = torch.where(done_t[:, None, None], torch.full_like(applied, -1), applied)
+            self.a_hidden = a_out["hidden"]
+        if out is not None:
+            self.hidden = out["hidden"]
+        self.masks = (~done_t).float()
+        self.obs = tensors(nobs, self.device)
+        return {"obs": obs, "masks": masks, "agent": out, "attacker": att, "action": action, "reward": reward,
+                "done": done, "done_t": done_t, "info": info}
+
     def rollout(self, storage: RolloutStorage) -> list[dict]:
         """Fill ``storage`` with its T steps; returns the metric dicts of the episodes that finished."""
         storage.reset(self.hidden, self.a_hidden)
         episodes: list[dict] = []
         for _ in range(storage.T):
-            obs = self.obs
-            if self.sa is not None:  # SA-MDP: the agent acts on (and learns from) s + δ^adv; vision untouched
-                obs = perturb_step(self.agent, obs, self.hidden, self.masks, self.sa[0], self.sa[1])
-            out = act_agent(self.agent, obs, self.hidden, self.masks)
-            a_out = None
-            if self.attacker is not None:
-                a_out = act_attacker(self.attacker, obs, self.a_hidden, self.masks, self.prev_action)
-            nobs, reward, done, info = self.venv.step(out["action"].cpu().numpy(),
-                                                      a_out["action"].cpu().numpy() if a_out is not None else None)
-            done_t = torch.from_numpy(done).to(self.device)
-            att = None
-            if a_out is not None:
-                applied = torch.from_numpy(info["attacker_applied"]).to(self.device)
-                att = {"action": applied, "prev_action": self.prev_action, "logp": a_out["logp"],
-                       "value": a_out["value"]}
-                self.prev_action = torch.where(done_t[:, None, None], torch.full_like(applied, -1), applied)
-                self.a_hidden = a_out["hidden"]
-            storage.insert(obs, self.masks, out, torch.from_numpy(reward).to(self.device), done_t, att)
-            self.hidden = out["hidden"]
-            self.masks = (~done_t).float()
-            self.obs = tensors(nobs, self.device)
-            episodes.extend(info["episodes"])
+            s = self.step()
+            storage.insert(s["obs"], s["masks"], s["agent"], torch.from_numpy(s["reward"]).to(self.device),
+                           s["done_t"], s["attacker"])
+            episodes.extend(s["info"]["episodes"])
         return episodes
 
     def bootstrap(self) -> tuple[Tensor, Tensor | None]:

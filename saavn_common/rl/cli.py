@@ -28,7 +28,10 @@ def _train_gym(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     from ..data import SoundSpacesData
-    from .train_local import LocalTrainer, build_config, evaluate, final_evaluation, resolve_device
+    from ..device import resolve_device
+    from ..run_config import build_config
+    from .evaluation import evaluate
+    from .train_local import LocalTrainer, final_evaluation
     from ..env.config import AttackerConfig
     from ..env.metrics import format_table
     from ..atomic import atomic_write_text
@@ -48,7 +51,7 @@ def _train(args: argparse.Namespace) -> int:
         if not cfg_path.is_file():
             raise UserError(f"--resume: {cfg_path} not found")
         from .. import config as cfgmod
-        from .train_local import TrainConfig
+        from ..run_config import TrainConfig
         cfg = cfgmod.from_dict(TrainConfig, cfgmod.apply_overrides(json.loads(cfg_path.read_text()), args.set))
         if args.steps is not None:
             cfg = dataclasses.replace(cfg, steps=args.steps)

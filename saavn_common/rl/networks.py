@@ -13,11 +13,10 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from ..env.config import HEADS  # attacker action components, in the env's attacker_action order
 from ..errors import ConfigError
 from .config import ModelConfig
 
-HEADS: tuple[str, str, str] = ("pos", "vol", "cat")
-"""Attacker action components, in the order of the env's attacker_action last axis."""
 
 ObsSpec = Mapping[str, tuple[Sequence[int], object]]
 

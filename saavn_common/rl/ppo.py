@@ -8,7 +8,6 @@ L = w1·L^{ν,cat} + w2·L^{ν,vol} + w3·L^{ν,pos} + w4·L^ω.
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 from typing import Callable, Literal
 
@@ -232,7 +231,3 @@ class PPOLearner:
             o.load_state_dict(state["optimizers"][k])
         self.num_updates = int(state["num_updates"])
         self.generator.set_state(state["generator"])
-
-
-def all_parameters(*modules: nn.Module | None) -> list[nn.Parameter]:
-    return list(itertools.chain.from_iterable(m.parameters() for m in modules if m is not None))

@@ -1,7 +1,7 @@
 """Evaluate a finished run directory (local or distributed) on a split: its checkpoint's agent, clean and attacked.
 
 Both trainers write ``config.json`` and ``checkpoint.pt`` with the same ``agent`` / ``attacker`` state dicts, so one
-loader serves both and runs trained either way are scored by the very same episodes (``train_local.evaluate``).
+loader serves both and runs trained either way are scored by the very same episodes (``evaluation.evaluate``).
 """
 
 from __future__ import annotations
@@ -36,8 +36,7 @@ class RunModels:
 def load_run(run_dir: Path, data, device: torch.device) -> RunModels:
     """The trained networks of ``run_dir`` (config.json + checkpoint.pt)."""
     from ..env.vector import VectorEnv
-    from .dist_config import ClusterConfig
-    from .train_local import TrainConfig
+    from ..run_config import ClusterConfig, TrainConfig
     from .variants import parse_variant
 
     run_dir = Path(run_dir)
@@ -69,7 +68,7 @@ def evaluate_run(run_dir: Path, data, split: str, episodes: int = 100, envs: tup
                  seed: int = 1, num_envs: int = 8, device: torch.device | None = None,
                  random_baseline: bool = False) -> dict[str, dict]:
     """{env name: aggregated metrics} for the run's agent (and ``random/<env>`` rows when asked)."""
-    from .train_local import evaluate
+    from .evaluation import evaluate
 
     dev = device or torch.device("cpu")
     run = load_run(run_dir, data, dev)

@@ -30,7 +30,7 @@ attacker_learned       (N, 3) bool         which (attacker, head) pairs are lear
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Iterator, Mapping
 
 import numpy as np
@@ -78,15 +78,12 @@ class Batch:
     agent_ret: Tensor | None = None
     attacker_adv: Tensor | None = None
     attacker_ret: Tensor | None = None
-    extra: dict[str, Tensor] = field(default_factory=dict)
-    """free-form (T, B, ...) tensors carried through minibatching (e.g. SA-MDP clean spectrograms)."""
 
     @classmethod
     def from_arrays(cls, **fields: object) -> "Batch":
         """Build from numpy arrays / tensors (zero-copy where possible)."""
         obs = {k: _t(v) for k, v in dict(fields.pop("obs")).items()}  # type: ignore[arg-type]
-        extra = {k: _t(v) for k, v in dict(fields.pop("extra", {}) or {}).items()}  # type: ignore[arg-type]
-        return cls(obs=obs, extra=extra, **{k: _t(v) for k, v in fields.items()})  # type: ignore[arg-type]
+        return cls(obs=obs, **{k: _t(v) for k, v in fields.items()})  # type: ignore[arg-type]
 
     @property
     def T(self) -> int:
@@ -103,9 +100,8 @@ class Batch:
     def to(self, device: torch.device | str) -> "Batch":
         def mv(x: Tensor | None) -> Tensor | None:
             return None if x is None else x.to(device, non_blocking=True)
-        out = {f.name: mv(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name not in ("obs", "extra")}
-        return Batch(obs={k: mv(v) for k, v in self.obs.items()}, extra={k: mv(v) for k, v in self.extra.items()},
-                     **out)  # type: ignore[arg-type]
+        out = {f.name: mv(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "obs"}
+        return Batch(obs={k: mv(v) for k, v in self.obs.items()}, **out)  # type: ignore[arg-type]
 
     def total_attacker_value(self, values: Tensor, cfg: PPOConfig) -> Tensor:
         """V^ν = Σ_k w_k V^k / Σ_k w_k over the learned heads k of each attacker: (..., N, 3) → (..., N)."""
@@ -135,14 +131,14 @@ class Batch:
         return out
 
     def _map(self, tb: Callable[[Tensor], Tensor], other: Callable[[str, Tensor], Tensor | None]) -> "Batch":
-        """A new Batch with ``tb`` applied to every (T, B, ...) tensor (obs and extra included) and ``other`` to the
+        """A new Batch with ``tb`` applied to every (T, B, ...) tensor (obs included) and ``other`` to the
         rest (initial hidden states, bootstraps); ``attacker_learned`` and absent fields are kept as they are."""
         kw: dict[str, object] = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if v is None or f.name == "attacker_learned":
                 kw[f.name] = v
-            elif f.name in ("obs", "extra"):
+            elif f.name == "obs":
                 kw[f.name] = {k: tb(x) for k, x in v.items()}
             elif f.name in _TB_FIELDS:
                 kw[f.name] = tb(v)
@@ -209,12 +205,10 @@ class RolloutStorage:
             self.attacker_logp = z(T, B, num_attackers, 3)
             self.attacker_value = z(T, B, num_attackers, 3)
             self.attacker_bootstrap = z(B, num_attackers, 3)
-        self.extra: dict[str, Tensor] = {}
         self.step = 0
 
     def insert(self, obs: Mapping[str, Tensor], masks: Tensor, agent: Mapping[str, Tensor], reward: Tensor,
-               done: Tensor, attacker: Mapping[str, Tensor] | None = None, extra: Mapping[str, Tensor] | None = None
-               ) -> None:
+               done: Tensor, attacker: Mapping[str, Tensor] | None = None) -> None:
         """Store step ``self.step``: the obs acted on, its mask, the agent's action/logp/value, the reward and done
         that followed, and optionally the attacker's applied action/prev action/logp/values."""
         t = self.step
@@ -231,10 +225,6 @@ class RolloutStorage:
             self.attacker_prev_action[t].copy_(attacker["prev_action"])
             self.attacker_logp[t].copy_(attacker["logp"])
             self.attacker_value[t].copy_(attacker["value"])
-        for k, v in (extra or {}).items():
-            if k not in self.extra:
-                self.extra[k] = torch.zeros((self.T, *v.shape), dtype=v.dtype, device=v.device)
-            self.extra[k][t].copy_(v)
         self.step += 1
 
     def batch(self, agent_bootstrap: Tensor, attacker_bootstrap: Tensor | None = None,
@@ -245,7 +235,7 @@ class RolloutStorage:
         kw: dict[str, object] = dict(obs=dict(self.obs), masks=self.masks, rewards=self.rewards, dones=self.dones,
                                      agent_hidden0=self.agent_hidden0, agent_action=self.agent_action,
                                      agent_logp=self.agent_logp, agent_value=self.agent_value,
-                                     agent_bootstrap=self.agent_bootstrap, extra=dict(self.extra))
+                                     agent_bootstrap=self.agent_bootstrap)
         if self.N:
             assert attacker_bootstrap is not None
             self.attacker_bootstrap.copy_(attacker_bootstrap)

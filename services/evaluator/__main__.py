@@ -25,7 +25,7 @@ from saavn_common.bus.keys import check_id
 from saavn_common.bus.session import add_bus_args, bus_config_from_args, open_session
 from saavn_common.bus.telemetry import EvaluatorMetrics
 from saavn_common.errors import ConfigError, UserError
-from saavn_common.rl.train_local import resolve_device
+from saavn_common.device import resolve_device
 from saavn_common.service import exit_on_user_error, fetch_run_config, setup_logging, stop_on_signals
 
 from .envs import DEFAULT_ENVS, parse_env_names

@@ -13,7 +13,7 @@ from saavn_common.bus.weights import load_arrays
 from saavn_common.bus.wire import Weights, WireError
 from saavn_common.errors import ConfigError
 from saavn_common.rl.actor import Models, build_models
-from saavn_common.rl.dist_config import ClusterConfig, config_from_json
+from saavn_common.run_config import ClusterConfig, config_from_json
 from saavn_common.rl.variants import Variant, parse_variant
 
 log = logging.getLogger(__name__)

@@ -1,5 +1,5 @@
 """Record a few full evaluation episodes (agent/attacker poses, actions, volumes, categories, rewards) as
-``EpisodeTrace``s, through the ``observer`` hook of ``rl.train_local.evaluate``.
+``EpisodeTrace``s, through the ``observer`` hook of ``rl.evaluation.evaluate``.
 
 The sampled episodes are the first ``limit`` positions of the split (``NavSim.episode_seq``), so every evaluated
 version records the same start/goal pairs and their maps can be compared across versions.

@@ -29,7 +29,7 @@ from saavn_common.bus.wire import Control, EvalResult, Weights, WireError, decod
 from saavn_common.data import SoundSpacesData
 from saavn_common.env.vector import VectorEnv
 from saavn_common.errors import ConfigError, UserError
-from saavn_common.rl.train_local import evaluate
+from saavn_common.rl.evaluation import evaluate
 from saavn_common.service import Heartbeater, instance_id
 
 from . import envs as envmod

@@ -18,7 +18,7 @@ from pathlib import Path
 from saavn_common import config as cfgmod
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.session import add_bus_args, bus_config_from_args, open_session
-from saavn_common.rl.dist_config import ClusterConfig, build_cluster_config
+from saavn_common.run_config import ClusterConfig, build_cluster_config
 from saavn_common.service import check_data_root, exit_on_user_error, setup_logging, stop_on_signals
 
 from .learner import Learner

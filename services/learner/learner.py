@@ -33,11 +33,11 @@ from saavn_common.config import to_dict
 from saavn_common.errors import UserError
 from saavn_common.rl.actor import build_models
 from saavn_common.rl.chunking import batch_from_chunks, chunk_spec, revalue_chunk
-from saavn_common.rl.dist_config import ClusterConfig
-from saavn_common.rl.networks import HEADS
-from saavn_common.rl.ppo import PPOLearner
+from saavn_common.run_config import ClusterConfig
+from saavn_common.rl.ppo import BRANCHES, PPOLearner
 from saavn_common.rl.sa_mdp import make_regularizer
-from saavn_common.rl.train_local import plot_curve, resolve_device
+from saavn_common.device import resolve_device
+from saavn_common.plots import plot_curve
 from saavn_common.rl.variants import parse_variant
 from saavn_common.rl.checkpoint import (load_model_state, model_state, read_checkpoint, rng_state,
                                          set_rng_state, write_checkpoint)
@@ -46,9 +46,6 @@ from saavn_common.service import Heartbeater, decode_control
 from .ingest import ChunkIngest
 
 log = logging.getLogger("saavn.learner")
-
-BRANCHES = ("agent", *HEADS)
-
 
 class Learner:
     def __init__(self, bus: RunBus, cfg: ClusterConfig, data_root: Path, out: Path, stop: threading.Event,

@@ -22,7 +22,7 @@ from saavn_common.bus.weights import load_arrays, template
 from saavn_common.rl.actor import RolloutActor, build_models
 from saavn_common.rl.chunking import chunk_from_rollout
 from saavn_common.rl.storage import RolloutStorage
-from saavn_common.rl.train_local import resolve_device
+from saavn_common.device import resolve_device
 from saavn_common.rl.variants import parse_variant
 from saavn_common.service import Heartbeater, decode_control, fetch_run_config, wait_for
 

@@ -1,0 +1,37 @@
+"""Learning-curve figure shared by the local trainer and the learner service (written atomically)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .atomic import atomic_open
+
+
+def plot_curve(curve: list[dict], path: Path, title: str) -> None:
+    """Return, SR and SPL (running means over the last episodes) against steps; written atomically."""
+    if not curve:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from matplotlib.ticker import EngFormatter
+
+    steps = [r["step"] for r in curve]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    a1.plot(steps, [r["return"] for r in curve])
+    a1.set_xlabel("steps")
+    a1.set_ylabel("episode return (running mean)")
+    a2.plot(steps, [r["success"] for r in curve], label="SR")
+    a2.plot(steps, [r["spl"] for r in curve], label="SPL")
+    a2.set_xlabel("steps")
+    a2.set_ylim(0, 1)
+    for ax in (a1, a2):
+        ax.xaxis.set_major_formatter(EngFormatter())  # 100k, 200k: plain integers ran into each other
+    a2.legend()
+    fig.suptitle(f"saavn train --local: {title}")
+    fig.tight_layout()
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=90)
+    plt.close(fig)

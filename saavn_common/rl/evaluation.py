@@ -1,0 +1,55 @@
+"""Scoring a policy: episodes of a split (sequential, cycled), clean or attacked, aggregated into the paper's
+metrics. Used by the local trainer's final evaluation, the evaluator service, ``saavn env rollout`` and
+:mod:`.run_eval`."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+from ..env.config import EnvConfig
+from ..env.metrics import aggregate
+from ..errors import ConfigError
+from .actor import RolloutActor
+from .networks import AgentNet, AttackerPolicy
+
+
+def evaluate(data, split: str, env_cfg: EnvConfig, agent: AgentNet | None, attacker: AttackerPolicy | None,
+             episodes: int, num_envs: int, seed: int, device: torch.device, deterministic: bool = False,
+             observer=None) -> dict:
+    """Run ``episodes`` episodes of ``split`` (sequential order, cycled if the split is smaller) → aggregated metrics.
+
+    ``agent=None`` evaluates the random baseline (perfect stopping). ``attacker`` drives the learned heads of
+    ``env_cfg.attacker`` (fix/random heads are played by the environment). ``observer`` (optional) sees the
+    episodes as they are played, e.g. to record some of them: ``observer.reset(venv)`` once after the reset and
+    ``observer.step(venv, action, reward, done, info)`` after every vector step (an exception it raises aborts).
+    """
+    from ..env.random_policy import RandomPolicy
+    from ..env.vector import VectorEnv
+
+    cfg = dataclasses.replace(env_cfg, episode_order="sequential")
+    venv = VectorEnv(data, split, num_envs, cfg, seed=seed)
+    K = venv.num_envs  # a split smaller than ``episodes`` is cycled (sequential order), like repeated evaluation runs
+    quota = [len(range(k, episodes, K)) for k in range(K)]
+    got: list[list[dict]] = [[] for _ in range(K)]
+    needs_attacker = bool(venv.num_attackers) and any(venv.learned_heads)
+    if needs_attacker and attacker is None:
+        raise ConfigError("evaluation env has learned attacker heads but no attacker network was given")
+    if needs_attacker:
+        attacker.set_category_mask(venv.cat_allowed)  # type: ignore[union-attr]
+    actor = RolloutActor(venv, agent, attacker if needs_attacker else None, device)
+    actor.restart()
+    rnd = RandomPolicy(seed) if agent is None else None
+    if observer is not None:
+        observer.reset(venv)
+    while any(len(g) < q for g, q in zip(got, quota)):
+        s = actor.step(deterministic, random_policy=rnd)
+        if observer is not None:
+            observer.step(venv, s["action"], s["reward"], s["done"], s["info"])
+        for e in s["info"]["episodes"]:
+            k = int(e["env"])
+            if len(got[k]) < quota[k]:
+                got[k].append(e)
+    venv.close()
+    return aggregate([e for g in got for e in g])

@@ -1,0 +1,160 @@
+"""The run's one configuration: what to train and how (``TrainConfig``), the distributed learner's batching and
+lag policy (``DistConfig``, inside ``ClusterConfig``), the training presets, and their composition
+
+    preset  ←  variant / steps / seed / device / num_envs  ←  --config FILE (YAML/TOML/JSON)  ←  --set key=value
+
+Both trainers (``saavn train --local``, the learner service) build it here; the learner serves it on the bus and
+sim workers and evaluators decode it with :func:`config_from_json`. A *training preset* (``tiny``, ``paper``) sets
+network sizes and PPO settings; a *data preset* (``saavn data make --preset``) says which tree to generate —
+``saavn up --preset tiny`` means both (see README).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import ClassVar, Literal
+
+from .config import from_dict
+from .env.config import EnvConfig
+from .errors import ConfigError
+from .rl.config import ModelConfig, PPOConfig
+from .rl.variants import parse_variant
+
+
+@dataclass
+class TrainConfig:
+    """One local training run."""
+
+    variant: str = "avn"
+    """training variant (random, avn, saavn:P|V|C|PVC[,V=0.1,C=person6], idl[:X], sa-mdp)."""
+    steps: int = 100_000
+    """environment steps (summed over the vector env) to train for."""
+    num_envs: int = 4
+    """parallel environments in the vector env (B)."""
+    num_attackers: int = 1
+    """attackers in the training env for the saavn/idl variants."""
+    seed: int = 0
+    """seed of torch, numpy, python and the environments."""
+    dataset: str = "mp3d"
+    """dataset folder of the data root (the tiny preset generates mp3d)."""
+    train_split: str = "train_telephone"
+    """episodes used for training."""
+    eval_split: str = "test_telephone"
+    """episodes used for the final evaluation."""
+    eval_episodes: int = 100
+    """episodes per final evaluation setting (a smaller split is cycled: repeated passes of the stochastic policy)."""
+    eval_deterministic: bool = False
+    """evaluate with argmax actions instead of sampling (SoundSpaces evaluates by sampling)."""
+    ckpt_every: int = 20
+    """updates between checkpoints (and environment re-seeds, see the module docstring)."""
+    log_every: int = 1
+    """updates between progress lines."""
+    window: int = 50
+    """episodes in the running means of the progress display (appendix G 'reward window size' 50)."""
+    device: str = "auto"
+    """torch device: auto (CUDA when present), cpu, cuda, cuda:N."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """network sizes (see ModelConfig)."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """the joint PPO update (see PPOConfig)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """environment rewards/sensors (the variant sets the attacker part)."""
+
+    _ranges: ClassVar[dict[str, tuple]] = {"steps": (1, None), "num_envs": (1, 1024), "num_attackers": (1, 16),
+                                           "eval_episodes": (0, None), "ckpt_every": (1, None), "log_every": (1, None),
+                                           "window": (1, None)}
+
+    def validate(self) -> None:
+        parse_variant(self.variant)
+
+
+PRESETS: dict[str, dict] = {
+    # tiny: small nets and short rollouts so a run fits in minutes on 2 CPU cores. lr 2e-3: at 1e-3 AVN reached
+    # SR 1.0 but SPL only 0.67 on the test split after 300 k steps (seed 0); 2e-3 sharpens the paths in budget
+    # (docs/results.md, bench/learning.py).
+    "tiny": {"model": dataclasses.asdict(ModelConfig.preset("small")), "num_envs": 8,
+             "ppo": {"num_steps": 64, "lr": 2e-3, "num_minibatches": 2}},
+    "paper": {},
+}
+
+
+def build_config(preset: str, variant: str, steps: int, overrides: list[str], seed: int, device: str,
+                 num_envs: int | None, *, cls: type = TrainConfig, config_file: str | Path | None = None):
+    """Preset ← variant/steps/seed/device/num_envs ← ``config_file`` (YAML/TOML/JSON) ← ``--set`` overrides."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset '{preset}' (known: {', '.join(PRESETS)})")
+    from . import config as cfgmod
+
+    base = json.loads(json.dumps(PRESETS[preset]))
+    base.update(variant=variant, steps=steps, seed=seed, device=device)
+    if num_envs is not None:
+        base["num_envs"] = num_envs
+    return cfgmod.load(cls, config_file, overrides, base=base)
+
+
+@dataclass
+class DistConfig:
+    """How the distributed learner turns trajectory chunks into PPO updates."""
+
+    chunks_per_update: int = 2
+    """trajectory chunks (one worker's T steps of its K envs each) per PPO update: the paper's synchronous
+    semantics with the chunks of all workers in one batch (saavn up sets it to --workers)."""
+    max_policy_lag: int = 1
+    """largest accepted (learner version − chunk policy version); older chunks are handled by stale_chunks."""
+    stale_chunks: Literal["drop", "correct"] = "drop"
+    """chunks over max_policy_lag: drop them, or keep them with their values and bootstraps re-estimated by the
+    current critics (the PPO ratio against the logged behaviour log-probs is the policy's importance weight)."""
+    worker_chunks_per_version: int = 2
+    """most chunks a worker samples with one policy version before it waits for newer weights (0 = never wait).
+    With max_policy_lag 1 the default 2 keeps workers sampling while the learner updates (the second chunk is
+    used at lag 1) without burning the shared CPU on chunks that would arrive too stale and be dropped."""
+    envs_per_worker: int = 0
+    """environments K of a worker started without --num-envs. 0 = num_envs // chunks_per_update, so that one
+    update consumes num_envs × T steps from chunks_per_update workers: the local trainer's batch (8 envs locally
+    = 2 workers × 4 under `saavn up`)."""
+    queue_chunks: int = 64
+    """bound of the queue between the bus callback and the update thread; a full queue drops (and counts) chunks."""
+    ckpt_every: int = 20
+    """updates between atomic checkpoints (one is also written on SIGTERM/stop and at the end)."""
+    heartbeat_s: float = 1.0
+    """seconds between heartbeats of every service."""
+    worker_timeout_s: float = 10.0
+    """a worker without a heartbeat for this long no longer counts as alive."""
+
+    _ranges: ClassVar[dict[str, tuple]] = {"chunks_per_update": (1, 4096), "max_policy_lag": (0, 1_000_000),
+                                           "worker_chunks_per_version": (0, 1_000_000), "envs_per_worker": (0, 1024),
+                                           "queue_chunks": (1, 100_000), "ckpt_every": (1, None),
+                                           "heartbeat_s": (0.05, 60.0), "worker_timeout_s": (0.1, 3600.0)}
+
+
+@dataclass
+class ClusterConfig(TrainConfig):
+    """A distributed run: TrainConfig (variant, nets, PPO, env; ``num_envs`` is the default K per worker) + dist."""
+
+    dist: DistConfig = field(default_factory=DistConfig)
+    """the distributed learner's batching and stale-chunk policy (see DistConfig)."""
+
+    def worker_envs(self) -> int:
+        """K of a worker that was not given --num-envs (see DistConfig.envs_per_worker)."""
+        return self.dist.envs_per_worker or max(1, self.num_envs // self.dist.chunks_per_update)
+
+
+def build_cluster_config(preset: str, variant: str, steps: int, overrides: list[str] | None = None, seed: int = 0,
+                         device: str = "auto", num_envs: int | None = None,
+                         config_file: str | Path | None = None) -> ClusterConfig:
+    return build_config(preset, variant, steps, list(overrides or []), seed, device, num_envs, cls=ClusterConfig,
+                        config_file=config_file)
+
+
+def config_from_json(text: str) -> ClusterConfig:
+    """The config a learner served (JSON of ``to_dict(ClusterConfig)``); ConfigError when it does not fit."""
+    try:
+        data = json.loads(text)
+    except ValueError as exc:
+        raise ConfigError(f"run config is not JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError("run config must be a JSON object")
+    return from_dict(ClusterConfig, data)
