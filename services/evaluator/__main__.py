@@ -56,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--once", action="store_true", help="evaluate the latest weights once and exit")
     p.add_argument("--wait-s", type=float, default=60.0,
                    help="--once: how long to wait for the learner's config and weights")
+    p.add_argument("--exit-when-done", action="store_true",
+                   help="once the learner says the run reached its --steps, evaluate its last version (when due) "
+                        "and exit 0 (default: follow until stopped)")
     p.add_argument("--table-rows", type=int, default=20, help="newest versions shown in eval/table.md")
     p.add_argument("--id", default="", help="instance id (default evaluator-<host>-<pid>)")
     p.add_argument("--log-level", default="INFO")
@@ -101,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
         stop_watch.start()
         bus.subscribe_control(ev.on_control)
         bus.subscribe_weights(ev.on_weights)
+        if args.exit_when_done:
+            bus.subscribe_heartbeats(ev.on_heartbeat)
         ev.offer(bus.fetch_latest_weights(timeout_s=2.0))  # a late joiner starts from the current version
         log.info("evaluator %s following run %s: split %s, envs %s, every %d version(s), %d episodes",
                  ev.id, opts.run_id, ev.split, ",".join(e.name for e in ev.eval_envs), opts.every, opts.episodes)

@@ -25,7 +25,7 @@ from saavn_common.atomic import atomic_write_text
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.recording import Recorder
 from saavn_common.bus.telemetry import EvaluatorMetrics
-from saavn_common.bus.wire import Control, EvalResult, Weights, WireError, decode
+from saavn_common.bus.wire import Control, EvalResult, Heartbeat, Weights, WireError, decode
 from saavn_common.data import SoundSpacesData
 from saavn_common.env.vector import VectorEnv
 from saavn_common.errors import ConfigError, UserError
@@ -87,6 +87,8 @@ class Evaluator:
         self.status = "starting"
         self.evaluations = 0
         self._hb_seq = 0
+        self.final_version: int | None = None  # the learner's last version, once its heartbeat says done
+        self._final_t = 0.0
         cfg = spec.cfg
         dataset = opts.dataset or cfg.dataset
         self.data = SoundSpacesData(opts.data_root, dataset)
@@ -138,6 +140,25 @@ class Evaluator:
                 log.warning("dropping an on-demand evaluation request: %d already queued", self._requests.qsize())
             self._wake.set()
 
+    def on_heartbeat(self, _key: str, payload: bytes) -> None:
+        """The learner's heartbeat says ``done`` at its --steps: evaluate its last version (when due), then stop."""
+        try:
+            hb = decode(payload, Heartbeat, run_id=self.bus.run_id)
+        except WireError:
+            return
+        if hb.role == "learner" and hb.counters.get("done") is True and self.final_version is None:
+            log.info("the learner reached the run's step target at v%d: evaluating it, then stopping",
+                     hb.policy_version)
+            self.final_version, self._final_t = hb.policy_version, time.monotonic()
+            self._wake.set()
+
+    def finished(self) -> bool:
+        """The learner is done and its last version has arrived (and was evaluated, if due); or it never came."""
+        if self.final_version is None:
+            return False
+        cur = self._current
+        return (cur is not None and cur.version >= self.final_version) or time.monotonic() - self._final_t > 60
+
     def request_stop(self) -> None:
         self.stop.set()
         self._wake.set()
@@ -180,6 +201,9 @@ class Evaluator:
                 self._take_pending()
                 req = self._next_request()
                 if req is None:
+                    if self.finished():
+                        log.info("the learner is done and nothing is left to evaluate: stopping")
+                        self.stop.set()
                     continue
                 self.run_request(req)
         except Interrupted:

@@ -36,6 +36,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--max-chunks", type=int, default=0, help="exit after this many chunks (0 = run until stopped)")
     p.add_argument("--wait-timeout", type=float, default=None,
                    help="give up after this many seconds without a learner (default: wait forever)")
+    p.add_argument("--exit-when-done", action="store_true",
+                   help="exit 0 once the learner says the run reached its --steps (default: run until stopped)")
     p.add_argument("--log-level", default="INFO")
     return p
 
@@ -51,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
         opts = WorkerOptions(run_id=args.run_id, worker_id=args.id or instance_id("sim_worker"),
                              data_root=check_data_root(args.data_root), num_envs=args.num_envs,
                              device=args.device, threads=args.threads, seed=args.seed, max_chunks=args.max_chunks,
-                             metrics_port=args.metrics_port, wait_timeout_s=args.wait_timeout)
+                             metrics_port=args.metrics_port, wait_timeout_s=args.wait_timeout,
+                             exit_when_done=args.exit_when_done)
         session = open_session(bus_config_from_args(args))
         bus = RunBus(session, args.run_id)
         worker = SimWorker(bus, opts, stop)

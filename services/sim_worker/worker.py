@@ -41,6 +41,8 @@ class WorkerOptions:
     max_chunks: int = 0
     metrics_port: int | None = None
     wait_timeout_s: float | None = None
+    exit_when_done: bool = False
+    """stop (exit 0) once the learner's heartbeat says the run reached its --steps (compose: nothing else stops it)"""
 
 
 class _TimedEnv:
@@ -78,6 +80,8 @@ class SimWorker:
         self.recv_latency: list[float] = []
         self.heart = Heartbeater(bus, "sim_worker", self.id, self._state, metrics_port=self.port)
         bus.subscribe_control(self._on_control)
+        if opts.exit_when_done:
+            bus.subscribe_heartbeats(self._on_heartbeat)
 
     # -------------------------------------------------------------------------------------------- bus callbacks
     def _state(self) -> tuple[str, int, dict]:
@@ -94,6 +98,17 @@ class SimWorker:
             self.paused.set()
         elif ctl.command == "resume":
             self.paused.clear()
+
+    def _on_heartbeat(self, _key: str, payload: bytes) -> None:
+        """--exit-when-done: the learner's heartbeat says ``done`` once it reached its --steps, and this worker's
+        part is over too (exit 0, so a restart policy `on-failure` leaves it stopped)."""
+        try:
+            hb = wire.decode(payload, wire.Heartbeat, run_id=self.bus.run_id)
+        except wire.WireError:
+            return
+        if hb.role == "learner" and hb.counters.get("done") is True and not self.stop.is_set():
+            log.info("worker %s: the learner reached the run's step target; stopping", self.id)
+            self.stop.set()
 
     def _on_weights(self, _key: str, payload: bytes) -> None:
         with self._slot_lock:  # keep only the newest; decoding happens between chunks on the main thread
@@ -156,8 +171,11 @@ class SimWorker:
         except wire.WireError as exc:
             log.warning("weights refused: %s", exc)
             return
-        if w.version <= self.version:
+        if w.version == self.version:
             return
+        if w.version < self.version:  # one learner's broadcasts only go up: this one resumed from a checkpoint
+            log.warning("weights v%d are older than the loaded v%d: the learner restarted; following it",
+                        w.version, self.version)
         load_arrays(self.agent, w.tensors["agent"])
         if self.attacker is not None:
             load_arrays(self.attacker, w.tensors["attacker"])
