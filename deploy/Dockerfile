@@ -1,12 +1,30 @@
 # CPU image for every saavn service (router, sim_worker, learner, evaluator).
 #   docker build -f deploy/Dockerfile -t saavn:cpu .
-FROM python:3.11-slim
+#
+# Online (the default): the official python:3.11-slim base, torch 2.13.0 from PyTorch's CPU wheel index, the rest
+# from PyPI. Offline (no registry of images or packages reachable), both from local copies:
+#   BASE_IMAGE  any image with python3 + venv, e.g. a Debian root file system loaded with `docker import`
+#   WHEELHOUSE  a directory inside the build context holding every wheel, made on a connected host with
+#               `pip download -d deploy/wheels torch==2.13.0 setuptools wheel .`
+#   docker build -f deploy/Dockerfile --build-arg BASE_IMAGE=saavn-base:bookworm \
+#                --build-arg WHEELHOUSE=deploy/wheels -t saavn:cpu .
+# (docs/deploy.md, "Offline build"). Works with the classic builder and BuildKit alike.
+ARG BASE_IMAGE=python:3.11-slim
 
-ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
-WORKDIR /app
+FROM ${BASE_IMAGE} AS build
+ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
+ARG WHEELHOUSE=
+ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+# The wheelhouse (or, online, a placeholder file so that COPY always has a source).
+COPY ${WHEELHOUSE:-deploy/Dockerfile} /wheelhouse/
+# One venv that the runtime stage copies whole; offline, pip reads the wheelhouse only (venv-level pip.conf).
+RUN python3 -m venv /opt/saavn \
+ && if [ -n "$WHEELHOUSE" ]; then printf '[global]\nno-index = true\nfind-links = /wheelhouse\n' > /opt/saavn/pip.conf; fi
+ENV PATH=/opt/saavn/bin:$PATH
+WORKDIR /src
 
-# The CPU build of torch first, from PyTorch's CPU wheel index, so nothing later pulls a CUDA build.
-RUN pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+# The CPU build of torch first, so nothing later pulls a CUDA build.
+RUN if [ -n "$WHEELHOUSE" ]; then pip install torch==2.13.0; else pip install torch==2.13.0 --index-url "$TORCH_INDEX"; fi
 
 # Dependencies as their own layer: editing the sources does not reinstall them.
 COPY pyproject.toml README.md ./
@@ -15,9 +33,16 @@ RUN mkdir -p saavn_common services && touch saavn_common/__init__.py services/__
 
 COPY saavn_common ./saavn_common
 COPY services ./services
-RUN pip install --no-deps . && useradd --create-home --uid 1000 saavn && mkdir -p /data /runs \
- && chown saavn /data /runs
+RUN pip install --no-deps . && rm -f /opt/saavn/pip.conf
+
+FROM ${BASE_IMAGE}
+ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 VIRTUAL_ENV=/opt/saavn \
+    PATH=/opt/saavn/bin:$PATH
+COPY --from=build /opt/saavn /opt/saavn
+# Non-root; /data and /runs owned by it, so named volumes mounted there start with that owner.
+RUN useradd --create-home --uid 1000 saavn && mkdir -p /data /runs && chown saavn:saavn /data /runs
 USER saavn
+WORKDIR /home/saavn
 
 # 7447 zenoh (router), 9100-9103 Prometheus metrics (router, learner, sim_worker, evaluator)
 EXPOSE 7447 9100 9101 9102 9103

@@ -6,6 +6,9 @@ services:
     build:
       context: ..
       dockerfile: deploy/Dockerfile.cuda
+      args:
+        BASE_IMAGE: ${SAAVN_BASE_IMAGE:-python:3.11-slim}
+        WHEELHOUSE: ${SAAVN_CUDA_WHEELHOUSE:-}
     command:
       - --connect=tcp/router:7447
       - --run-id=${SAAVN_RUN_ID:-compose}
@@ -14,6 +17,7 @@ services:
       - --steps=${SAAVN_STEPS:-1000000}
       - --out=/runs/${SAAVN_RUN_ID:-compose}
       - --metrics-port=9101
+      - --set=dist.ckpt_every=${SAAVN_CKPT_EVERY:-20}
       - --device=cuda
       - --resume
     deploy:

@@ -2,15 +2,22 @@
 #   docker compose -f deploy/docker-compose.yml up --build --scale sim_worker=8
 # Grafana on http://localhost:3000 (dashboard "saavn"), Prometheus on http://localhost:9090.
 # Remote workers on other machines join with --connect tcp/<this host>:7447 (docs/deploy.md).
-# Settings come from the environment (or deploy/.env): SAAVN_RUN_ID, SAAVN_PRESET, SAAVN_VARIANT, SAAVN_STEPS.
+# Settings come from the environment (or deploy/.env): SAAVN_RUN_ID, SAAVN_PRESET, SAAVN_VARIANT, SAAVN_STEPS, ...
+# Offline build (local base image + wheelhouse): SAAVN_BASE_IMAGE, SAAVN_WHEELHOUSE (docs/deploy.md).
+# Start-up order is by health, not luck: a client-mode zenoh session exits at once when the router is not there
+# yet, so the learner waits for a healthy router, workers and the evaluator for a healthy learner.
 
 x-saavn: &saavn
   image: saavn:cpu
   build:
     context: ..
     dockerfile: deploy/Dockerfile
+    args:
+      BASE_IMAGE: ${SAAVN_BASE_IMAGE:-python:3.11-slim}
+      WHEELHOUSE: ${SAAVN_WHEELHOUSE:-}
   # Restarted only after a crash (or an unreachable router at start): the learner exits 0 when it reaches
-  # --steps, workers and the evaluator exit 0 only when told to stop (Control `stop`), and that must stick.
+  # --steps, workers and the evaluator exit 0 when the learner says the run is done (--exit-when-done) or when
+  # told to stop (Control `stop`), and that must stick. (`docker kill` is a manual stop: Docker restarts nothing.)
   restart: on-failure
   volumes:
     - data:/data
@@ -24,8 +31,14 @@ services:
     restart: unless-stopped   # stateless and always needed: clients reconnect after a restart
     entrypoint: ["saavn"]
     command: ["router", "--listen", "tcp/0.0.0.0:7447", "--metrics-port", "9100"]
+    healthcheck:
+      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 2).close()"]
+      interval: 3s
+      timeout: 5s
+      retries: 20
     ports:
-      - "7447:7447"
+      # remote workers connect here; SAAVN_ROUTER_PUBLISH=127.0.0.1:7447 keeps it on this host
+      - "${SAAVN_ROUTER_PUBLISH:-7447}:7447"
 
   # One-shot: generates the procedural data set into the shared volume (skipped if already there).
   data:
@@ -45,11 +58,18 @@ services:
       - --steps=${SAAVN_STEPS:-1000000}
       - --out=/runs/${SAAVN_RUN_ID:-compose}
       - --metrics-port=9101
+      - --set=dist.ckpt_every=${SAAVN_CKPT_EVERY:-20}
       - --resume
     stop_grace_period: 60s   # SIGTERM writes a checkpoint before exit
+    # healthy = serving: the metrics port opens as the config and weights queryables are declared
+    healthcheck:
+      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 9101), 2).close()"]
+      interval: 3s
+      timeout: 5s
+      retries: 100
     depends_on:
       router:
-        condition: service_started
+        condition: service_healthy
       data:
         condition: service_completed_successfully
 
@@ -63,14 +83,13 @@ services:
       - --data-root=/data/${SAAVN_PRESET:-tiny}
       - --num-envs=${SAAVN_ENVS_PER_WORKER:-4}
       - --metrics-port=9102
+      - --exit-when-done
     # a quarter of the learner's CPU weight (default 1024) when they compete: the update is the throughput
     # ceiling; workers sample with what it leaves (saavn up does the same with niceness)
     cpu_shares: 256
     depends_on:
-      router:
-        condition: service_started
-      data:
-        condition: service_completed_successfully
+      learner:
+        condition: service_healthy
 
   evaluator:
     <<: *saavn
@@ -81,12 +100,13 @@ services:
       - --data-root=/data/${SAAVN_PRESET:-tiny}
       - --out=/runs/${SAAVN_RUN_ID:-compose}
       - --metrics-port=9103
+      - --episodes=${SAAVN_EVAL_EPISODES:-50}
+      - --every=${SAAVN_EVAL_EVERY:-1}
+      - --exit-when-done
     cpu_shares: 256
     depends_on:
-      router:
-        condition: service_started
-      data:
-        condition: service_completed_successfully
+      learner:
+        condition: service_healthy
 
   prometheus:
     image: prom/prometheus:v2.53.1
@@ -97,7 +117,7 @@ services:
       - ./prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro
       - prometheus:/prometheus
     ports:
-      - "9090:9090"
+      - "${SAAVN_PROMETHEUS_PUBLISH:-9090}:9090"
 
   grafana:
     image: grafana/grafana:11.1.0
@@ -111,7 +131,7 @@ services:
       - ./grafana/dashboards:/var/lib/grafana/dashboards:ro
       - grafana:/var/lib/grafana
     ports:
-      - "3000:3000"
+      - "${SAAVN_GRAFANA_PUBLISH:-3000}:3000"
     depends_on:
       - prometheus
 
