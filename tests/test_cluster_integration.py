@@ -5,6 +5,7 @@ evaluator publishes results, every metrics endpoint answers, and no child outliv
 import fcntl
 import json
 import os
+import shutil
 import subprocess
 import sys
 import threading
@@ -17,6 +18,7 @@ import pytest
 from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.session import BusConfig, open_session
+from saavn_common.errors import UserError
 
 pytestmark = pytest.mark.integration  # ~50-90 s on 2 shared cores; runs in `make test` (CI)
 
@@ -33,7 +35,12 @@ def small_tree(tmp_path_factory) -> Path:
     out = base / "saavn-tiny1-lazy"
     with open(base / "saavn-tiny1-lazy.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        make_dataset(get_preset("tiny").with_(num_scenes=1), out, seed=0, rirs="lazy", progress=False, workers=1)
+        preset = get_preset("tiny").with_(num_scenes=1)
+        try:
+            make_dataset(preset, out, seed=0, rirs="lazy", progress=False, workers=1)
+        except UserError:  # left by an older saavn (another acoustics model version): make it anew
+            shutil.rmtree(out)
+            make_dataset(preset, out, seed=0, rirs="lazy", progress=False, workers=1)
     return out
 
 

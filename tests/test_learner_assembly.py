@@ -120,9 +120,23 @@ def test_stale_chunks_are_dropped_and_counted():
     assert ing.accept(data, version=4)[1] == 1            # lag 1 == max: accepted
     assert ing.accept(data, version=5) is None            # lag 2: dropped
     assert ing.accept(data, version=2) is None            # from a version this learner never had
-    assert ing.stale_counts == {"dropped": 2, "corrected": 0}
+    assert ing.stale_counts == {"dropped": 2, "corrected": 0, "other_epoch": 0}
     assert _sample(m, "saavn_learner_stale_chunks_total", action="dropped") == 2
     assert _sample(m, "saavn_learner_steps_received_total") == T * K
+
+
+def test_chunks_of_another_learner_epoch_are_never_used():
+    """After a learner restart (epoch + 1) a chunk sampled by the previous life's weights is dropped and counted,
+    even when its version number is within the lag bound of the new life's."""
+    venv, models, actor, storage, spec = _setup()
+    _, chunk = _roll(actor, storage, models, 0, version=3)
+    chunk.policy_epoch = 1
+    ing, m = _ingest(spec)
+    data = chunk.encode()
+    assert ing.accept(data, version=3, epoch=1)[1] == 0
+    assert ing.accept(data, version=3, epoch=2) is None
+    assert ing.stale_counts["other_epoch"] == 1
+    assert _sample(m, "saavn_learner_stale_chunks_total", action="other_epoch") == 1
 
 
 def test_stale_chunks_can_be_corrected_with_current_critics():
@@ -135,7 +149,7 @@ def test_stale_chunks_can_be_corrected_with_current_critics():
     ing, m = _ingest(spec, stale="correct",
                      correct=lambda c: revalue_chunk(c, models.agent, models.attacker))
     got, lag = ing.accept(chunk.encode(), version=5)
-    assert lag == 5 and ing.stale_counts == {"dropped": 0, "corrected": 1}
+    assert lag == 5 and ing.stale_counts == {"dropped": 0, "corrected": 1, "other_epoch": 0}
     assert _sample(m, "saavn_learner_stale_chunks_total", action="corrected") == 1
     assert not np.allclose(got.values["agent"], chunk.values["agent"])
     # the corrected values are the current critic on the chunk's own sequence (T+1 steps from hidden0)

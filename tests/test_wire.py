@@ -198,3 +198,13 @@ def test_random_bytes_only_raise_wire_error():
             except WireError as exc:
                 assert exc.reason in wire.REASONS
     assert accepted < len(samples)  # the corpus did exercise the rejection paths
+
+
+def test_weights_carry_the_learner_epoch_and_order_by_epoch_then_version():
+    from saavn_common.bus import wire
+
+    w = wire.Weights(run_id="r", version=3, epoch=7, tensors={"agent": {"w": np.ones(2, np.float32)}})
+    back = wire.decode(w.encode(), wire.Weights, run_id="r")
+    assert (back.epoch, back.version) == (7, 3)
+    assert back.newer(6, 80)          # a resumed learner's lower version of a newer epoch replaces v80
+    assert back.newer(7, 2) and not back.newer(7, 3) and not back.newer(8, 0)

@@ -24,7 +24,7 @@ LAG_BUCKETS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 32, 64)
 FAST_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
 SLOW_BUCKETS = (0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0)
 LOSS_TERMS = ("policy", "value", "entropy", "total")
-STALE_ACTIONS = ("dropped", "corrected")
+STALE_ACTIONS = ("dropped", "corrected", "other_epoch")
 
 
 class ServiceMetrics:
@@ -90,7 +90,7 @@ class LearnerMetrics(ServiceMetrics):
         for r in REASONS:  # pre-create every label so rates exist (at 0) before the first rejection
             self.chunks_rejected.labels(reason=r)
         self.stale_chunks = c("saavn_learner_stale_chunks_total",
-                              "Chunks over the max policy lag, dropped or importance-corrected", ["action"])
+                              "Chunks over the max policy lag (dropped or importance-corrected) or of another learner epoch", ["action"])
         for a in STALE_ACTIONS:
             self.stale_chunks.labels(action=a)
         self.policy_lag = h("saavn_learner_policy_lag_versions",
@@ -114,6 +114,8 @@ class LearnerMetrics(ServiceMetrics):
         self.train_reward = g("saavn_learner_train_reward_mean", "Mean return of the last batch's episodes")
         self.checkpoints = c("saavn_learner_checkpoints_total", "Checkpoints written")
         self.checkpoint_time = g("saavn_learner_last_checkpoint_timestamp_seconds", "Unix time of the last checkpoint")
+        self.stalls = c("saavn_learner_stalls_total",
+                        "Times the learner went 30 s without a usable chunk (each logged once)")
 
     def record_update(self, duration_s: float, steps: int, version: int, *,
                       losses: Mapping[str, Mapping[str, float]] | None = None,

@@ -26,7 +26,7 @@ import numpy as np
 
 from . import keys
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: learner epochs (Weights.epoch, TrajectoryChunk.policy_epoch)
 
 # Closed set of rejection reasons: bounded label cardinality for metrics, stable strings for logs/tests.
 REASONS: tuple[str, ...] = (
@@ -307,6 +307,8 @@ class TrajectoryChunk(Message):
     rewards: np.ndarray
     dones: np.ndarray
     first: np.ndarray
+    policy_epoch: int = 0
+    """epoch of the learner whose weights sampled it (Weights.epoch): a chunk of another epoch is never used."""
     extras: dict[str, np.ndarray] = field(default_factory=dict)
     episodes: list[dict[str, Any]] = field(default_factory=list)
     created: float = field(default_factory=time.time)
@@ -326,7 +328,7 @@ class TrajectoryChunk(Message):
     def to_wire(self) -> dict[str, Any]:
         return {
             "run_id": self.run_id, "worker_id": self.worker_id, "seq": int(self.seq),
-            "policy_version": int(self.policy_version),
+            "policy_version": int(self.policy_version), "policy_epoch": int(self.policy_epoch),
             "obs": _arrays(self.obs, "obs"), "hidden": _arrays(self.hidden, "hidden"),
             "actions": _arrays(self.actions, "actions"), "logprobs": _arrays(self.logprobs, "logprobs"),
             "values": _arrays(self.values, "values"),
@@ -344,6 +346,7 @@ class TrajectoryChunk(Message):
         chunk = cls(
             run_id=_check_id(obj["run_id"], "run_id"), worker_id=_check_id(obj["worker_id"], "worker_id"),
             seq=_check_int(obj["seq"], "seq"), policy_version=_check_int(obj["policy_version"], "policy_version"),
+            policy_epoch=_check_int(obj["policy_epoch"], "policy_epoch"),
             obs=_get_arrays(obj, "obs"), hidden=_get_arrays(obj, "hidden"), actions=_get_arrays(obj, "actions"),
             logprobs=_get_arrays(obj, "logprobs"), values=_get_arrays(obj, "values"),
             rewards=decode_array(obj["rewards"], "rewards"), dones=decode_array(obj["dones"], "dones"),
@@ -443,7 +446,10 @@ def validate_chunk(c: TrajectoryChunk, spec: ChunkSpec | None) -> None:
 
 @dataclass(eq=False)
 class Weights(Message):
-    """Versioned parameters: network name ("agent", "attacker") -> state dict as named numpy arrays."""
+    """Versioned parameters: network name ("agent", "attacker") -> state dict as named numpy arrays.
+
+    ``epoch`` counts the learner's starts (persisted in its checkpoint): a learner resumed from an older checkpoint
+    publishes lower versions of a newer epoch, and receivers order weights by (epoch, version), see :meth:`newer`."""
 
     TYPE: ClassVar[str] = "weights"
     run_id: str
@@ -451,9 +457,14 @@ class Weights(Message):
     tensors: dict[str, dict[str, np.ndarray]]
     meta: dict[str, Any] = field(default_factory=dict)
     created: float = field(default_factory=time.time)
+    epoch: int = 0
+
+    def newer(self, epoch: int, version: int) -> bool:
+        """These weights replace a receiver's (epoch, version): a newer epoch always, the same one by version."""
+        return self.epoch > epoch or (self.epoch == epoch and self.version > version)
 
     def to_wire(self) -> dict[str, Any]:
-        return {"run_id": self.run_id, "version": int(self.version),
+        return {"run_id": self.run_id, "version": int(self.version), "epoch": int(self.epoch),
                 "tensors": {net: _arrays(sd, f"tensors[{net}]") for net, sd in self.tensors.items()},
                 "meta": _plain_map(self.meta), "created": float(self.created)}
 
@@ -470,7 +481,7 @@ class Weights(Message):
             for name, arr in out[net].items():
                 _finite(arr, f"tensors[{net}][{name}]")
         w = cls(run_id=_check_id(obj["run_id"], "run_id"), version=_check_int(obj["version"], "version"),
-                tensors=out, meta=_check_scalars(obj["meta"], "meta"),
+                epoch=_check_int(obj["epoch"], "epoch"), tensors=out, meta=_check_scalars(obj["meta"], "meta"),
                 created=_check_float(obj["created"], "created"))
         if template is not None:
             _same_keys(w.tensors, template, "tensors")

@@ -44,7 +44,7 @@ def _np(t: Tensor) -> np.ndarray:
 
 def chunk_from_rollout(st: RolloutStorage, next_obs: dict[str, Tensor], agent_boot: Tensor,
                        attacker_boot: Tensor | None, *, run_id: str, worker_id: str, seq: int, policy_version: int,
-                       episodes: Sequence[dict[str, Any]] = ()) -> TrajectoryChunk:
+                       episodes: Sequence[dict[str, Any]] = (), policy_epoch: int = 0) -> TrajectoryChunk:
     """A full storage (T steps) + the observation after its last step and its bootstrap values → one chunk."""
     if st.step != st.T:
         raise RuntimeError(f"rollout has {st.step} of {st.T} steps")
@@ -64,7 +64,8 @@ def chunk_from_rollout(st: RolloutStorage, next_obs: dict[str, Tensor], agent_bo
             logprobs[h] = np.array(lp[..., k], dtype=np.float32, order="C")
             values[f"attacker_{h}"] = np.ascontiguousarray(val[..., k])
         extras[PREV] = _np(st.attacker_prev_action).astype(np.int64, copy=False)
-    return TrajectoryChunk(run_id=run_id, worker_id=worker_id, seq=seq, policy_version=policy_version, obs=obs,
+    return TrajectoryChunk(run_id=run_id, worker_id=worker_id, seq=seq, policy_version=policy_version,
+                           policy_epoch=policy_epoch, obs=obs,
                            hidden=hidden, actions=actions, logprobs=logprobs, values=values,
                            rewards=_np(st.rewards).astype(np.float32, copy=False), dones=_np(st.dones),
                            first=_np(st.masks[0] == 0), extras=extras, episodes=[dict(e) for e in episodes])

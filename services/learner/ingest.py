@@ -22,7 +22,7 @@ class ChunkIngest:
         self.q: queue.Queue[bytes] = queue.Queue(maxsize=maxsize)
         self.max_lag, self.stale, self.correct = max_lag, stale, correct
         self.rejected: dict[str, int] = {}
-        self.stale_counts = {"dropped": 0, "corrected": 0}
+        self.stale_counts = {"dropped": 0, "corrected": 0, "other_epoch": 0}
         self.dropped = 0
         metrics.queue_depth.set_function(self.q.qsize)
 
@@ -34,14 +34,20 @@ class ChunkIngest:
             self.dropped += 1
             self.m.queue_dropped.inc()
 
-    def accept(self, payload: bytes, version: int) -> tuple[wire.TrajectoryChunk, int] | None:
-        """Decode against the run's spec and apply the lag policy → (chunk, lag) or None (counted)."""
+    def accept(self, payload: bytes, version: int, epoch: int = 0) -> tuple[wire.TrajectoryChunk, int] | None:
+        """Decode against the run's spec and apply the lag policy → (chunk, lag) or None (counted). A chunk
+        sampled by another learner epoch (a previous life of this learner) is dropped as stale: its version
+        numbers name weights this learner may never have had."""
         try:
             c = wire.decode(payload, wire.TrajectoryChunk, spec=self.spec, run_id=self.run_id)
         except wire.WireError as exc:
             self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
             self.m.chunks_rejected.labels(reason=exc.reason).inc()
             log.warning("chunk rejected (%s): %s", exc.reason, exc.detail)
+            return None
+        if c.policy_epoch != epoch:
+            self.stale_counts["other_epoch"] += 1
+            self.m.stale_chunks.labels(action="other_epoch").inc()
             return None
         lag = version - c.policy_version
         if lag < 0 or lag > self.max_lag:
@@ -58,9 +64,9 @@ class ChunkIngest:
         self.m.steps_received.inc(c.steps)
         return c, lag
 
-    def next_chunk(self, version: int, timeout_s: float) -> tuple[wire.TrajectoryChunk, int] | None:
+    def next_chunk(self, version: int, timeout_s: float, epoch: int = 0) -> tuple[wire.TrajectoryChunk, int] | None:
         try:
             payload = self.q.get(timeout=timeout_s)
         except queue.Empty:
             return None
-        return self.accept(payload, version)
+        return self.accept(payload, version, epoch)

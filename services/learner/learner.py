@@ -76,13 +76,16 @@ class Learner:
                               sa_regularizer=make_regularizer(cfg.ppo) if sa else None, seed=cfg.seed,
                               total_updates=max(1, cfg.steps // per_update))
         self.version, self.step, self.update = 0, 0, 0
+        # this learner life's epoch (wire.Weights.epoch): the start time, and above the checkpoint's, so it grows on
+        # every start, also a fresh one in a run dir whose learner died before its first checkpoint
+        self.epoch = int(time.time())
         self.curve: list[dict] = []
         self.episodes: deque[dict] = deque(maxlen=cfg.window)
         self.out.mkdir(parents=True, exist_ok=True)
         ckpt = self.out / "checkpoint.pt"
         if resume and ckpt.is_file():
             self._load(ckpt)
-            log.info("resumed %s at version %d, step %d", self.out, self.version, self.step)
+            log.info("resumed %s at version %d, step %d (epoch %d)", self.out, self.version, self.step, self.epoch)
         elif resume:
             log.info("--resume: no checkpoint in %s yet, starting a new run", self.out)
         elif ckpt.exists():
@@ -98,6 +101,9 @@ class Learner:
         self.status = "starting"
         self.ckpt_requested = threading.Event()
         self.last_lag = 0.0
+        self._republish = threading.Event()  # a peer holds weights of another epoch/version: send ours again
+        self._last_publish = 0.0
+        self.no_chunk_warn_s = 30.0
         self.t_start, self.step_start = time.time(), self.step
         self.update_seconds: list[float] = []
 
@@ -120,7 +126,8 @@ class Learner:
             "lag": self.last_lag, "queue": self.ingest.q.qsize(), "queue_dropped": self.ingest.dropped,
             "stale_dropped": self.ingest.stale_counts["dropped"],
             "stale_corrected": self.ingest.stale_counts["corrected"],
-            "rejected": sum(self.ingest.rejected.values()), "workers_alive": alive,
+            "rejected": sum(self.ingest.rejected.values()), "workers_alive": alive, "epoch": self.epoch,
+            "stale_other_epoch": self.ingest.stale_counts["other_epoch"],
             "done": self.step >= self.cfg.steps}
 
     def _on_heartbeat(self, _key: str, payload: bytes) -> None:
@@ -131,8 +138,15 @@ class Learner:
         if hb.role == "sim_worker":
             if hb.status == "stopping":
                 self.workers.pop(hb.id, None)
-            else:
-                self.workers[hb.id] = time.time()
+                return
+            if hb.id not in self.workers:
+                log.info("worker %s joined (v%d)", hb.id, hb.policy_version)
+            self.workers[hb.id] = time.time()
+            epoch = hb.counters.get("epoch")
+            # a worker on another epoch or ahead of us (we resumed from an older checkpoint): send our weights
+            # again (a worker that missed a broadcast re-queries weights/latest by itself, see SimWorker._resync)
+            if hb.status != "starting" and (epoch != self.epoch or hb.policy_version > self.version):
+                self._republish.set()
 
     def _on_control(self, _key: str, payload: bytes) -> None:
         ctl = decode_control(self.bus, payload, "learner", self.id)
@@ -148,7 +162,8 @@ class Learner:
         tensors = {"agent": module_arrays(self.agent)}
         if self.attacker is not None:
             tensors["attacker"] = module_arrays(self.attacker)
-        w = wire.Weights(run_id=self.bus.run_id, version=self.version, tensors=tensors,
+        self._last_publish = time.monotonic()
+        w = wire.Weights(run_id=self.bus.run_id, version=self.version, epoch=self.epoch, tensors=tensors,
                          meta={"steps": self.step, "update": self.update, "variant": self.cfg.variant,
                                "T": self.T, "hidden_size": self.cfg.model.hidden_size})
         data = self.bus.publish_weights(w)
@@ -166,13 +181,27 @@ class Learner:
         need = self.cfg.dist.chunks_per_update
         log.info("learner: run %s, %s, waiting for %d chunk(s) of T=%d per update; %d/%d steps done",
                  self.bus.run_id, self.cfg.variant, need, self.T, self.step, self.cfg.steps)
+        last_chunk, warned = time.monotonic(), False
         while not self.stop.is_set() and self.step < self.cfg.steps:
             if self.ckpt_requested.is_set():
                 self.ckpt_requested.clear()
                 self.save()
-            got = self.ingest.next_chunk(self.version, 0.2)
+            if self._republish.is_set() and time.monotonic() - self._last_publish > 2.0:
+                self._republish.clear()
+                log.info("re-publishing v%d (epoch %d) for a worker on other weights", self.version, self.epoch)
+                self._publish()
+            got = self.ingest.next_chunk(self.version, 0.2, self.epoch)
             if got is None:
+                idle = time.monotonic() - last_chunk
+                if idle > self.no_chunk_warn_s and not warned:
+                    warned = True
+                    self.metrics.stalls.inc()
+                    log.warning("no usable chunk for %.0f s at v%d: %s; waiting", idle, self.version,
+                                self._why_no_chunks())
                 continue
+            if warned:
+                log.info("chunks flowing again after %.0f s", time.monotonic() - last_chunk)
+            last_chunk, warned = time.monotonic(), False
             pending.append(got[0])
             lags.append(got[1])
             if len(pending) >= need:
@@ -184,6 +213,15 @@ class Learner:
         self.save()
         self.heart.beat()
         return 0
+
+    def _why_no_chunks(self) -> str:
+        now = time.time()
+        alive = sorted(w for w, t in self.workers.items() if now - t < self.cfg.dist.worker_timeout_s)
+        if not alive:
+            return "no sim worker is alive (none has sent a heartbeat within dist.worker_timeout_s)"
+        st = self.ingest.stale_counts
+        return (f"{len(alive)} worker(s) alive ({', '.join(alive[:4])}); chunks refused so far: stale "
+                f"{st['dropped']}, other epoch {st['other_epoch']}, invalid {sum(self.ingest.rejected.values())}")
 
     def _update(self, chunks: list[wire.TrajectoryChunk], lags: list[int]) -> None:
         t0 = time.perf_counter()
@@ -221,7 +259,8 @@ class Learner:
 
     # -------------------------------------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
-        return {**model_state(self.agent, self.attacker, self.ppo), "version": self.version, "step": self.step,
+        return {**model_state(self.agent, self.attacker, self.ppo), "version": self.version, "epoch": self.epoch,
+                "step": self.step,
                 "update": self.update, "curve": self.curve, "episodes": list(self.episodes),
                 "config": to_dict(self.cfg), "rng": rng_state()}
 
@@ -237,6 +276,7 @@ class Learner:
         st = read_checkpoint(path, self.device)
         load_model_state(st, self.agent, self.attacker, self.ppo)
         self.version, self.step, self.update = int(st["version"]), int(st["step"]), int(st["update"])
+        self.epoch = max(int(st.get("epoch", 0)) + 1, self.epoch)
         self.curve = list(st["curve"])
         self.episodes = deque(st["episodes"], maxlen=self.cfg.window)
         set_rng_state(st["rng"])

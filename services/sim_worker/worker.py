@@ -41,6 +41,9 @@ class WorkerOptions:
     max_chunks: int = 0
     metrics_port: int | None = None
     wait_timeout_s: float | None = None
+    resync_s: float = 5.0
+    """waiting this long for newer weights, query the learner's weights/latest (a broadcast lost in a router
+    restart, or a restarted learner) and again every resync_s; a line is logged every 30 s of waiting"""
     exit_when_done: bool = False
     """stop (exit 0) once the learner's heartbeat says the run reached its --steps (compose: nothing else stops it)"""
 
@@ -70,6 +73,7 @@ class SimWorker:
         self.metrics = WorkerMetrics(opts.run_id, self.id)
         self.port = self.metrics.serve(opts.metrics_port) if opts.metrics_port is not None else 0
         self.status, self.version, self.seq = "starting", -1, 0
+        self.epoch = 0  # the learner epoch of the loaded weights (wire.Weights.epoch)
         self.steps = 0
         self.paused = threading.Event()
         self._slot: bytes | None = None
@@ -86,7 +90,7 @@ class SimWorker:
     # -------------------------------------------------------------------------------------------- bus callbacks
     def _state(self) -> tuple[str, int, dict]:
         return self.status, self.version, {"steps": self.steps, "chunks": self.seq,
-                                           "envs": getattr(self, "K", 0)}
+                                           "envs": getattr(self, "K", 0), "epoch": self.epoch}
 
     def _on_control(self, _key: str, payload: bytes) -> None:
         ctl = decode_control(self.bus, payload, "sim_worker", self.id)
@@ -171,11 +175,11 @@ class SimWorker:
         except wire.WireError as exc:
             log.warning("weights refused: %s", exc)
             return
-        if w.version == self.version:
+        if not w.newer(self.epoch, self.version):
             return
-        if w.version < self.version:  # one learner's broadcasts only go up: this one resumed from a checkpoint
-            log.warning("weights v%d are older than the loaded v%d: the learner restarted; following it",
-                        w.version, self.version)
+        if self.epoch and w.epoch != self.epoch:  # a restarted learner (maybe resumed below our version)
+            log.warning("learner epoch %d -> %d: following its v%d (had v%d)", self.epoch, w.epoch, w.version,
+                        self.version)
         load_arrays(self.agent, w.tensors["agent"])
         if self.attacker is not None:
             load_arrays(self.attacker, w.tensors["attacker"])
@@ -188,7 +192,7 @@ class SimWorker:
         self.metrics.weights_version.set(w.version)
         if self.version >= 0:
             log.debug("loaded weights v%d (%.1f ms after publish)", w.version, latency * 1e3)
-        self.version = w.version
+        self.version, self.epoch = w.version, w.epoch
 
     # -------------------------------------------------------------------------------------------- loop
     def run(self) -> int:
@@ -196,6 +200,8 @@ class SimWorker:
             return 0
         limit = self.cfg.dist.worker_chunks_per_version
         version, used = self.version, 0
+        waiting_since = asked = time.monotonic()
+        self._next_wait_log = 30.0
         while not self.stop.is_set():
             if self.paused.is_set():
                 self.stop.wait(0.2)
@@ -204,9 +210,13 @@ class SimWorker:
             if self.version != version:
                 version, used = self.version, 0
             if limit and used >= limit:  # enough chunks of this version in flight: wait for the update
-                self.status = "waiting_weights"
+                if self.status != "waiting_weights":
+                    self.status, waiting_since, asked = "waiting_weights", time.monotonic(), time.monotonic()
                 self._weights_arrived.wait(0.2)  # woken by the broadcast; the timeout re-checks stop/pause
                 self._weights_arrived.clear()
+                if time.monotonic() - asked > self.opts.resync_s:  # a lost broadcast (router restart) or a
+                    asked = time.monotonic()                        # dead learner: ask for the latest weights
+                    self._resync(time.monotonic() - waiting_since)
                 continue
             self.status = "running"
             used += 1
@@ -218,7 +228,7 @@ class SimWorker:
             self.metrics.inference.observe(max(0.0, time.perf_counter() - t0 - self.venv.seconds) / (T + 1))
             chunk = chunk_from_rollout(self.storage, self.actor.obs, boot, a_boot, run_id=self.bus.run_id,
                                        worker_id=self.id, seq=self.seq, policy_version=self.version,
-                                       episodes=episodes)
+                                       episodes=episodes, policy_epoch=self.epoch)
             t1 = time.perf_counter()
             nbytes = self.publisher.put(chunk)
             self.metrics.publish.observe(time.perf_counter() - t1)
@@ -231,6 +241,21 @@ class SimWorker:
             if self.opts.max_chunks and self.seq >= self.opts.max_chunks:
                 break
         return 0
+
+    def _resync(self, waited: float) -> None:
+        """Query ``weights/latest``; whatever comes is offered like a broadcast (loaded if newer)."""
+        latest = self.bus.fetch_latest_weights(timeout_s=1.0)
+        if latest is not None:
+            with self._slot_lock:
+                if self._slot is None:
+                    self._slot, self._slot_t = latest, 0.0
+            self._weights_arrived.set()
+        if waited >= self._next_wait_log:
+            self._next_wait_log = waited + 30.0
+            log.warning("worker %s: no weights newer than v%d (epoch %d) for %.0f s%s", self.id, self.version,
+                        self.epoch, waited, "" if latest is not None else "; the learner does not answer")
+        elif waited < self.opts.resync_s * 2:
+            self._next_wait_log = 30.0
 
     def close(self) -> None:
         self.status = "stopping"
