@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DATA ?= data/tiny
 RUN ?= runs/quickstart
 
-.PHONY: install run test test-learning test-all clean
+.PHONY: install run test test-learning test-faults test-all clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -27,11 +27,15 @@ run: $(STAMP)
 	$(BIN)/saavn up --preset tiny --variant saavn:PVC --workers 2 --steps $(STEPS) --data-root $(DATA) --out $(RUN) --resume
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q -m "not slow and not learning" tests
+	$(BIN)/python -m pytest -n 2 -q -m "not slow and not learning and not faults and not compose" tests
 
 # bounded learning regression check (AVN on a fresh tiny tree, ~3 min on one core)
 test-learning: $(STAMP)
 	$(BIN)/python -m pytest -q -m learning tests
+
+# fault injection with real processes (kill -9, restarts; a few minutes; run by .ci/run)
+test-faults: $(STAMP)
+	$(BIN)/python -m pytest -q -rs -m faults tests
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q tests
