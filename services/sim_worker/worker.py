@@ -199,7 +199,7 @@ class SimWorker:
         if not self.setup():
             return 0
         limit = self.cfg.dist.worker_chunks_per_version
-        version, used = self.version, 0
+        version, used = (self.epoch, self.version), 0  # chunks sampled with the loaded weights
         waiting_since = asked = time.monotonic()
         self._next_wait_log = 30.0
         while not self.stop.is_set():
@@ -207,8 +207,8 @@ class SimWorker:
                 self.stop.wait(0.2)
                 continue
             self._swap_weights()
-            if self.version != version:
-                version, used = self.version, 0
+            if (self.epoch, self.version) != version:  # a learner resumed at the same version is new weights too
+                version, used = (self.epoch, self.version), 0
             if limit and used >= limit:  # enough chunks of this version in flight: wait for the update
                 if self.status != "waiting_weights":
                     self.status, waiting_since, asked = "waiting_weights", time.monotonic(), time.monotonic()
