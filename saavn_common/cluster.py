@@ -1,7 +1,7 @@
 """The embedded cluster behind ``saavn up``: router, learner, K sim workers and the evaluator as local processes.
 
-* children run in one process group of their own (terminal Ctrl-C reaches only ``saavn up``, which then stops them
-  in order) and get SIGTERM from the kernel if ``saavn up`` itself dies (``PR_SET_PDEATHSIG``): never orphans;
+* the children are started, restarted after a crash (the learner with ``--resume``) and stopped by
+  :class:`~saavn_common.supervisor.Supervisor`; the run fails only when a child's restart budget is spent;
 * each child's stdout/stderr goes to ``RUN_DIR/logs/<name>.log``; ports, pids and logs are in ``RUN_DIR/cluster.json``;
 * one live progress line is built from what the services put on the bus (learner/worker heartbeats, eval results);
 * the run ends when the learner reaches ``--steps`` (it checkpoints and exits), or on Ctrl-C / SIGTERM (the learner
@@ -10,14 +10,11 @@
 
 from __future__ import annotations
 
-import ctypes
 import json
 import logging
-import os
 import re
 import signal
 import socket
-import subprocess
 import sys
 import threading
 import time
@@ -27,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .atomic import atomic_write_text
+from .supervisor import Child, ClusterError, Supervisor
 from .errors import UserError
 
 log = logging.getLogger("saavn.cluster")
@@ -56,6 +54,8 @@ class UpOptions:
     actor_nice: int = 10
     """scheduling niceness added to sim workers and the evaluator: on a machine with few cores the learner's update
     (the throughput ceiling) keeps its core, and actors sample with the CPU it leaves (0 = equal priority)."""
+    restart_budget: int = 5
+    """restarts allowed per child after crashes (backoff 1 s, 2 s, 4 s ... 30 s) before the run fails."""
     progress_every_s: float = 5.0
     """without a terminal: seconds between progress lines (a terminal gets one line rewritten in place)."""
 
@@ -93,51 +93,21 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the parent (saavn up) dies, however it dies."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
-def _prepare_child(nice: int) -> None:
-    _die_with_parent()
-    if nice:
-        try:
-            os.nice(nice)
-        except OSError:
-            pass
-
-
-@dataclass
-class Child:
-    name: str
-    cmd: list[str]
-    log_path: Path
-    proc: subprocess.Popen | None = None
-    metrics_port: int = 0
-    nice: int = 0
-
-    @property
-    def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-
 class Cluster:
     def __init__(self, opts: UpOptions) -> None:
         if opts.workers < 1:
             raise UserError("--workers must be >= 1")
         if opts.steps < 1:
             raise UserError("--steps must be >= 1")
+        if opts.restart_budget < 0:
+            raise UserError("--restart-budget must be >= 0")
         self.opts = opts
         self.out = Path(opts.out)
         if (self.out / "checkpoint.pt").exists() and not opts.resume:
             raise UserError(f"{self.out} already holds a run; pass --resume to continue it or choose another --out")
         self.run_id = opts.run_id or run_id_for(self.out)
         self.data_root = Path(opts.data_root) if opts.data_root else Path("data") / opts.preset
-        self.children: list[Child] = []
-        self.pgid: int | None = None
+        self.sup = Supervisor(opts.restart_budget, on_change=self._write_manifest)
         self.heartbeats: dict[tuple[str, str], tuple[object, float]] = {}
         self.evals: list[tuple[object, float]] = []
         self._lock = threading.Lock()
@@ -159,8 +129,7 @@ class Cluster:
         def child(name: str, cmd: list[str], nice: int = 0) -> Child:
             c = Child(name, cmd, logs / f"{name}.log", metrics_port=_free_port(), nice=nice)
             c.cmd += ["--metrics-port", str(c.metrics_port)]
-            self.children.append(c)
-            return c
+            return self.sup.add(c)
 
         child("router", [py, "-m", "saavn_common.bus.router", "--listen", self.endpoint])
         learner = [py, "-m", "services.learner", *common, "--variant", o.variant, "--steps", str(o.steps),
@@ -173,7 +142,8 @@ class Cluster:
             learner += ["--num-envs", str(o.num_envs)]
         if o.resume:
             learner.append("--resume")
-        child("learner", learner)
+        lc = child("learner", learner)
+        lc.restart_cmd = lc.cmd + ([] if o.resume else ["--resume"])  # a crashed learner continues its checkpoint
         for i in range(o.workers):
             w = [py, "-m", "services.sim_worker", *common]
             if o.num_envs:
@@ -182,25 +152,10 @@ class Cluster:
         child("evaluator", [py, "-m", "services.evaluator", *common, "--out", str(self.out), "--device", "cpu",
                             "--every", str(o.eval_every), "--episodes", str(o.eval_episodes)], nice=o.actor_nice)
 
-    def _spawn(self, c: Child) -> None:
-        env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1"))
-        repo = Path(__file__).resolve().parent.parent
-        if (repo / "services").is_dir():  # run from a checkout: make `python -m services.x` importable anywhere
-            env["PYTHONPATH"] = os.pathsep.join(p for p in (str(repo), env.get("PYTHONPATH", "")) if p)
-        c.log_path.parent.mkdir(parents=True, exist_ok=True)
-        fh = open(c.log_path, "ab")
-        try:
-            c.proc = subprocess.Popen(c.cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                      process_group=self.pgid or 0, preexec_fn=lambda: _prepare_child(c.nice))
-        finally:
-            fh.close()
-        if self.pgid is None:
-            self.pgid = c.proc.pid
-
     def _wait_router(self, c: Child, timeout_s: float = 30.0) -> None:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            self._check_crashes()
+            self.sup.poll()
             try:
                 with socket.create_connection(("127.0.0.1", self.port), timeout=0.5):
                     return
@@ -211,37 +166,9 @@ class Cluster:
     def _write_manifest(self) -> None:
         info = {"run_id": self.run_id, "endpoint": self.endpoint, "data_root": str(self.data_root),
                 "children": [{"name": c.name, "pid": c.proc.pid if c.proc else None, "log": str(c.log_path),
-                              "metrics_port": c.metrics_port, "cmd": c.cmd} for c in self.children]}
+                              "metrics_port": c.metrics_port, "cmd": c.cmd, "restarts": c.restarts}
+                             for c in self.sup.children.values()]}
         atomic_write_text(self.out / "cluster.json", json.dumps(info, indent=1))
-
-    def _check_crashes(self, finished_ok: tuple[str, ...] = ()) -> None:
-        for c in self.children:
-            if c.proc is not None and c.proc.poll() is not None and c.name not in finished_ok:
-                rc = c.proc.returncode
-                raise ClusterError(f"{c.name} exited with code {rc} (see {c.log_path})")
-
-    def stop_children(self, timeout_s: float = 45.0) -> None:
-        """SIGTERM every service (the learner checkpoints), then the router; SIGKILL whatever is left."""
-        services = [c for c in self.children if c.name != "router"]
-        for group in (services, [c for c in self.children if c.name == "router"]):
-            for c in group:
-                if c.alive:
-                    c.proc.send_signal(signal.SIGTERM)
-            end = time.monotonic() + timeout_s
-            for c in group:
-                if c.proc is None:
-                    continue
-                try:
-                    c.proc.wait(timeout=max(0.1, end - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    log.warning("%s did not stop within %.0f s: killing it", c.name, timeout_s)
-                    c.proc.kill()
-                    c.proc.wait()
-        if self.pgid is not None:
-            try:
-                os.killpg(self.pgid, signal.SIGKILL)  # grandchildren (e.g. data workers) of any service
-            except (ProcessLookupError, PermissionError):
-                pass
 
     # -------------------------------------------------------------------------------------------- bus side
     def _open_bus(self) -> None:
@@ -322,7 +249,7 @@ class Cluster:
         """Ask the evaluator for the test split on the newest version; wait for its results (bounded)."""
         from .bus import wire
 
-        ev = next((c for c in self.children if c.name == "evaluator"), None)
+        ev = self.sup.children.get("evaluator")
         if ev is None or not ev.alive:
             return []
         t_req = time.monotonic()
@@ -365,22 +292,23 @@ class Cluster:
         results: list = []
         try:
             try:
-                self._spawn(self.children[0])
-                self._wait_router(self.children[0])
-                for c in self.children[1:]:
-                    self._spawn(c)
+                self.sup.spawn(self.sup["router"])
+                self._wait_router(self.sup["router"])
+                for c in self.sup.children.values():
+                    if c.name != "router":
+                        self.sup.spawn(c)
                 self._write_manifest()
                 self._open_bus()
                 print(f"saavn up: run {self.run_id}, {o.workers} worker(s), router {self.endpoint}, "
                       f"logs in {self.out / 'logs'}", file=sys.stderr, flush=True)
-                learner = self.children[1]
+                learner = self.sup["learner"]
                 last_print = 0.0
                 while True:
                     time.sleep(0.5)
-                    if not learner.alive and learner.proc.returncode == 0:
+                    self.sup.poll(finished_ok=("learner",))
+                    if learner.done:
                         finished = ("learner",)
                         break
-                    self._check_crashes()
                     now = time.monotonic()
                     if tty:
                         print("\r\033[K" + self.progress_line(), end="", file=sys.stderr, flush=True)
@@ -394,7 +322,7 @@ class Cluster:
                 done = hb is not None and bool(hb.counters.get("done"))
                 if o.final_eval and done:
                     cfg = json.loads((self.out / "config.json").read_text())
-                    self._check_crashes(finished)
+                    self.sup.poll(finished)
                     results = self.final_evaluation(cfg.get("eval_split", "test_telephone"), o.eval_episodes)
             except KeyboardInterrupt:
                 if tty:
@@ -408,7 +336,7 @@ class Cluster:
                 rc = 1
         finally:
             signal.signal(signal.SIGTERM, old)
-            self.stop_children()
+            self.sup.stop()
             if self.bus is not None:
                 self.bus.close()
                 self.session.close()
@@ -441,10 +369,6 @@ class Cluster:
             return json.loads((self.out / "config.json").read_text()).get("variant", self.opts.variant)
         except (OSError, ValueError):
             return self.opts.variant
-
-
-class ClusterError(Exception):
-    """A child failed (one line naming it and its log)."""
 
 
 def format_eval_table(results: list, variant: str) -> str:

@@ -80,3 +80,56 @@ def test_learner_kill9_and_resume_from_an_older_checkpoint_trains_on(small_tree,
     finally:
         for p in reversed(procs):
             stop_process(p, 10)
+
+
+@pytest.mark.timeout(420)
+def test_saavn_up_survives_a_worker_and_the_learner_killed_mid_run(small_tree, tmp_path):  # noqa: F811
+    """`saavn up` restarts a kill -9'd sim worker and a kill -9'd learner (with --resume) and still finishes at
+    --steps with exit 0; cluster.json counts the restarts."""
+    import json
+
+    run = tmp_path / "run"
+    cmd = [PY, "-m", "saavn_common.cli", "up", "--preset", "tiny", "--variant", "avn", "--workers", "2",
+           "--steps", "1600", "--out", str(run), "--data-root", str(small_tree), "--num-envs", "2",
+           "--eval-every", "1000", "--no-final-eval", "--device", "cpu"]
+    for s in SETS:
+        cmd += ["--set", s]
+    up, lines = _popen(cmd)
+    try:
+        def pid_of(name: str) -> int:
+            end = time.monotonic() + 60
+            while time.monotonic() < end:
+                try:
+                    info = json.loads((run / "cluster.json").read_text())
+                    return next(c["pid"] for c in info["children"] if c["name"] == name)
+                except (OSError, ValueError, StopIteration):
+                    time.sleep(0.2)
+            raise AssertionError("no cluster.json")
+
+        def learner_version() -> int:
+            log = (run / "logs" / "learner.log").read_text() if (run / "logs" / "learner.log").exists() else ""
+            vs = [int(v) for v in re.findall(r" v(\d+) step ", log)]
+            return max(vs) if vs else -1
+
+        def wait_version(v: int, timeout_s: float) -> None:
+            end = time.monotonic() + timeout_s
+            while learner_version() < v:
+                assert up.poll() is None and time.monotonic() < end, "\n".join(lines.lines[-30:])
+                time.sleep(0.3)
+
+        wait_version(3, 120)
+        os.kill(pid_of("sim_worker-1"), signal.SIGKILL)
+        lines.wait_for("sim_worker-1 exited with code -9; restart 1/5", 30)
+        wait_version(7, 120)
+        os.kill(pid_of("learner"), signal.SIGKILL)
+        lines.wait_for("learner exited with code -9; restart 1/5", 30)
+        rc = up.wait(timeout=300)
+        assert rc == 0, "\n".join(lines.lines[-40:])
+        info = json.loads((run / "cluster.json").read_text())
+        restarts = {c["name"]: c["restarts"] for c in info["children"]}
+        assert restarts["sim_worker-1"] == 1 and restarts["learner"] == 1, restarts
+        ckpt = __import__("torch").load(run / "checkpoint.pt", weights_only=False)
+        assert ckpt["step"] >= 1600
+        assert "resumed" in (run / "logs" / "learner.log").read_text()
+    finally:
+        stop_process(up, 30)
