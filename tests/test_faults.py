@@ -131,5 +131,12 @@ def test_saavn_up_survives_a_worker_and_the_learner_killed_mid_run(small_tree, t
         ckpt = __import__("torch").load(run / "checkpoint.pt", weights_only=False)
         assert ckpt["step"] >= 1600
         assert "resumed" in (run / "logs" / "learner.log").read_text()
+        # the recordings hold every update of both learner lives (the killed one's file salvaged, none overwritten)
+        from saavn_common.bus.recording import find_recordings, read_messages
+        files = find_recordings(run / "recordings")
+        versions = {m["version"] for f in files if f.name.startswith("learner-")
+                    for _, _, m in read_messages([f], ["/train/metrics"])}
+        assert len([f for f in files if f.name.startswith("learner-")]) >= 2
+        assert versions >= set(range(1, ckpt["version"] + 1)), sorted(versions)
     finally:
         stop_process(up, 30)

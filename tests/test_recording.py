@@ -94,3 +94,32 @@ def test_scene_mismatch_is_refused(tmp_path):
     scene, other = make_scene("a"), make_scene("b")
     with Recorder(tmp_path, "x") as rec, pytest.raises(ValueError):
         rec.write_episode(walk(scene, [STOP]), other)
+
+
+def test_a_restarted_writer_never_overwrites_and_salvages_a_killed_writers_file(tmp_path):
+    """A service killed mid-run leaves a hidden partial file: the next Recorder of that name makes it a complete
+    recording with every message written before the kill, and itself starts a new segment."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from saavn_common.bus.recording import Recorder, find_recordings, read_messages
+
+    with Recorder(tmp_path, "learner") as r:
+        for i in range(3):
+            r.write_metrics({"version": i})
+    code = ("import os, signal, sys; from saavn_common.bus.recording import Recorder\n"
+            "r = Recorder(sys.argv[1], 'learner')\n"
+            "[r.write_metrics({'version': 100 + i}) for i in range(40)]\n"
+            "os.kill(os.getpid(), signal.SIGKILL)\n")
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True)
+    assert p.returncode == -signal.SIGKILL
+    assert any(f.name.endswith(".partial") for f in tmp_path.iterdir())
+    with Recorder(tmp_path, "learner") as r:
+        r.write_metrics({"version": 200})
+    files = find_recordings(tmp_path)
+    assert [f.name for f in files] == ["learner-0000.mcap", "learner-0001.mcap", "learner-0002.mcap"]
+    got = [[m["version"] for _, _, m in read_messages([f])] for f in files]
+    assert got == [[0, 1, 2], [100 + i for i in range(40)], [200]]
+    assert not [f for f in os.listdir(tmp_path) if f.startswith(".")]

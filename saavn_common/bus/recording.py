@@ -21,6 +21,7 @@ import json
 import logging
 import math
 import os
+import re
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -28,6 +29,8 @@ from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 from mcap.reader import make_reader
+from mcap.records import Channel as McapChannel, Message as McapMessage, Schema as McapSchema
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from ..atomic import atomic_write_bytes
@@ -165,14 +168,29 @@ class EpisodeTrace:
 # --------------------------------------------------------------------------------------------- writer
 
 class Recorder:
-    """Append-only MCAP writer for one service. Thread-compatible, not thread-safe: call from one thread."""
+    """Append-only MCAP writer for one service. Thread-compatible, not thread-safe: call from one thread.
 
-    def __init__(self, directory: str | os.PathLike, name: str, *, max_messages: int = 20_000) -> None:
+    Never overwrites: a new Recorder (a restarted service) starts at the next free segment number, and first turns
+    the hidden partial file of a writer that was killed into a complete recording (``salvage_partial``). By default
+    every message closes its own chunk and is flushed to the OS, so a ``kill -9`` loses nothing already written
+    (a service records one message per update or evaluation: the per-chunk overhead does not matter)."""
+
+    def __init__(self, directory: str | os.PathLike, name: str, *, max_messages: int = 20_000,
+                 chunk_bytes: int = 1) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.name = name
         self.max_messages = max_messages
-        self.segment = 0
+        self.chunk_bytes = chunk_bytes
+        pat = re.compile(rf"^\.?{re.escape(name)}-(\d{{4,}})\.mcap(\.partial)?$")
+        used = []
+        for p in self.directory.iterdir():
+            m = pat.match(p.name)
+            if m:
+                used.append(int(m.group(1)))
+                if m.group(2):
+                    salvage_partial(p, self.directory / f"{name}-{m.group(1)}.mcap")
+        self.segment = max(used) + 1 if used else 0
         self.paths: list[Path] = []
         self._open()
 
@@ -180,7 +198,7 @@ class Recorder:
         self.path = self.directory / f"{self.name}-{self.segment:04d}.mcap"
         self._partial = self.directory / f".{self.path.name}.partial"
         self._fh = open(self._partial, "wb")
-        self._writer = Writer(self._fh, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._fh, chunk_size=self.chunk_bytes, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="saavn")
         self._channels: dict[str, int] = {}
         self._scenes: set[str] = set()
@@ -199,6 +217,7 @@ class Recorder:
         t = time.time_ns() if log_time_ns is None else int(log_time_ns)
         data = json.dumps(_jsonable(dict(message)), allow_nan=False, separators=(",", ":")).encode()
         self._writer.add_message(self._channel(topic), log_time=t, data=data, publish_time=t, sequence=self._count)
+        self._fh.flush()  # whole chunks reach the OS at once: a killed process leaves them in the partial file
         self._count += 1
 
     def write_metrics(self, metrics: Mapping[str, Any]) -> None:
@@ -241,6 +260,45 @@ class Recorder:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def salvage_partial(partial: Path, dest: Path) -> int:
+    """Rewrite the complete records of a killed writer's partial MCAP file into ``dest`` (atomically), then remove
+    the partial. Returns the messages kept; an unreadable partial is left as it is (hidden, skipped by readers)."""
+    kept = 0
+    tmp = dest.with_name(f".{dest.name}.salvage")
+    try:
+        with open(partial, "rb") as src, open(tmp, "wb") as out:
+            writer = Writer(out, compression=CompressionType.ZSTD)
+            writer.start(profile="", library="saavn (salvaged)")
+            schemas: dict[int, int] = {}
+            channels: dict[int, int] = {}
+            try:
+                for rec in StreamReader(src, skip_magic=False).records:  # chunks are decompressed into records
+                    if isinstance(rec, McapSchema) and rec.id not in schemas:
+                        schemas[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+                    elif isinstance(rec, McapChannel) and rec.id not in channels:
+                        channels[rec.id] = writer.register_channel(rec.topic, rec.message_encoding,
+                                                                   schemas.get(rec.schema_id, 0))
+                    elif isinstance(rec, McapMessage) and rec.channel_id in channels:
+                        writer.add_message(channels[rec.channel_id], rec.log_time, rec.data, rec.publish_time,
+                                           rec.sequence)
+                        kept += 1
+            except Exception:  # the truncated tail of a killed writer: keep what came before it
+                pass
+            writer.finish()
+            out.flush()
+            os.fsync(out.fileno())
+        if kept and not dest.exists():
+            os.replace(tmp, dest)
+            partial.unlink()
+        else:
+            tmp.unlink()
+            if not kept:
+                partial.unlink()  # a header and nothing else
+    except OSError:
+        tmp.unlink(missing_ok=True)
+    return kept
 
 
 # --------------------------------------------------------------------------------------------- reader
