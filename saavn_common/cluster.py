@@ -38,7 +38,10 @@ class UpOptions:
     workers: int = 2
     steps: int = 20_000
     data_root: Path | None = None
-    """default data/<preset>; generated (resumably) when missing or incomplete and the preset is a data preset."""
+    """default data/<preset>, generated (resumably) when missing or incomplete; a --data-root given by the user is
+    generated only with make_data (a typo must not silently make 200 MB of data somewhere)."""
+    make_data: bool = False
+    """generate the data preset at an explicit --data-root that is missing or incomplete."""
     config_file: str | None = None
     overrides: list[str] = field(default_factory=list)
     num_envs: int | None = None
@@ -65,8 +68,9 @@ def run_id_for(out: Path) -> str:
     return rid[:64] if rid[0].isalnum() else ("run-" + rid)[:64]
 
 
-def ensure_data(root: Path, preset: str) -> Path:
-    """A complete tree at ``root``: generated with ``make_dataset`` (resumable) when missing or incomplete."""
+def ensure_data(root: Path, preset: str, allow_make: bool = True) -> Path:
+    """A complete tree at ``root``: generated with ``make_dataset`` (resumable) when missing or incomplete, if
+    ``allow_make``; otherwise a UserError naming the flag that would."""
     manifest = root / "manifest.json"
     if manifest.is_file():
         try:
@@ -78,6 +82,10 @@ def ensure_data(root: Path, preset: str) -> Path:
     elif (root / "metadata").is_dir():
         return root  # a real SoundSpaces tree (no manifest)
     from .data.generate.presets import PRESETS as DATA_PRESETS
+    if not allow_make:
+        what = "does not exist" if not root.exists() else "holds no complete data set"
+        raise UserError(f"--data-root {root} {what}; check the path, or pass --make-data to generate the "
+                        f"{preset} preset there")
     if preset not in DATA_PRESETS:
         raise UserError(f"--data-root {root} holds no complete data set and preset {preset!r} cannot be generated; "
                         f"run `saavn data make --preset tiny --out {root}` or point --data-root at a tree")
@@ -278,7 +286,7 @@ class Cluster:
     def run(self) -> int:
         o = self.opts
         self.out.mkdir(parents=True, exist_ok=True)
-        ensure_data(self.data_root, o.preset)
+        ensure_data(self.data_root, o.preset, allow_make=o.make_data or o.data_root is None)
         self._commands()
         interrupted = {"sig": None}
 
@@ -345,7 +353,9 @@ class Cluster:
         table = self.out / "eval" / "table.md"
         if table.is_file():
             print(f"evaluation history: {table}")
-        print(f"run directory: {self.out} (checkpoint.pt, curve.json, learning_curve.png, eval/, recordings/, logs/)")
+        have = [n for n in ("checkpoint.pt", "curve.json", "learning_curve.png", "eval/", "recordings/", "logs/")
+                if (self.out / n.rstrip("/")).exists()]
+        print(f"run directory: {self.out}" + (f" ({', '.join(have)})" if have else ""))
         return rc
 
     def _baseline_rows(self, split: str) -> list:

@@ -133,3 +133,6 @@ def exit_on_user_error(body: Callable[[], int]) -> int:
         log.error("%s", exc)
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except PermissionError as exc:
+        print(f"error: {exc.filename or 'a file'}: permission denied", file=sys.stderr)
+        return 2

@@ -16,6 +16,7 @@ from typing import Any, Iterable, Mapping
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, start_http_server
 
+from ..errors import UserError
 from .wire import REASONS
 
 log = logging.getLogger(__name__)
@@ -56,7 +57,11 @@ class ServiceMetrics:
 
     def serve(self, port: int, addr: str = "0.0.0.0") -> int:
         """Start the /metrics HTTP server (port 0 picks a free one); returns the bound port."""
-        self._server, _ = start_http_server(port, addr=addr, registry=self.registry)
+        try:
+            self._server, _ = start_http_server(port, addr=addr, registry=self.registry)
+        except OSError as exc:
+            raise UserError(f"--metrics-port {port}: cannot listen on {addr}:{port} ({exc.strerror or exc}); "
+                            "choose another port (0 = any free one)") from None
         self.port = int(self._server.server_port)
         log.info("%s metrics on http://%s:%d/metrics", self.ROLE, addr, self.port)
         return self.port

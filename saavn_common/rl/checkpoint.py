@@ -15,16 +15,37 @@ from ..errors import UserError
 
 
 def rng_state() -> dict:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    return {"torch": torch.get_rng_state(),
+            "numpy": {"name": str(name), "keys": torch.from_numpy(np.asarray(keys, np.int64)), "pos": int(pos),
+                      "has_gauss": int(has_gauss), "cached": float(cached)},
+            "python": random.getstate(),
             "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
 
 
 def set_rng_state(rng: dict) -> None:
     torch.set_rng_state(rng["torch"])
-    np.random.set_state(rng["numpy"])
+    n = rng["numpy"]
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"]))
     random.setstate(rng["python"])
     if rng.get("cuda") is not None and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(rng["cuda"])
+
+
+def plain(x):
+    """Tensors and plain containers only (what ``torch.load(weights_only=True)`` accepts): numpy scalars become
+    Python numbers, numpy arrays tensors."""
+    if isinstance(x, dict):
+        return {k: plain(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [plain(v) for v in x]
+    if isinstance(x, tuple):
+        return tuple(plain(v) for v in x)
+    if isinstance(x, np.ndarray):
+        return torch.from_numpy(np.ascontiguousarray(x))
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
 
 
 def model_state(agent: nn.Module, attacker: nn.Module | None, learner) -> dict:
@@ -42,11 +63,19 @@ def load_model_state(st: dict, agent: nn.Module, attacker: nn.Module | None, lea
 
 def write_checkpoint(path: Path, state: dict) -> None:
     with atomic_open(path, "wb") as fh:
-        torch.save(state, fh)
+        torch.save(plain(state), fh)
 
 
 def read_checkpoint(path: Path, device: torch.device) -> dict:
+    """Load with ``weights_only=True``: a checkpoint is data (tensors, numbers, strings, containers), so one from
+    elsewhere cannot run code; anything else is refused with one line."""
     try:
-        return torch.load(path, map_location=device, weights_only=False)
-    except (OSError, RuntimeError, EOFError) as exc:
-        raise UserError(f"cannot read checkpoint {path}: {exc}") from None
+        st = torch.load(path, map_location=device, weights_only=True)
+    except FileNotFoundError:
+        raise UserError(f"no checkpoint at {path}") from None
+    except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ... for what is not one
+        raise UserError(f"cannot read checkpoint {path}: not a saavn checkpoint, damaged, or holding objects other "
+                        f"than tensors and plain data ({type(exc).__name__})") from None
+    if not isinstance(st, dict) or "agent" not in st:
+        raise UserError(f"cannot read checkpoint {path}: not a saavn checkpoint (no agent weights)")
+    return st

@@ -45,6 +45,8 @@ def _train(args: argparse.Namespace) -> int:
     if not root.is_dir():
         raise UserError(f"data root {root} does not exist; create it with `saavn data make --preset "
                         f"{args.preset if args.preset != 'paper' else 'tiny'} --out {root}`")
+    if args.steps is not None and args.steps < 1:
+        raise UserError(f"--steps must be >= 1 (got {args.steps})")
     out = Path(args.out)
     if args.resume:
         cfg_path = out / "config.json"

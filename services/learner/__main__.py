@@ -18,6 +18,7 @@ from pathlib import Path
 from saavn_common import config as cfgmod
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.session import add_bus_args, bus_config_from_args, open_session
+from saavn_common.errors import UserError
 from saavn_common.run_config import ClusterConfig, build_cluster_config
 from saavn_common.service import check_data_root, exit_on_user_error, setup_logging, stop_on_signals
 
@@ -50,6 +51,8 @@ def parser() -> argparse.ArgumentParser:
 
 
 def resolve_config(args: argparse.Namespace) -> ClusterConfig:
+    if args.steps is not None and args.steps < 1:
+        raise UserError(f"--steps must be >= 1 (got {args.steps})")
     saved = Path(args.out) / "config.json"
     if args.resume and saved.is_file():
         cfg = cfgmod.from_dict(ClusterConfig, cfgmod.apply_overrides(json.loads(saved.read_text()), args.set))
