@@ -140,3 +140,42 @@ def test_saavn_up_survives_a_worker_and_the_learner_killed_mid_run(small_tree, t
         assert versions >= set(range(1, ckpt["version"] + 1)), sorted(versions)
     finally:
         stop_process(up, 30)
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("outage_s", [2, 30])
+def test_router_restart_on_the_same_port_training_resumes(small_tree, tmp_path, outage_s):  # noqa: F811
+    """kill -9 the router, start it again on its port after an outage: the clients reconnect, a worker whose chunks
+    were lost with the router re-queries the weights and sends again, and the learner's version advances."""
+    port, run = free_port(), tmp_path / "run"
+    ep = f"tcp/127.0.0.1:{port}"
+    common = ["--connect", ep, "--run-id", "faults", "--data-root", str(small_tree), "--no-shm"]
+    learner_cmd = [PY, "-m", "services.learner", *common, "--out", str(run), "--variant", "avn", "--preset", "tiny",
+                   "--steps", "1000000", "--num-envs", "2", "--device", "cpu"]
+    for s in SETS:
+        learner_cmd += ["--set", s]
+    router_cmd = [PY, "-m", "saavn_common.bus.router", "--listen", ep, "--no-shm"]
+    procs: list[subprocess.Popen] = []
+    try:
+        router, rl = _popen(router_cmd)
+        procs.append(router)
+        rl.wait_for("listening on", 30)
+        learner, ll = _popen(learner_cmd)
+        procs.append(learner)
+        for i in range(2):
+            procs.append(_popen([PY, "-m", "services.sim_worker", *common, "--id", f"w{i}", "--device", "cpu"])[0])
+        ll.wait_for(" v3 step ", 120)
+        router.send_signal(signal.SIGKILL)
+        router.wait(10)
+        t_kill = time.monotonic()
+        time.sleep(outage_s)
+        router2, rl2 = _popen(router_cmd)
+        procs.append(router2)
+        rl2.wait_for("listening on", 30)
+        before = max(_version(x) for x in list(ll.lines) if re.search(r" v\d+ step ", x))
+        line = ll.wait_for(f" v{before + 2} step ", 120)
+        print(f"router down {outage_s} s: learner past v{before} again {time.monotonic() - t_kill:.1f} s after the "
+              f"kill ({_version(line)})")
+    finally:
+        for p in reversed(procs):
+            stop_process(p, 10)

@@ -74,6 +74,7 @@ class SimWorker:
         self.port = self.metrics.serve(opts.metrics_port) if opts.metrics_port is not None else 0
         self.status, self.version, self.seq = "starting", -1, 0
         self.epoch = 0  # the learner epoch of the loaded weights (wire.Weights.epoch)
+        self.resent = 0  # extra chunks sampled because the learner stayed at our version (chunks lost in transit)
         self.steps = 0
         self.paused = threading.Event()
         self._slot: bytes | None = None
@@ -90,7 +91,8 @@ class SimWorker:
     # -------------------------------------------------------------------------------------------- bus callbacks
     def _state(self) -> tuple[str, int, dict]:
         return self.status, self.version, {"steps": self.steps, "chunks": self.seq,
-                                           "envs": getattr(self, "K", 0), "epoch": self.epoch}
+                                           "envs": getattr(self, "K", 0), "epoch": self.epoch,
+                                           "resent": self.resent}
 
     def _on_control(self, _key: str, payload: bytes) -> None:
         ctl = decode_control(self.bus, payload, "sim_worker", self.id)
@@ -216,7 +218,11 @@ class SimWorker:
                 self._weights_arrived.clear()
                 if time.monotonic() - asked > self.opts.resync_s:  # a lost broadcast (router restart) or a
                     asked = time.monotonic()                        # dead learner: ask for the latest weights
-                    self._resync(time.monotonic() - waiting_since)
+                    if self._resync(time.monotonic() - waiting_since):
+                        self._swap_weights()
+                        if self.version == version:  # the learner is alive and still at our version: the
+                            used -= 1                # chunks it waits for were lost (router restart), send one more
+                            self.resent += 1
                 continue
             self.status = "running"
             used += 1
@@ -242,8 +248,9 @@ class SimWorker:
                 break
         return 0
 
-    def _resync(self, waited: float) -> None:
-        """Query ``weights/latest``; whatever comes is offered like a broadcast (loaded if newer)."""
+    def _resync(self, waited: float) -> bool:
+        """Query ``weights/latest``; whatever comes is offered like a broadcast (loaded if newer). True when the
+        learner answered."""
         latest = self.bus.fetch_latest_weights(timeout_s=1.0)
         if latest is not None:
             with self._slot_lock:
@@ -256,6 +263,7 @@ class SimWorker:
                         self.epoch, waited, "" if latest is not None else "; the learner does not answer")
         elif waited < self.opts.resync_s * 2:
             self._next_wait_log = 30.0
+        return latest is not None
 
     def close(self) -> None:
         self.status = "stopping"
