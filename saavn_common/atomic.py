@@ -44,3 +44,16 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     with atomic_open(path, "w") as fh:
         fh.write(text)
+
+
+def remove_stale_temps(directory: str | os.PathLike, names: tuple[str, ...]) -> int:
+    """Remove temp files that a process killed mid-write left next to ``names`` in ``directory`` (call at start,
+    when no writer of those files runs). Returns how many were removed."""
+    removed = 0
+    d = Path(directory)
+    for name in names:
+        for p in d.glob(f".{name}.*.tmp"):
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+                removed += 1
+    return removed

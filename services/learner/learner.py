@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from saavn_common.atomic import atomic_write_text
+from saavn_common.atomic import atomic_write_text, remove_stale_temps
 from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.recording import Recorder
@@ -82,6 +82,9 @@ class Learner:
         self.curve: list[dict] = []
         self.episodes: deque[dict] = deque(maxlen=cfg.window)
         self.out.mkdir(parents=True, exist_ok=True)
+        stale = remove_stale_temps(self.out, ("checkpoint.pt", "curve.json", "learning_curve.png", "config.json"))
+        if stale:
+            log.info("removed %d temp file(s) a killed learner left in %s", stale, self.out)
         ckpt = self.out / "checkpoint.pt"
         if resume and ckpt.is_file():
             self._load(ckpt)
@@ -98,6 +101,7 @@ class Learner:
                                   cfg.dist.stale_chunks, correct=self._revalue)
         self.recorder = Recorder(self.out / "recordings", "learner")
         self.workers: dict[str, float] = {}
+        self._alive: set[str] = set()
         self.status = "starting"
         self.ckpt_requested = threading.Event()
         self.last_lag = 0.0
@@ -118,7 +122,13 @@ class Learner:
     # -------------------------------------------------------------------------------------------- bus side
     def _state(self) -> tuple[str, int, dict]:
         now = time.time()
-        alive = sum(1 for t in self.workers.values() if now - t < self.cfg.dist.worker_timeout_s)
+        alive_ids = {w for w, t in self.workers.items() if now - t < self.cfg.dist.worker_timeout_s}
+        for w in sorted(self._alive - alive_ids):
+            if w in self.workers:
+                log.warning("worker %s missing: no heartbeat for %.0f s", w, now - self.workers[w])
+                self.metrics.workers_lost.inc()
+        self._alive = alive_ids
+        alive = len(alive_ids)
         self.metrics.workers_alive.set(alive)
         sps = (self.step - self.step_start) / max(now - self.t_start, 1e-9)
         return self.status, self.version, {
@@ -137,7 +147,9 @@ class Learner:
             return
         if hb.role == "sim_worker":
             if hb.status == "stopping":
-                self.workers.pop(hb.id, None)
+                if self.workers.pop(hb.id, None) is not None:
+                    log.info("worker %s left (stopping)", hb.id)
+                self._alive.discard(hb.id)
                 return
             if hb.id not in self.workers:
                 log.info("worker %s joined (v%d)", hb.id, hb.policy_version)
