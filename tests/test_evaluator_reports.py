@@ -149,3 +149,26 @@ def test_random_baseline_row_stays_on_top_and_is_drawn_as_a_reference(tmp_path):
     assert BASELINE_VERSION not in store.evaluated("val_telephone")  # the schedule ignores the reference row
     out = plot_learning_curve(store.rows, tmp_path / "curve.png", "val_telephone")
     assert out is not None and out.read_bytes()[:8] == PNG
+
+
+def test_results_are_appended_not_rewritten(tmp_path):
+    """A week-long run appends each result (the files are never rewritten whole per result) and a restarted
+    evaluator continues the same files."""
+    from services.evaluator.results import ResultRow, ResultsStore
+
+    def row(v: int, **extra) -> ResultRow:
+        return ResultRow(time=float(v), run_id="r", variant="avn", policy_version=v, steps=v * 10, split="val",
+                         env="clean", episodes=4, duration_s=0.1, metrics={"spl": 0.5, "spl_se": 0.1, **extra})
+
+    st = ResultsStore(tmp_path)
+    st.add([row(1)])
+    ino = (tmp_path / "results.jsonl").stat().st_ino, (tmp_path / "results.csv").stat().st_ino
+    st.add([row(2)])
+    assert ((tmp_path / "results.jsonl").stat().st_ino, (tmp_path / "results.csv").stat().st_ino) == ino
+    again = ResultsStore(tmp_path)
+    again.add([row(3)])
+    assert [r.policy_version for r in ResultsStore(tmp_path).rows] == [1, 2, 3]
+    lines = (tmp_path / "results.csv").read_text().splitlines()
+    assert len(lines) == 4 and lines[0].startswith("time,run_id")
+    again.add([row(4, new_metric=1.0)])  # a new column: the CSV is rewritten once with it
+    assert "new_metric" in (tmp_path / "results.csv").read_text().splitlines()[0]

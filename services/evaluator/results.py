@@ -12,6 +12,7 @@ import io
 import json
 import logging
 import math
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -76,20 +77,33 @@ BASELINE_VERSION = -1
 BASE_COLUMNS = ("time", "run_id", "variant", "policy_version", "steps", "split", "env", "episodes", "duration_s")
 
 
-def csv_text(rows: list[ResultRow]) -> str:
+def csv_columns(rows: list[ResultRow]) -> list[str]:
     metric_cols: list[str] = []
     for src in METRIC_KEYS.values():
         metric_cols += [src, src + "_se"]
     extra = sorted({k for r in rows for k in r.metrics} - set(metric_cols))
+    return [*BASE_COLUMNS, *metric_cols, *extra]
+
+
+def csv_lines(rows: list[ResultRow], columns: list[str], header: bool = True) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow([*BASE_COLUMNS, *metric_cols, *extra])
+    if header:
+        w.writerow(columns)
+    metric_cols = columns[len(BASE_COLUMNS):]
     for r in rows:
         base = [f"{r.time:.3f}", r.run_id, r.variant, r.policy_version, r.steps, r.split, r.env, r.episodes,
                 f"{r.duration_s:.3f}"]
-        vals = [r.metrics.get(k) for k in (*metric_cols, *extra)]
+        vals = [r.metrics.get(k) for k in metric_cols]
         w.writerow(base + ["" if v is None or not math.isfinite(v) else f"{v:.6g}" for v in vals])
     return buf.getvalue()
+
+
+def _append(path: Path, text: str) -> None:
+    with open(path, "a") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 class ResultsStore:
@@ -100,6 +114,14 @@ class ResultsStore:
         self.jsonl = self.dir / "results.jsonl"
         self.csv = self.dir / "results.csv"
         self.rows: list[ResultRow] = self._load()
+        self._csv_cols = self._csv_header()
+
+    def _csv_header(self) -> list[str] | None:
+        try:
+            with open(self.csv, newline="") as fh:
+                return next(csv.reader(fh), None)
+        except OSError:
+            return None
 
     def _load(self) -> list[ResultRow]:
         if not self.jsonl.is_file():
@@ -117,13 +139,24 @@ class ResultsStore:
         return rows
 
     def add(self, rows: list[ResultRow]) -> None:
+        """Append the rows to both files (a week-long run must not rewrite megabytes per result); the CSV is
+        rewritten only when a row brings a metric column it does not have yet."""
         self.rows.extend(rows)
-        self.flush()
+        self.dir.mkdir(parents=True, exist_ok=True)
+        _append(self.jsonl, "".join(json.dumps(r.to_json(), allow_nan=False) + "\n" for r in rows))
+        cols = csv_columns(self.rows)
+        if cols != self._csv_cols or not self.csv.is_file():
+            atomic_write_text(self.csv, csv_lines(self.rows, cols))
+            self._csv_cols = cols
+        else:
+            _append(self.csv, csv_lines(rows, cols, header=False))
 
     def flush(self) -> None:
+        """Rewrite both files from the rows in memory (e.g. after a hand-edited file was loaded)."""
         self.dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.jsonl, "".join(json.dumps(r.to_json(), allow_nan=False) + "\n" for r in self.rows))
-        atomic_write_text(self.csv, csv_text(self.rows))
+        self._csv_cols = csv_columns(self.rows)
+        atomic_write_text(self.csv, csv_lines(self.rows, self._csv_cols))
 
     def evaluated(self, split: str) -> set[int]:
         return {r.policy_version for r in self.rows if r.split == split and r.variant != BASELINE}
