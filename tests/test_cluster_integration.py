@@ -64,7 +64,7 @@ def test_saavn_up_trains_broadcasts_and_evaluates(small_tree, tmp_path):
     scraped: dict[str, str] = {}
     session = None
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 300  # generous: a loaded 2-core machine takes ~2 min (lazy RIRs at start)
         while not (run / "cluster.json").is_file():
             assert proc.poll() is None and time.monotonic() < deadline, "".join(out_lines)
             time.sleep(0.2)
