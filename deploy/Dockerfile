@@ -11,16 +11,17 @@
 # (docs/deploy.md, "Offline build"). Works with the classic builder and BuildKit alike.
 ARG BASE_IMAGE=python:3.11-slim
 
-FROM ${BASE_IMAGE} AS build
+FROM ${BASE_IMAGE} AS deps
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 ARG WHEELHOUSE=
 ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
 # The wheelhouse (or, online, a placeholder file so that COPY always has a source).
 COPY ${WHEELHOUSE:-deploy/Dockerfile} /wheelhouse/
-# One venv that the runtime stage copies whole; offline, pip reads the wheelhouse only (venv-level pip.conf).
+# The dependencies' venv, copied whole into the runtime stage; offline, pip reads the wheelhouse only (a config
+# file of the build stages, empty online).
 RUN python3 -m venv /opt/saavn \
- && if [ -n "$WHEELHOUSE" ]; then printf '[global]\nno-index = true\nfind-links = /wheelhouse\n' > /opt/saavn/pip.conf; fi
-ENV PATH=/opt/saavn/bin:$PATH
+ && if [ -n "$WHEELHOUSE" ]; then printf '[global]\nno-index = true\nfind-links = /wheelhouse\n'; fi > /etc/pip-build.conf
+ENV PATH=/opt/saavn/bin:$PATH PIP_CONFIG_FILE=/etc/pip-build.conf
 WORKDIR /src
 
 # The CPU build of torch first, so nothing later pulls a CUDA build.
@@ -31,14 +32,17 @@ COPY pyproject.toml README.md ./
 RUN mkdir -p saavn_common services && touch saavn_common/__init__.py services/__init__.py \
  && pip install . && pip uninstall -y saavn
 
+# The project itself in a prefix of its own: editing the sources rebuilds only this small layer, not the venv's.
+FROM deps AS app
 COPY saavn_common ./saavn_common
 COPY services ./services
-RUN pip install --no-deps . && rm -f /opt/saavn/pip.conf
+RUN pip install --no-deps --target /opt/saavn-app .
 
 FROM ${BASE_IMAGE}
 ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 VIRTUAL_ENV=/opt/saavn \
-    PATH=/opt/saavn/bin:$PATH
-COPY --from=build /opt/saavn /opt/saavn
+    PYTHONPATH=/opt/saavn-app PATH=/opt/saavn-app/bin:/opt/saavn/bin:$PATH
+COPY --from=deps /opt/saavn /opt/saavn
+COPY --from=app /opt/saavn-app /opt/saavn-app
 # Non-root; /data and /runs owned by it, so named volumes mounted there start with that owner.
 RUN useradd --create-home --uid 1000 saavn && mkdir -p /data /runs && chown saavn:saavn /data /runs
 USER saavn

@@ -76,7 +76,7 @@ class Stages:
         self.t[name] = round(seconds, 1)
 
     def report(self) -> str:
-        return "\n".join(f"  {k:<44s} {v:8.1f} s" for k, v in self.t.items())
+        return "\n".join(f"  {k:<56s} {v:7.1f} s" for k, v in self.t.items())
 
 
 @pytest.fixture(scope="module")
