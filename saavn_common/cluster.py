@@ -32,28 +32,45 @@ log = logging.getLogger("saavn.cluster")
 
 @dataclass
 class UpOptions:
+    """`saavn up`: the embedded cluster on this machine."""
+
     out: Path
+    """run directory (checkpoint, curve, eval/, recordings/, logs/, cluster.json)."""
     preset: str = "tiny"
+    """training preset (nets, PPO) and, for generated data, the data preset of data/<preset>."""
     variant: str = "saavn:PVC"
+    """training variant (avn, saavn:P|V|C|PVC[,V=..,C=..], idl, sa-mdp)."""
     workers: int = 2
+    """sim worker processes (also dist.chunks_per_update unless --set)."""
     steps: int = 20_000
+    """environment steps to train."""
     data_root: Path | None = None
     """default data/<preset>, generated (resumably) when missing or incomplete; a --data-root given by the user is
     generated only with make_data (a typo must not silently make 200 MB of data somewhere)."""
     make_data: bool = False
     """generate the data preset at an explicit --data-root that is missing or incomplete."""
     config_file: str | None = None
+    """YAML/TOML/JSON file of ClusterConfig keys."""
     overrides: list[str] = field(default_factory=list)
+    """--set key=value overrides, applied last."""
     num_envs: int | None = None
     """environments per worker (default: the run config's num_envs split over the workers, dist.envs_per_worker)."""
     eval_every: int = 5
+    """the evaluator scores every E-th weight version (validation split)."""
     eval_episodes: int = 8
+    """episodes per evaluation environment (periodic and final)."""
     final_eval: bool = True
+    """ask the evaluator for the test split once the learner is done, and print the table."""
     final_eval_timeout_s: float = 900.0
+    """longest wait for the final evaluation's results."""
     device: str = "auto"
+    """learner device (auto: CUDA when present)."""
     seed: int = 0
+    """the run's seed."""
     run_id: str | None = None
+    """bus run id (None: from the run directory's name)."""
     resume: bool = False
+    """continue the run in out from its checkpoint."""
     actor_nice: int = 10
     """scheduling niceness added to sim workers and the evaluator: on a machine with few cores the learner's update
     (the throughput ceiling) keeps its core, and actors sample with the CPU it leaves (0 = equal priority)."""

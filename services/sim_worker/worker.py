@@ -31,16 +31,28 @@ log = logging.getLogger("saavn.sim_worker")
 
 @dataclass
 class WorkerOptions:
+    """One sim worker (the run's configuration itself comes from the learner over the bus)."""
+
     run_id: str
+    """bus run id shared by the learner, workers and evaluator."""
     worker_id: str
+    """this instance's id (unique; chunks and heartbeats carry it)."""
     data_root: Path
+    """the SoundSpaces tree (the same data as the learner's, on this machine)."""
     num_envs: int | None = None
+    """environments K (None: the run's dist.envs_per_worker, i.e. num_envs / chunks_per_update)."""
     device: str = "cpu"
+    """torch device for batched inference."""
     threads: int = 1
+    """torch CPU threads."""
     seed: int | None = None
+    """env/torch seed (None: derived from worker_id, so replicas differ)."""
     max_chunks: int = 0
+    """exit after this many chunks (0 = run until stopped)."""
     metrics_port: int | None = None
+    """Prometheus port (0 = any free port, None = no metrics server)."""
     wait_timeout_s: float | None = None
+    """give up (exit 0) after this long without a learner at start-up (None = wait forever)."""
     resync_s: float = 5.0
     """waiting this long for newer weights, query the learner's weights/latest (a broadcast lost in a router
     restart, or a restarted learner) and again every resync_s; a line is logged every 30 s of waiting"""
