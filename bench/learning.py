@@ -93,7 +93,12 @@ def evaluate_all(runs: list[tuple[str, str, int]], out: Path, data_root: Path, e
     res: dict = {"runs": {}}
     for variant, path, seed in runs:
         d = run_dir(out, variant, path, seed)
-        r = evaluate_run(d, data, "test_telephone", episodes)
+        cache = d / f"bench_eval_{episodes}.json"  # one evaluation per finished run (reruns of the report reuse it)
+        if cache.is_file() and json.loads(cache.read_text()).get("steps") == finished_steps(d):
+            r = json.loads(cache.read_text())["result"]
+        else:
+            r = evaluate_run(d, data, "test_telephone", episodes)
+            cache.write_text(json.dumps({"steps": finished_steps(d), "result": r}))
         res["runs"][d.name] = {"variant": VARIANTS[variant], "path": path, "seed": seed, "steps": finished_steps(d),
                                "wall_s": json.loads((d / "wall.json").read_text())["wall_s"]
                                if (d / "wall.json").is_file() else None,
