@@ -38,11 +38,9 @@ def run_dir(out: Path, variant: str, path: str, seed: int) -> Path:
 
 
 def finished_steps(d: Path) -> int:
-    curve = d / "curve.json"
-    try:
-        rows = json.loads(curve.read_text())
-    except (OSError, ValueError):
-        return 0
+    from saavn_common.rl.curve import read_curve
+
+    rows = read_curve(d)
     return int(rows[-1]["step"]) if rows else 0
 
 
@@ -153,12 +151,14 @@ def plot(res: dict, out: Path, path: Path) -> None:
     import matplotlib.pyplot as plt
     from matplotlib.ticker import EngFormatter
 
+    from saavn_common.rl.curve import read_curve
+
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.2))
     colors = {("avn", "local"): "tab:blue", ("avn", "dist"): "tab:cyan", ("saavn:PVC", "local"): "tab:red",
               ("saavn:PVC", "dist"): "tab:orange"}
     seen = set()
     for name, r in res["runs"].items():
-        rows = json.loads((out / name / "curve.json").read_text())
+        rows = read_curve(out / name)
         steps = [x["step"] for x in rows]
         key = (r["variant"], r["path"])
         label = None if key in seen else f"{r['variant']} {'saavn up, 2 workers' if r['path'] == 'dist' else 'local'}"

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import json
 import os
 import statistics
 import subprocess
@@ -118,11 +117,11 @@ def bench_cluster(args: argparse.Namespace) -> None:
         print(f"    ratio end-to-end / learner-only = {e2e:,.0f} / {ceiling:,.0f} = {e2e / ceiling:.2f} (target >= 0.8)")
     else:
         print("    no ratio: the learner-only ceiling times default-size nets; run with --preset paper")
-    curve = out / "curve.json"
-    if curve.is_file():
-        rows = json.loads(curve.read_text())
-        if rows:
-            print(f"    learner curve.json: {len(rows)} updates, last steps_per_s {rows[-1].get('steps_per_s', 0):,.0f}")
+    from saavn_common.rl.curve import read_curve
+
+    rows = read_curve(out)
+    if rows:
+        print(f"    learner curve: {len(rows)} updates, last steps_per_s {rows[-1].get('steps_per_s', 0):,.0f}")
 
 
 # --------------------------------------------------------------------------------------------- (3)

@@ -3,8 +3,8 @@
 Run directory layout::
 
     RUN_DIR/config.json        the resolved TrainConfig
-    RUN_DIR/checkpoint.pt      model + optimiser + RNG + counters + curve (atomic; written every ckpt_every updates)
-    RUN_DIR/curve.json         learning curve rows (atomic)
+    RUN_DIR/checkpoint.pt      model + optimiser + RNG + counters + env state (atomic; every ckpt_every updates)
+    RUN_DIR/curve.jsonl        learning curve, one row per update (appended; see rl/curve.py)
     RUN_DIR/learning_curve.png return / SR / SPL against steps
     RUN_DIR/eval.json          final evaluation on the test split (clean and attacked, plus the random baseline)
 
@@ -31,9 +31,9 @@ from ..config import to_dict
 from ..device import resolve_device
 from ..env.config import AttackerConfig, EnvConfig
 from ..errors import ConfigError, UserError
-from ..plots import plot_curve
 from ..run_config import TrainConfig
 from .actor import RolloutActor, build_models
+from .curve import Curve
 from .checkpoint import load_model_state, model_state, read_checkpoint, rng_state, set_rng_state, write_checkpoint
 from .evaluation import evaluate
 from .networks import HEADS, AttackerPolicy
@@ -76,11 +76,15 @@ class LocalTrainer:
                                       self.N, cfg.model.hidden_size, self.device)
         self.step = 0
         self.update = 0
-        self.curve: list[dict] = []
+        self.log = Curve(self.out, cfg.variant)
         self.episodes: deque[dict] = deque(maxlen=cfg.window)
         self.sa_gen = torch.Generator().manual_seed(cfg.seed + 7)
         self.actor = RolloutActor(self.venv, self.agent, self.attacker, self.device,
                                   sa=(ppo, self.sa_gen) if self.sa else None)
+
+    @property
+    def curve(self) -> list[dict]:
+        return self.log.rows
 
     # --- state ------------------------------------------------------------------------------------------------
     @staticmethod
@@ -93,19 +97,18 @@ class LocalTrainer:
         rng = rng_state()
         rng["sa"] = self.sa_gen.get_state()
         return {**model_state(self.agent, self.attacker, self.learner), "step": self.step, "update": self.update,
-                "curve": self.curve, "episodes": list(self.episodes), "rng": rng, "config": to_dict(self.cfg),
+                "episodes": list(self.episodes), "rng": rng, "config": to_dict(self.cfg),
                 "actor": self.actor.state_dict()}
 
     def save(self) -> None:
         write_checkpoint(self.out / "checkpoint.pt", self.state_dict())
-        atomic_write_text(self.out / "curve.json", json.dumps(self.curve))
-        plot_curve(self.curve, self.out / "learning_curve.png", self.cfg.variant)
+        self.log.plot()
 
     def load(self, path: Path) -> None:
         st = read_checkpoint(path, self.device)
         load_model_state(st, self.agent, self.attacker, self.learner)
         self.step, self.update = int(st["step"]), int(st["update"])
-        self.curve = list(st["curve"])
+        self.log.start(self.update, st.get("curve"))
         self.episodes = deque(st["episodes"], maxlen=self.cfg.window)
         set_rng_state(st["rng"])
         self.sa_gen.set_state(st["rng"]["sa"])
@@ -128,6 +131,7 @@ class LocalTrainer:
             log.info("resumed %s at step %d (update %d)", self.out, self.step, self.update)
         else:
             self.actor.restart(self.cfg.seed * 1_000_003)
+            self.log.start(None)
         atomic_write_text(self.out / "config.json", json.dumps(to_dict(self.cfg), indent=1))
         t0, s0 = time.time(), self.step
         while self.step < self.cfg.steps:
@@ -137,7 +141,7 @@ class LocalTrainer:
             stats = self.learner.update(batch)
             self.update += 1
             row = self._progress(stats, (self.step - s0) / max(time.time() - t0, 1e-9))
-            self.curve.append(row)
+            self.log.append(row)
             if self.update % self.cfg.ckpt_every == 0 or self.step >= self.cfg.steps:
                 self.save()
         return self.curve[-1] if self.curve else {}

@@ -3,9 +3,9 @@
 Run directory (``--out``)::
 
     config.json         the resolved ClusterConfig (also served on the bus to workers and the evaluator)
-    checkpoint.pt       nets, optimiser(s), version, steps, RNG, curve (atomic; every dist.ckpt_every updates,
+    checkpoint.pt       nets, optimiser(s), version, epoch, steps, RNG (atomic; every dist.ckpt_every updates,
                         on SIGTERM / stop, and at the end)
-    curve.json          one row per update (steps, version, losses, training-episode SR/SPL/return)
+    curve.jsonl         one row per update (steps, version, losses, training-episode SR/SPL/return), appended
     learning_curve.png  return / SR / SPL against steps
     recordings/learner-*.mcap   /train/metrics per update (Foxglove)
 """
@@ -32,12 +32,12 @@ from saavn_common.bus.weights import module_arrays
 from saavn_common.config import to_dict
 from saavn_common.errors import UserError
 from saavn_common.rl.actor import build_models
+from saavn_common.rl.curve import Curve
 from saavn_common.rl.chunking import batch_from_chunks, chunk_spec, revalue_chunk
 from saavn_common.run_config import ClusterConfig
 from saavn_common.rl.ppo import BRANCHES, PPOLearner
 from saavn_common.rl.sa_mdp import make_regularizer
 from saavn_common.device import resolve_device
-from saavn_common.plots import plot_curve
 from saavn_common.rl.variants import parse_variant
 from saavn_common.rl.checkpoint import (load_model_state, model_state, read_checkpoint, rng_state,
                                          set_rng_state, write_checkpoint)
@@ -79,10 +79,10 @@ class Learner:
         # this learner life's epoch (wire.Weights.epoch): the start time, and above the checkpoint's, so it grows on
         # every start, also a fresh one in a run dir whose learner died before its first checkpoint
         self.epoch = int(time.time())
-        self.curve: list[dict] = []
+        self.log = Curve(self.out, f"{cfg.variant} (distributed)")
         self.episodes: deque[dict] = deque(maxlen=cfg.window)
         self.out.mkdir(parents=True, exist_ok=True)
-        stale = remove_stale_temps(self.out, ("checkpoint.pt", "curve.json", "learning_curve.png", "config.json"))
+        stale = remove_stale_temps(self.out, ("checkpoint.pt", "curve.jsonl", "learning_curve.png", "config.json"))
         if stale:
             log.info("removed %d temp file(s) a killed learner left in %s", stale, self.out)
         ckpt = self.out / "checkpoint.pt"
@@ -93,6 +93,8 @@ class Learner:
             log.info("--resume: no checkpoint in %s yet, starting a new run", self.out)
         elif ckpt.exists():
             raise UserError(f"{self.out} already holds a run; pass --resume to continue it or choose another --out")
+        if not (resume and ckpt.is_file()):
+            self.log.start(None)
         atomic_write_text(self.out / "config.json", json.dumps(to_dict(cfg), indent=1))
 
         self.metrics = LearnerMetrics(bus.run_id, self.id)
@@ -263,7 +265,7 @@ class Learner:
                "update_seconds": dt, "lag": self.last_lag, "return": mean("reward"), "success": mean("success"),
                "spl": mean("spl"), "episodes": len(self.episodes),
                **{k: v for k, v in stats.items() if k.endswith(("loss", "entropy", "approx_kl", "clipfrac"))}}
-        self.curve.append(row)
+        self.log.append(row)
         self.recorder.write_metrics({**row, "steps": self.step, "workers": sorted({c.worker_id for c in chunks})})
         log.info("v%d step %d/%d  %.0f steps/s  update %.2f s  lag %.1f  return %.2f SR %.3f SPL %.3f  loss %.3f",
                  self.version, self.step, self.cfg.steps, sps, dt, self.last_lag, row["return"], row["success"],
@@ -273,13 +275,12 @@ class Learner:
     def state_dict(self) -> dict:
         return {**model_state(self.agent, self.attacker, self.ppo), "version": self.version, "epoch": self.epoch,
                 "step": self.step,
-                "update": self.update, "curve": self.curve, "episodes": list(self.episodes),
+                "update": self.update, "episodes": list(self.episodes),
                 "config": to_dict(self.cfg), "rng": rng_state()}
 
     def save(self) -> None:
         write_checkpoint(self.out / "checkpoint.pt", self.state_dict())
-        atomic_write_text(self.out / "curve.json", json.dumps(self.curve))
-        plot_curve(self.curve, self.out / "learning_curve.png", f"{self.cfg.variant} (distributed)")
+        self.log.plot()
         self.metrics.checkpoints.inc()
         self.metrics.checkpoint_time.set(time.time())
         log.info("checkpoint: version %d, step %d", self.version, self.step)
@@ -289,7 +290,7 @@ class Learner:
         load_model_state(st, self.agent, self.attacker, self.ppo)
         self.version, self.step, self.update = int(st["version"]), int(st["step"]), int(st["update"])
         self.epoch = max(int(st.get("epoch", 0)) + 1, self.epoch)
-        self.curve = list(st["curve"])
+        self.log.start(self.update, st.get("curve"))
         self.episodes = deque(st["episodes"], maxlen=self.cfg.window)
         set_rng_state(st["rng"])
 
