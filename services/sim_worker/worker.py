@@ -232,8 +232,8 @@ class SimWorker:
                     asked = time.monotonic()                        # dead learner: ask for the latest weights
                     if self._resync(time.monotonic() - waiting_since):
                         self._swap_weights()
-                        if self.version == version:  # the learner is alive and still at our version: the
-                            used -= 1                # chunks it waits for were lost (router restart), send one more
+                        if (self.epoch, self.version) == version:  # the learner is alive, still at our version:
+                            used -= 1  # the chunks it waits for were lost (router restart): send one more
                             self.resent += 1
                 continue
             self.status = "running"
