@@ -113,6 +113,7 @@ class LearnerMetrics(ServiceMetrics):
         self.weights_version = g("saavn_learner_weights_version", "Version of the latest published weights")
         self.weights_size = g("saavn_learner_weights_size_bytes", "Size of the latest published weights message")
         self.workers_alive = g("saavn_learner_workers_alive", "Workers with a heartbeat in the liveness window")
+        self.disk_free = g("saavn_learner_disk_free_bytes", "Free bytes on the file system of the run directory")
         self.workers_lost = c("saavn_learner_workers_lost_total",
                               "Workers that went missing (no heartbeat within dist.worker_timeout_s)")
         self.train_episodes = c("saavn_learner_train_episodes_total", "Training episodes finished (from chunks)")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import random
 import threading
 import time
@@ -132,6 +133,11 @@ class Learner:
         self._alive = alive_ids
         alive = len(alive_ids)
         self.metrics.workers_alive.set(alive)
+        try:
+            st = os.statvfs(self.out)
+            self.metrics.disk_free.set(st.f_bavail * st.f_frsize)
+        except OSError:
+            pass
         sps = (self.step - self.step_start) / max(now - self.t_start, 1e-9)
         return self.status, self.version, {
             "step": self.step, "steps_target": self.cfg.steps, "update": self.update, "steps_per_s": round(sps, 2),
