@@ -119,6 +119,11 @@ class DistConfig:
     """bound of the queue between the bus callback and the update thread; a full queue drops (and counts) chunks."""
     ckpt_every: int = 20
     """updates between atomic checkpoints (one is also written on SIGTERM/stop and at the end)."""
+    keep_every: int = 500
+    """besides the latest checkpoint.pt, keep the one of every keep_every-th update as checkpoints/v<version>.pt
+    (0 = none): a week-long run can go back to an earlier policy."""
+    keep_max: int = 10
+    """most kept checkpoints under checkpoints/ (the oldest is removed first)."""
     heartbeat_s: float = 1.0
     """seconds between heartbeats of every service."""
     worker_timeout_s: float = 10.0
@@ -127,6 +132,7 @@ class DistConfig:
     _ranges: ClassVar[dict[str, tuple]] = {"chunks_per_update": (1, 4096), "max_policy_lag": (0, 1_000_000),
                                            "worker_chunks_per_version": (0, 1_000_000), "envs_per_worker": (0, 1024),
                                            "queue_chunks": (1, 100_000), "ckpt_every": (1, None),
+                                           "keep_every": (0, None), "keep_max": (1, 100_000),
                                            "heartbeat_s": (0.05, 60.0), "worker_timeout_s": (0.1, 3600.0)}
 
 

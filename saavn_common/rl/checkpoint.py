@@ -3,7 +3,9 @@ atomically (a crash mid-write leaves the previous checkpoint intact)."""
 
 from __future__ import annotations
 
+import os
 import random
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +61,23 @@ def load_model_state(st: dict, agent: nn.Module, attacker: nn.Module | None, lea
     if attacker is not None:
         attacker.load_state_dict(st["attacker"])
     learner.load_state_dict(st["learner"])
+
+
+def keep_checkpoint(run_dir: Path, version: int, keep_max: int) -> Path:
+    """Keep the current ``checkpoint.pt`` as ``checkpoints/v<version>.pt`` (a hard link where possible), and only the
+    newest ``keep_max`` of those."""
+    kept = Path(run_dir) / "checkpoints"
+    kept.mkdir(exist_ok=True)
+    dest = kept / f"v{version}.pt"
+    if not dest.exists():
+        try:
+            os.link(Path(run_dir) / "checkpoint.pt", dest)
+        except OSError:
+            shutil.copy2(Path(run_dir) / "checkpoint.pt", dest)
+    old = sorted(kept.glob("v*.pt"), key=lambda p: int(p.stem[1:]) if p.stem[1:].isdigit() else -1)
+    for p in old[:-keep_max]:
+        p.unlink(missing_ok=True)
+    return dest
 
 
 def write_checkpoint(path: Path, state: dict) -> None:

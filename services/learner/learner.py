@@ -40,7 +40,7 @@ from saavn_common.rl.ppo import BRANCHES, PPOLearner
 from saavn_common.rl.sa_mdp import make_regularizer
 from saavn_common.device import resolve_device
 from saavn_common.rl.variants import parse_variant
-from saavn_common.rl.checkpoint import (load_model_state, model_state, read_checkpoint, rng_state,
+from saavn_common.rl.checkpoint import (keep_checkpoint, load_model_state, model_state, read_checkpoint, rng_state,
                                          set_rng_state, write_checkpoint)
 from saavn_common.service import Heartbeater, decode_control
 
@@ -286,6 +286,8 @@ class Learner:
 
     def save(self) -> None:
         write_checkpoint(self.out / "checkpoint.pt", self.state_dict())
+        if self.cfg.dist.keep_every and self.update and self.update % self.cfg.dist.keep_every == 0:
+            keep_checkpoint(self.out, self.version, self.cfg.dist.keep_max)
         self.log.plot()
         self.metrics.checkpoints.inc()
         self.metrics.checkpoint_time.set(time.time())
