@@ -170,7 +170,9 @@ class Cluster:
         lc = child("learner", learner)
         lc.restart_cmd = lc.cmd + ([] if o.resume else ["--resume"])  # a crashed learner continues its checkpoint
         for i in range(o.workers):
-            w = [py, "-m", "services.sim_worker", *common]
+            # seeds derived from the run's seed (not the random worker ids), so a rerun samples the same envs; the
+            # rest of a distributed run's randomness is timing (which version a chunk meets), not reproducible
+            w = [py, "-m", "services.sim_worker", *common, "--seed", str(o.seed * 1000 + i + 1)]
             if o.num_envs:
                 w += ["--num-envs", str(o.num_envs)]
             child(f"sim_worker-{i + 1}", w, nice=o.actor_nice)
