@@ -107,10 +107,12 @@ class DistConfig:
     stale_chunks: Literal["drop", "correct"] = "drop"
     """chunks over max_policy_lag: drop them, or keep them with their values and bootstraps re-estimated by the
     current critics (the PPO ratio against the logged behaviour log-probs is the policy's importance weight)."""
-    worker_chunks_per_version: int = 2
+    worker_chunks_per_version: int = 1
     """most chunks a worker samples with one policy version before it waits for newer weights (0 = never wait).
-    With max_policy_lag 1 the default 2 keeps workers sampling while the learner updates (the second chunk is
-    used at lag 1) without burning the shared CPU on chunks that would arrive too stale and be dropped."""
+    1 (default): synchronous, on-policy PPO as the paper's (with chunks_per_update = workers every update is lag
+    0; extra workers' chunks are used at lag 1). 2 overlaps sampling with the update (nearly every update at lag 1,
+    more steps/s), but on the tiny preset 2 of 4 runs at lag 1 never learned to stop (AVN s1, SAAVN:PVC s0) while
+    the synchronous rerun of AVN s1 did: docs/results.md."""
     envs_per_worker: int = 0
     """environments K of a worker started without --num-envs. 0 = num_envs // chunks_per_update, so that one
     update consumes num_envs × T steps from chunks_per_update workers: the local trainer's batch (8 envs locally
