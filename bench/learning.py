@@ -1,4 +1,5 @@
-"""Learning reproducibility on the tiny preset: AVN and SAAVN:PVC, local and distributed, several seeds.
+"""Learning reproducibility on the tiny preset: AVN and SAAVN:PVC, local and distributed (overlapped `dist` or
+synchronous `sync` pacing, see PACING), several seeds.
 
 Trains every (variant, path, seed) run that is not finished yet (a run directory whose checkpoint reached --steps is
 reused, an unfinished one is resumed), then scores every run's final checkpoint on the same test episodes (clean and
@@ -30,7 +31,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench.machine_info import describe  # noqa: E402
 
 VARIANTS = {"avn": "avn", "pvc": "saavn:PVC"}
-PATHS = ("local", "dist")
+PATHS = ("local", "dist", "sync")
+# `saavn up` with 2 workers, paced two ways: dist = overlapped (2 chunks per worker and version: sampling goes on
+# during the update, nearly every update at lag 1; the default before e07b275), sync = synchronous (one chunk per
+# worker and version, lag 0; the default since)
+PACING = {"dist": ["--set", "dist.worker_chunks_per_version=2", "--set", "dist.max_policy_lag=1"],
+          "sync": ["--set", "dist.worker_chunks_per_version=1", "--set", "dist.max_policy_lag=0"]}
 
 
 def run_dir(out: Path, variant: str, path: str, seed: int) -> Path:
@@ -56,7 +62,7 @@ def train_cmd(variant: str, path: str, seed: int, steps: int, d: Path, data_root
                 "--set", "log_every=50"]
     return [*saavn, "up", "--preset", "tiny", "--variant", VARIANTS[variant], "--workers", "2", "--steps", str(steps),
             "--seed", str(seed), "--out", str(d), "--data-root", str(data_root), "--eval-every", "100000",
-            "--no-final-eval", *resume]
+            "--no-final-eval", *resume, *PACING[path]]
 
 
 def train(variant: str, path: str, seed: int, steps: int, out: Path, data_root: Path) -> float:
@@ -154,14 +160,16 @@ def plot(res: dict, out: Path, path: Path) -> None:
     from saavn_common.rl.curve import read_curve
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.2))
-    colors = {("avn", "local"): "tab:blue", ("avn", "dist"): "tab:cyan", ("saavn:PVC", "local"): "tab:red",
-              ("saavn:PVC", "dist"): "tab:orange"}
+    colors = {("avn", "local"): "tab:blue", ("avn", "dist"): "tab:cyan", ("avn", "sync"): "tab:green",
+              ("saavn:PVC", "local"): "tab:red", ("saavn:PVC", "dist"): "tab:orange",
+              ("saavn:PVC", "sync"): "tab:purple"}
+    names = {"local": "local", "dist": "saavn up, 2 workers, lag 1", "sync": "saavn up, 2 workers, synchronous"}
     seen = set()
     for name, r in res["runs"].items():
         rows = read_curve(out / name)
         steps = [x["step"] for x in rows]
         key = (r["variant"], r["path"])
-        label = None if key in seen else f"{r['variant']} {'saavn up, 2 workers' if r['path'] == 'dist' else 'local'}"
+        label = None if key in seen else f"{r['variant']} {names[r['path']]}"
         seen.add(key)
         a1.plot(steps, [x["success"] for x in rows], color=colors[key], alpha=0.8, lw=1, label=label)
         a2.plot(steps, [x["return"] for x in rows], color=colors[key], alpha=0.8, lw=1, label=label)
@@ -173,7 +181,7 @@ def plot(res: dict, out: Path, path: Path) -> None:
     a1.set_ylim(0, 1.02)
     a1.axhline(res["random"]["success"]["mean"], color="gray", ls="--", lw=1, label="random (perfect stopping)")
     a1.legend(loc="lower right", fontsize=8)
-    fig.suptitle("tiny preset: AVN and SAAVN:PVC, local and distributed, one line per seed")
+    fig.suptitle("tiny preset: AVN and SAAVN:PVC, local and distributed (lag 1 / synchronous), one line per seed")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -184,7 +192,7 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--steps", type=int, default=300_000)
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
-    ap.add_argument("--paths", nargs="+", default=list(PATHS), choices=list(PATHS))
+    ap.add_argument("--paths", nargs="+", default=["local", "dist"], choices=list(PATHS))
     ap.add_argument("--out", type=Path, default=Path("runs/learning"))
     ap.add_argument("--data-root", type=Path, default=Path("data/tiny"))
     ap.add_argument("--report", type=Path, default=Path("runs/learning/report"))
@@ -208,7 +216,7 @@ def main() -> int:
         with ThreadPoolExecutor(max(1, args.jobs)) as pool:
             list(pool.map(lambda r: train(*r, args.steps, args.out, args.data_root), local))
         for r in runs:
-            if r[1] == "dist":
+            if r[1] != "local":
                 train(*r, args.steps, args.out, args.data_root)
     if args.train_only:
         return 0
