@@ -372,7 +372,7 @@ class Cluster:
         table = self.out / "eval" / "table.md"
         if table.is_file():
             print(f"evaluation history: {table}")
-        have = [n for n in ("checkpoint.pt", "curve.json", "learning_curve.png", "eval/", "recordings/", "logs/")
+        have = [n for n in ("checkpoint.pt", "curve.jsonl", "learning_curve.png", "eval/", "recordings/", "logs/")
                 if (self.out / n.rstrip("/")).exists()]
         print(f"run directory: {self.out}" + (f" ({', '.join(have)})" if have else ""))
         return rc

@@ -83,7 +83,7 @@ def _train(args: argparse.Namespace) -> int:
         for name, agg in res.items():
             who = "random baseline" if name.startswith("random_") else cfg.variant
             print(format_table(agg, f"{who} on {cfg.eval_split} ({name.removeprefix('random_')})"))
-    print(f"run directory: {out} (learning_curve.png, curve.json, checkpoint.pt, eval.json)")
+    print(f"run directory: {out} (learning_curve.png, curve.jsonl, checkpoint.pt, eval.json)")
     return 0
 
 
