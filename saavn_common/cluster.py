@@ -256,7 +256,7 @@ class Cluster:
         c = hb.counters
         step, target = int(c.get("step", 0)), int(c.get("steps_target", self.opts.steps))
         workers = self._latest("sim_worker")
-        running = [w for w in workers if w.status == "running"]
+        running = [w for w in workers if w.status in ("running", "waiting_weights")]  # synchronous pacing waits
         vers = ",".join(f"v{w.policy_version}" for w in sorted(running, key=lambda w: w.id))
         line = (f"[{el:5.0f}s] step {step}/{target} ({100 * step / max(target, 1):.0f}%)  "
                 f"{self.steps_per_s():6.0f} steps/s  v{hb.policy_version}  lag {float(c.get('lag', 0)):.1f}  "
