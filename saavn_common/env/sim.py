@@ -118,15 +118,19 @@ class NavSim:
         self.episode_seq = int(self.rng.integers(len(eps)))
         return eps[self.episode_seq]
 
-    def reset(self, episode=None) -> None:
-        ep = episode if episode is not None else self._pick_episode()
+    def _begin(self, ep) -> object:
+        """Scene, goal and sound of episode ``ep`` (no random draws)."""
         scene = self.source.scene(ep.scene)
-        self.episode = ep
-        self.scene = scene
-        self.node = scene.node_at(ep.start_position)
-        self.theta = int(ep.start_theta) % 360
+        self.episode, self.scene = ep, scene
         self.goal = scene.node_at(ep.goal_position)
         self.sound = self.source.sounds.index(ep.sound)
+        return scene
+
+    def reset(self, episode=None) -> None:
+        ep = episode if episode is not None else self._pick_episode()
+        scene = self._begin(ep)
+        self.node = scene.node_at(ep.start_position)
+        self.theta = int(ep.start_theta) % 360
         d0 = scene.geodesic_distance(self.node, self.goal)
         self.distance = d0
         self.stats = EpisodeStats(start_distance=d0)
@@ -155,13 +159,11 @@ class NavSim:
         for gen, rs in zip((self.rng, self.attacker_rng, self.noise_rng), state["rng"]):
             gen.bit_generator.state = rs
         self._next_seq = int(state["next_seq"])
-        self.reset(self.source.episodes[int(state["episode"])])  # scene, goal, sound; draws from no RNG stream...
+        self._begin(self.source.episodes[int(state["episode"])])
         self.episode_seq = int(state["episode_seq"])
         self.node, self.theta, self.distance = int(state["node"]), int(state["theta"]), float(state["distance"])
         self.stats = EpisodeStats(**state["stats"])
-        # ...except the attackers' reset above: their saved poses replace it, and the stream is restored after
         self.attackers = [AttackerState(*map(int, a)) for a in state["attackers"]]
-        self.attacker_rng.bit_generator.state = state["rng"][1]
         self.applied[...] = np.asarray(state["applied"], np.int64).reshape(self.applied.shape)
 
     # --- stepping -----------------------------------------------------------------------------------------------
