@@ -68,8 +68,9 @@ def stft(x: np.ndarray, work: np.ndarray | None = None) -> np.ndarray:
 def block_log(mag: np.ndarray, padded: np.ndarray | None = None) -> np.ndarray:
     """(C, frames, 257) magnitudes → (65, ceil(frames/4), C) float32: zero-padded 4×4 block mean, then log1p.
 
-    ``padded`` is an optional (C, 4·⌈frames/4⌉, 260) float32 buffer that already holds ``mag`` in its corner and
-    zeros elsewhere (the renderer writes |Z| straight into it); then ``mag`` may be None.
+    ``padded`` is an optional (..., C, 4·⌈frames/4⌉, 260) float32 buffer that already holds ``mag`` in its corner and
+    zeros elsewhere (the renderer writes |Z| straight into it); then ``mag`` may be None and leading batch axes give
+    a (..., 65, T, C) result (the same arithmetic per row).
     """
     if padded is None:
         c, f, b = mag.shape
@@ -77,15 +78,15 @@ def block_log(mag: np.ndarray, padded: np.ndarray | None = None) -> np.ndarray:
         padded = np.zeros((c, fb * BLOCK, bb * BLOCK), np.float32)
         padded[:, :f, :b] = mag
     # strided adds instead of reshape().sum(): ~10x faster on these small arrays, same zero-padded mean
-    s = padded[:, 0::4] + padded[:, 1::4]
-    s += padded[:, 2::4]
-    s += padded[:, 3::4]
-    o = s[:, :, 0::4] + s[:, :, 1::4]
-    o += s[:, :, 2::4]
-    o += s[:, :, 3::4]
+    s = padded[..., 0::4, :] + padded[..., 1::4, :]
+    s += padded[..., 2::4, :]
+    s += padded[..., 3::4, :]
+    o = s[..., 0::4] + s[..., 1::4]
+    o += s[..., 2::4]
+    o += s[..., 3::4]
     o *= np.float32(1.0 / (BLOCK * BLOCK))
     np.log1p(o, out=o)
-    return o.transpose(2, 1, 0).copy()
+    return np.swapaxes(o, -1, -3).copy()
 
 
 def magnitude(z: np.ndarray) -> np.ndarray:
@@ -136,18 +137,24 @@ class AudioRenderer:
     ``waveform(index, sr) -> (sr,)``.  One renderer can be shared by the environments of a process (not threads).
     """
 
-    def __init__(self, scenes, sounds, sample_rate: int, cache_bytes: int = 256 << 20) -> None:
+    def __init__(self, scenes, sounds, sample_rate: int, cache_bytes: int = 256 << 20, rir_index=None,
+                 batch_max: int = 4) -> None:
         self._scenes = scenes
         self._sounds = sounds
         self.sr = int(sample_rate)
         self.shape = spectrogram_shape(self.sr)
+        self.rir_index = rir_index  # RirSpectraIndex or None: RIR spectra as memory-mapped views (rir_index.py)
         # Separate budgets, so a churning random attacker cannot evict the goal's waveforms or the RIR spectra.
         # The sound share holds a 102-clip bank's segment spectra at 44.1 kHz (~0.3 MB a clip per plan, RIR
         # lengths give ~3 plans): at 5 % it thrashed (hit rate 0.5) and each miss is another RIR-sized rfft,
-        # while the wave share's hit rate (the goal's poses) stayed the same from 60 % down to 20 %.
-        self.wave_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.45))
-        self.rir_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.40))
-        self.sound_cache: ByteLRU = ByteLRU(int(cache_bytes * 0.15))
+        # while the wave share's hit rate (the goal's poses) stayed the same from 60 % down to 20 %.  With an
+        # index the RIR spectra live in the page cache, so their share goes to the sounds (all plans fit).
+        shares = (0.45, 0.40, 0.15) if rir_index is None else (0.50, 0.10, 0.40)
+        self.wave_cache: ByteLRU = ByteLRU(int(cache_bytes * shares[0]))
+        self.rir_cache: ByteLRU = ByteLRU(int(cache_bytes * shares[1]))
+        self.sound_cache: ByteLRU = ByteLRU(int(cache_bytes * shares[2]))
+        self.batch_max = max(1, int(batch_max))
+        self._batch: tuple | None = None  # buffers of render_batch, made on first use
         # Admission filter for waveforms: a key is stored the second time it is asked for within a window of
         # recent keys, so one-off sources (a random attacker's fresh pose/category) do not flush recurring ones.
         self._seen: OrderedDict[tuple, None] = OrderedDict()
@@ -187,14 +194,17 @@ class AudioRenderer:
         hit = self.rir_cache.get(key)
         if hit is not None:
             return hit if hit[1] else None
+        idx = self.rir_index
+        if idx is not None:
+            got = idx.lookup(scene, self._scenes(scene), receiver, source, azimuth)
+            if got is not None:  # a view into the mapped file: the page cache holds it, not our budget
+                return got if isinstance(got, tuple) else None
         rir = np.asarray(self._scenes(scene).rir(receiver, source, azimuth), dtype=np.float32)[: self.sr]
-        if rir.size == 0 or not np.any(rir):
-            self.rir_cache.put(key, (_SILENT_C, ()))  # silent RIR: remembered, costs nothing later
-            return None
-        plan = conv_plan(self.sr, rir.shape[0])
-        spec = sfft.rfft(rir.T, n=plan[2], axis=-1, workers=1)
-        self.rir_cache.put(key, (spec, plan))
-        return spec, plan
+        h = rir_spectrum(rir, self.sr)
+        if idx is not None:
+            idx.store(scene, self._scenes(scene), receiver, source, azimuth, rir.shape[0], None if h is None else h[0])
+        self.rir_cache.put(key, h if h is not None else (_SILENT_C, ()))  # silence is remembered, costs nothing
+        return h
 
     def _sound_spectrum(self, sound: int, plan: tuple) -> np.ndarray:
         """(B, N//2+1) spectra of the sound's overlap-save segments for ``plan`` = (B, M, N)."""
@@ -282,8 +292,111 @@ class AudioRenderer:
         return block_log(None, self._bl_buf)
 
 
+    # --- several mixtures at once (a VectorEnv step) ---------------------------------------------------------------
+    def render_batch(self, batch: Sequence[Sequence[Source]], out: np.ndarray) -> None:
+        """Spectrograms of ``len(batch)`` mixtures into ``out`` (len(batch), 65, T, 2), bit-identical to
+        :meth:`render` row by row: per chunk of ``batch_max`` rows, one irfft per overlap-save plan for all fresh
+        sources and one windowing / rfft / |·| / block mean over all rows (fewer, larger calls; buffers reused)."""
+        for i in range(0, len(batch), self.batch_max):
+            self._render_chunk(batch[i: i + self.batch_max], out[i: i + self.batch_max])
+
+    def _batch_buffers(self):
+        if self._batch is None:
+            k, pad, nf = self.batch_max, N_FFT // 2, num_frames(self.sr)
+            pad_buf = np.zeros((k, 2, self.sr + 2 * pad), np.float32)
+            frames = np.lib.stride_tricks.sliding_window_view(pad_buf, N_FFT, axis=-1)[..., ::HOP, :]
+            frame_buf = np.empty((k, 2, nf, N_FFT), np.float32)
+            bl_buf = np.zeros((k, 2, -(-nf // BLOCK) * BLOCK, -(-N_BINS // BLOCK) * BLOCK), np.float32)
+            self._batch = (pad_buf, frames, frame_buf, bl_buf, np.empty((2, self.sr), np.float32))
+        return self._batch
+
+    def _fresh_waveforms(self, fresh: dict) -> None:
+        """Convolve the fresh sources ``{key: [spec, plan, sound spectra, keep, y]}``: one irfft per plan."""
+        groups: dict[tuple, list] = {}
+        for e in fresh.values():
+            groups.setdefault(e[1], []).append(e)
+        for (b, m, n), es in groups.items():
+            prod = np.empty((len(es), 2, b, n // 2 + 1), np.complex64)
+            for j, e in enumerate(es):
+                np.multiply(e[0][:, None, :], e[2], out=prod[j])
+            full = sfft.irfft(prod, n=n, axis=-1, workers=1, overwrite_x=True)
+            for j, e in enumerate(es):
+                y = np.empty((2, b, m), np.float32)
+                y[...] = full[j, :, :, n - m:]  # overlap-save: the linear part of each block
+                y = y.reshape(2, b * m)[:, : self.sr]
+                if b * m != self.sr:
+                    y = np.ascontiguousarray(y)
+                y.setflags(write=False)
+                e[4] = y
+
+    def _render_chunk(self, rows: Sequence[Sequence[Source]], out: np.ndarray) -> None:
+        pad_buf, frames, frame_buf, bl_buf, tmp = self._batch_buffers()
+        k, pad = len(rows), N_FFT // 2
+        # 1) each row's (gain, waveform | fresh entry): cache hits now, fresh sources convolved together below
+        mix: list[list] = []
+        fresh: dict[tuple, list] = {}
+        for sources in rows:
+            items = []
+            for src in sources:
+                if src.gain == 0.0:
+                    continue
+                key = src.key
+                y = self.wave_cache.get(key)
+                if y is not None:
+                    self.stats["hits"] += 1
+                    if y.size:
+                        items.append((src.gain, y, None))
+                    continue
+                self.stats["misses"] += 1
+                e = fresh.get(key)
+                if e is None:
+                    h = self._rir_spectrum(src.scene, src.receiver, src.source, src.azimuth)
+                    if h is None:
+                        self.wave_cache.put(key, _SILENT)
+                        continue
+                    e = fresh[key] = [h[0], h[1], self._sound_spectrum(src.sound, h[1]), False, None]
+                e[3] = e[3] or src.recurring or self._admit(key)
+                items.append((src.gain, None, e))
+            mix.append(items)
+        self._fresh_waveforms(fresh)
+        for key, e in fresh.items():
+            if e[3]:
+                self.wave_cache.put(key, e[4])
+        # 2) the mixtures, straight into the zero-bordered STFT input (same arithmetic as mixed_waveform)
+        for r, items in enumerate(mix):
+            acc = pad_buf[r, :, pad: pad + self.sr]
+            ys = [(g, y if y is not None else e[4]) for g, y, e in items]
+            if not ys:
+                acc[...] = 0.0  # silence: every later step maps zeros to zeros, so the row comes out 0
+            elif len(ys) == 1 and ys[0][0] == 1.0:
+                np.copyto(acc, ys[0][1])
+            else:
+                np.multiply(ys[0][1], np.float32(ys[0][0]), out=acc)
+                for g, y in ys[1:]:
+                    np.multiply(y, np.float32(g), out=tmp)
+                    acc += tmp
+        # 3) one STFT magnitude and block mean over the chunk
+        fb = frame_buf[:k]
+        np.multiply(frames[:k], _WIN_PAD, out=fb)
+        z = sfft.rfft(fb, axis=-1, workers=1, overwrite_x=True)
+        np.abs(z, out=bl_buf[:k, :, : z.shape[2], :N_BINS])
+        out[...] = block_log(None, bl_buf[:k])
+
+
 _SILENT = np.zeros(0, np.float32)
 _SILENT_C = np.zeros(0, np.complex64)
+
+
+def rir_spectrum(rir: np.ndarray, sr: int) -> tuple[np.ndarray, tuple[int, int, int]] | None:
+    """(rfft of a (T, 2) RIR at its plan's length N → (2, N/2+1) complex64, plan), or None for a silent RIR.
+
+    The one place this spectrum is computed: the renderer and the on-disk index (rir_index.py) both call it, so an
+    indexed spectrum is bit-identical to a computed one.
+    """
+    if rir.size == 0 or not np.any(rir):
+        return None
+    plan = conv_plan(sr, rir.shape[0])
+    return sfft.rfft(rir.T, n=plan[2], axis=-1, workers=1), plan
 
 
 def _smooth_len(n: int) -> int:

@@ -35,6 +35,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.set_defaults(func=cmd_rollout)
+    q = esub.add_parser("rir-index", help="store RIR spectra at their overlap-save lengths (optional speed-up)",
+                        description="Writes <data-root>/rir_spectra/<dataset>/<scene>.rirspec: complex64 RIR spectra, "
+                                    "memory-mapped by the environments instead of an rfft per fresh attacker "
+                                    "(observations are bit-identical). Re-run after regenerating RIRs.")
+    q.add_argument("--data-root", required=True, help="SoundSpaces 1.0 data root (real or generated)")
+    q.add_argument("--dataset", required=True, help="replica or mp3d")
+    q.add_argument("--scene", action="append", default=None, help="only this scene (repeatable; default all)")
+    q.add_argument("--lazy", action="store_true",
+                   help="create empty (sparse) files that the environments fill as they meet RIRs")
+    q.add_argument("--verify", action="store_true", help="check the CRC of every filled slot, clear bad ones")
+    q.add_argument("--json", action="store_true", help="print one JSON object per scene")
+    q.set_defaults(func=cmd_rir_index)
 
 
 def _env_config(args) -> EnvConfig:
@@ -83,4 +95,25 @@ def cmd_rollout(args) -> int:
         title = (f"{args.dataset}/{args.split}: policy={args.policy} "
                  f"attacker={args.attacker or 'none'} x{cfg.num_attackers} seed={args.seed}")
         print(format_table(agg, title))
+    return 0
+
+
+def cmd_rir_index(args) -> int:
+    from ..data import SoundSpacesData
+    from . import rir_index
+
+    data = SoundSpacesData(args.data_root, args.dataset)
+    if args.verify:
+        reports = rir_index.verify(data.root, data.dataset)
+    else:
+        unknown = sorted(set(args.scene or ()) - set(data.scene_names))
+        if unknown:
+            raise UserError(f"--scene {unknown[0]}: not a scene of {data.root} ({data.dataset})")
+        reports = rir_index.build(data, args.scene, fill=not args.lazy,
+                                  progress=lambda name, az: log.info("%s: azimuth %d done", name, az))
+    for r in reports:
+        if args.json:
+            print(json.dumps(r))
+        else:
+            print("  ".join(f"{k}={v / 2**20:.1f}MiB" if k.endswith("bytes") else f"{k}={v}" for k, v in r.items()))
     return 0

@@ -85,6 +85,10 @@ class EnvConfig:
     """shuffle: each env samples episodes at random; sequential: env i plays episodes i, i+K, ... in file order"""
     audio_cache_mb: int = 256
     """byte bound of the audio cache (RIR/sound spectra, heard waveforms, complex STFTs), shared by a VectorEnv"""
+    render_batch: int = 4
+    """envs of a VectorEnv whose spectrograms share one FFT pass (batched convolution and STFT); 0 = one env at a
+    time, the path of earlier commits. Observations are bit-identical either way; only speed and memory differ"""
 
     _ranges: ClassVar[dict[str, tuple]] = {"max_steps": (1, None), "depth_noise_std": (0.0, None),
-                                           "num_attackers": (0, 16), "audio_cache_mb": (1, None)}
+                                           "num_attackers": (0, 16), "audio_cache_mb": (1, None),
+                                           "render_batch": (0, 1024)}
