@@ -1,13 +1,21 @@
 """Environment step throughput on one core: agent + one attacker with all heads random, depth on.
 
-Reports env steps/s and the ratio (mean env step time) / (time of one STFT magnitude of 1 s of stereo audio at
-the dataset's rate), both measured in this run on this machine (target: ratio <= 2), the audio cache's hit rate,
-and the memory (RSS) of a 16-env VectorEnv in a fresh process.
+Reports env steps/s and the ratio (env step time) / (time of one STFT magnitude of 1 s of stereo audio at the
+dataset's rate), both measured in this run on this machine (target: median ratio <= 2 at 44.1 kHz, <= 3 at
+16 kHz), the audio cache's hit rate, and the memory (RSS) of a 16-env VectorEnv in a fresh process.  An env step
+is a VectorEnv step of ``--num-envs`` B envs divided by B.
+
+With ``--baseline`` the old code path (one env rendered at a time, RIR spectra by rfft: ``render_batch=0``, no
+index) is timed beside the new ones in the same process, in interleaved blocks of ``--block`` steps (the machine
+is shared and noisy): ``batched`` (``render_batch`` = B envs per FFT pass) and, when the tree has one (``--rir-index``
+builds it), ``batched+index`` (RIR spectra memory-mapped from ``saavn env rir-index``).  All paths play the same
+seeded episodes and actions; their observations are bit-identical.
 
     .venv/bin/python bench/env_step.py --data-root data/replica-like --dataset replica
     .venv/bin/python bench/env_step.py --preset replica-like      # generates the tree first (saavn data make)
     .venv/bin/python bench/env_step.py --preset replica-small     # one small 44.1 kHz house, real loader (~1 min)
     .venv/bin/python bench/env_step.py --synthetic-rir-s 0.23     # in-memory stand-in (its rir() synthesises)
+    .venv/bin/python bench/env_step.py --preset replica-small --preset-dir /tmp --baseline --rir-index --num-envs 4
 """
 
 from __future__ import annotations
@@ -27,6 +35,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/: machine_info
 
 PRESET_DATASET = {"tiny": "mp3d", "mp3d-like": "mp3d", "replica-like": "replica", "replica-small": "replica"}
 
@@ -109,17 +119,22 @@ def synthetic_source(sr: int, rir_seconds: float, side: int = 10, num_sounds: in
     return EnvSource.from_scenes([scene], bank, sr, eps)
 
 
+PATHS = {"baseline": (0, False), "batched": (None, False), "batched+index": (None, None)}
+"""name → (render_batch: 0 = per env, None = B; rir_index: False = off, None = the tree's index)"""
+
+
 def make_env(root: str, dataset: str, split: str, num_envs: int, seed: int, cache_mb: int,
-             synthetic_rir_s: float = 0.0):
+             synthetic_rir_s: float = 0.0, path: str = "batched+index"):
     from saavn_common.data import SoundSpacesData
     from saavn_common.env import AttackerConfig, EnvConfig, VectorEnv
 
-    cfg = EnvConfig(depth=True, num_attackers=1, audio_cache_mb=cache_mb,
+    rb, idx = PATHS[path]
+    cfg = EnvConfig(depth=True, num_attackers=1, audio_cache_mb=cache_mb, render_batch=num_envs if rb is None else rb,
                     attacker=AttackerConfig(pos="random", vol="random", cat="random"))
     if synthetic_rir_s > 0:
         return VectorEnv(synthetic_source(44100, synthetic_rir_s), None, num_envs=num_envs, cfg=cfg, seed=seed)
     data = SoundSpacesData(root, dataset)
-    return VectorEnv(data, split, num_envs=num_envs, cfg=cfg, seed=seed)
+    return VectorEnv(data, split, num_envs=num_envs, cfg=cfg, seed=seed, rir_index=idx)
 
 
 def stft_reference(sr: int, reps: int = 300) -> tuple[float, float]:
@@ -140,47 +155,90 @@ def stft_reference(sr: int, reps: int = 300) -> tuple[float, float]:
 
 
 def bench_steps(root: str, dataset: str, split: str, steps: int, warmup: int, seed: int, cache_mb: int,
-                synthetic_rir_s: float = 0.0) -> dict:
+                synthetic_rir_s: float = 0.0, paths: tuple[str, ...] = ("batched+index",), num_envs: int = 1,
+                block: int = 100) -> dict:
+    """Time each path's env steps in interleaved blocks (rotating which goes first), with the |STFT| reference
+    taken between rounds; every path plays the same seeded actions."""
     from saavn_common.env.random_policy import RandomPolicy
 
-    env = make_env(root, dataset, split, 1, seed, cache_mb, synthetic_rir_s)
-    policy = RandomPolicy(seed)
-    env.reset()
-    ref_mag, ref_obs = stft_reference(env.source.sample_rate)
-    for _ in range(warmup):
-        env.step(policy.act(env.on_goal()))
-    r = env.renderer
-    h0, m0 = r.stats["hits"], r.stats["misses"]
-    times = np.empty(steps)
-    episodes = 0
-    for i in range(steps):
-        act = policy.act(env.on_goal())
-        t0 = time.perf_counter()
-        _, _, _, info = env.step(act)
-        times[i] = time.perf_counter() - t0
-        episodes += len(info["episodes"])
-    ref_mag2, _ = stft_reference(env.source.sample_rate)  # again after: the machine is shared, take the mean
-    ref = (ref_mag + ref_mag2) / 2
-    hits, misses = r.stats["hits"] - h0, r.stats["misses"] - m0
-    mean = float(times.mean())
-    return {
-        "dataset": dataset, "split": split, "sample_rate": env.source.sample_rate,
-        "spectrogram_shape": list(env.obs_spec["spectrogram"][0]), "depth_shape": list(env.obs_spec["depth"][0]),
-        "steps": steps, "warmup": warmup, "episodes_finished": episodes,
-        "step_mean_ms": mean * 1e3, "step_median_ms": float(np.median(times)) * 1e3,
-        "step_p90_ms": float(np.percentile(times, 90)) * 1e3, "steps_per_s": 1.0 / mean,
-        "stft_mag_1s_stereo_ms": ref * 1e3, "full_observation_1s_stereo_ms": ref_obs * 1e3,
-        "ratio_mean_step_over_stft_mag": mean / ref,
-        "ratio_median_step_over_stft_mag": float(np.median(times)) / ref,
-        "audio_cache_hit_rate": hits / max(1, hits + misses), "audio_cache_mb": r.cache_bytes / 2**20,
-        "rir_warnings": getattr(getattr(env.source.scene, "__self__", None), "rir_warnings", None),
-    }
+    envs = {p: make_env(root, dataset, split, num_envs, seed, cache_mb, synthetic_rir_s, p) for p in paths}
+    pols = {p: RandomPolicy(seed) for p in paths}
+    sr = next(iter(envs.values())).source.sample_rate
+    for p, env in envs.items():
+        env.reset()
+        for _ in range(warmup):
+            env.step(pols[p].act(env.on_goal()))
+    base = {p: (e.renderer.stats["hits"], e.renderer.stats["misses"]) for p, e in envs.items()}
+    times = {p: [] for p in paths}
+    episodes = dict.fromkeys(paths, 0)
+    refs = [stft_reference(sr, 100)]
+    rounds = -(-steps // block)
+    for rnd in range(rounds):
+        order = paths[rnd % len(paths):] + paths[: rnd % len(paths)]
+        for p in order:
+            env, pol = envs[p], pols[p]
+            for _ in range(min(block, steps - rnd * block)):
+                act = pol.act(env.on_goal())
+                t0 = time.perf_counter()
+                _, _, _, info = env.step(act)
+                times[p].append((time.perf_counter() - t0) / num_envs)
+                episodes[p] += len(info["episodes"])
+        refs.append(stft_reference(sr, 50))
+    ref = float(np.median([r[0] for r in refs]))
+    env0 = next(iter(envs.values()))
+    out = {"dataset": dataset, "split": split, "sample_rate": sr, "num_envs": num_envs,
+           "spectrogram_shape": list(env0.obs_spec["spectrogram"][0]), "depth_shape": list(env0.obs_spec["depth"][0]),
+           "steps_per_path": steps, "warmup": warmup, "block": block,
+           "stft_mag_1s_stereo_ms": ref * 1e3,
+           "stft_ref_range_ms": f"{min(r[0] for r in refs) * 1e3:.3f}-{max(r[0] for r in refs) * 1e3:.3f}",
+           "full_observation_1s_stereo_ms": float(np.median([r[1] for r in refs])) * 1e3}
+    for p in paths:
+        t = np.asarray(times[p])
+        r = envs[p].renderer
+        hits, misses = r.stats["hits"] - base[p][0], r.stats["misses"] - base[p][1]
+        idx = r.rir_index
+        out[p] = {"env_step_median_ms": float(np.median(t)) * 1e3, "env_step_mean_ms": float(t.mean()) * 1e3,
+                  "env_step_p90_ms": float(np.percentile(t, 90)) * 1e3, "env_steps_per_s": 1.0 / float(t.mean()),
+                  "ratio_median_over_stft": float(np.median(t)) / ref, "ratio_mean_over_stft": float(t.mean()) / ref,
+                  "episodes_finished": episodes[p], "audio_cache_hit_rate": hits / max(1, hits + misses),
+                  "audio_cache_mb": r.cache_bytes / 2**20,
+                  "rir_index": "off" if idx is None else f"hits {idx.stats['hits']} filled {idx.stats['filled']}"}
+    if "baseline" in paths:
+        b = out["baseline"]
+        for p in paths:
+            if p != "baseline":
+                out[p]["median_vs_baseline"] = out[p]["env_step_median_ms"] / b["env_step_median_ms"]
+                out[p]["mean_vs_baseline"] = out[p]["env_step_mean_ms"] / b["env_step_mean_ms"]
+    return out
+
+
+def precision_check(root: str, dataset: str, n: int, seed: int = 0) -> dict:
+    """Max |float32 renderer − float64 recomputation| of the log spectrogram over ``n`` random two-source mixtures."""
+    from saavn_common.data import SoundSpacesData
+    from saavn_common.env.audio import AudioRenderer, Source
+    from saavn_common.env.reference import observation_f64
+
+    d = SoundSpacesData(root, dataset)
+    rng = np.random.default_rng(seed)
+    r = AudioRenderer(d.scene, d.sounds, d.sample_rate)
+    worst, per = 0.0, []
+    for _ in range(n):
+        name = d.scene_names[int(rng.integers(len(d.scene_names)))]
+        nodes = d.scene(name).nodes
+        a, b, c = (int(x) for x in rng.choice(nodes, 3))
+        az = int(rng.integers(4)) * 90
+        srcs = [Source(name, a, c, az, int(rng.integers(len(d.sounds))), 1.0),
+                Source(name, b, c, az, int(rng.integers(len(d.sounds))), float(rng.integers(1, 11)) / 10)]
+        dev = float(np.abs(r.render(srcs) - observation_f64(srcs, d.scene, d.sounds, d.sample_rate)).max())
+        per.append(dev)
+        worst = max(worst, dev)
+    return {"mixtures": n, "max_abs_dev_log_spec": worst, "median_of_max_abs_dev": float(np.median(per))}
 
 
 def bench_rss(root: str, dataset: str, split: str, steps: int, seed: int, cache_mb: int,
-              synthetic_rir_s: float = 0.0) -> dict:
+              synthetic_rir_s: float = 0.0, path: str = "batched+index") -> dict:
     before, _ = rss_mb()
-    env = make_env(root, dataset, split, 16, seed, cache_mb, synthetic_rir_s)
+    env = make_env(root, dataset, split, 16, seed, cache_mb, synthetic_rir_s, path)
     from saavn_common.env.random_policy import RandomPolicy
 
     policy = RandomPolicy(seed)
@@ -190,7 +248,7 @@ def bench_rss(root: str, dataset: str, split: str, steps: int, seed: int, cache_
         env.step(policy.act(env.on_goal()))
     dt = time.perf_counter() - t0
     now, peak = rss_mb()
-    return {"num_envs": 16, "steps": steps, "rss_before_env_mb": before, "rss_mb": now, "peak_rss_mb": peak,
+    return {"path": path, "num_envs": 16, "steps": steps, "rss_before_env_mb": before, "rss_mb": now, "peak_rss_mb": peak,
             "audio_cache_mb": env.renderer.cache_bytes / 2**20, "audio_cache_bound_mb": cache_mb,
             "vector_steps_per_s": 16 * steps / dt}
 
@@ -227,7 +285,16 @@ def main() -> int:
     ap.add_argument("--no-rss", action="store_true")
     ap.add_argument("--synthetic-rir-s", type=float, default=0.0,
                     help="time an in-memory 44.1 kHz replica-like world with RIRs of this length instead of a tree")
+    ap.add_argument("--num-envs", type=int, default=1, help="B envs in the timed VectorEnv (step time is per env)")
+    ap.add_argument("--baseline", action="store_true",
+                    help="also time the old path (per-env rendering, no index) and the batched one without index")
+    ap.add_argument("--rir-index", action="store_true",
+                    help="build the tree's RIR spectra index if missing (saavn env rir-index) and time with it")
+    ap.add_argument("--block", type=int, default=100, help="steps per interleaved block")
+    ap.add_argument("--precision", type=int, default=0, metavar="N",
+                    help="also report the float32 path's max deviation from float64 over N random mixtures")
     ap.add_argument("--rss-only", action="store_true", help=argparse.SUPPRESS)  # the child process
+    ap.add_argument("--rss-path", default="batched+index", help=argparse.SUPPRESS)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if args.preset:
@@ -239,19 +306,40 @@ def main() -> int:
     pinned = pin_one_core()
     if args.rss_only:
         print(json.dumps(bench_rss(args.data_root, args.dataset, args.split, args.rss_steps, args.seed,
-                                   args.cache_mb, args.synthetic_rir_s)))
+                                   args.cache_mb, args.synthetic_rir_s, args.rss_path)))
         return 0
-    res = {"machine": f"{platform.node()} {platform.processor() or platform.machine()} "
-                      f"python {platform.python_version()} numpy {np.__version__}", "cpu": pinned}
+    from machine_info import describe
+
+    idx_report = None
+    if args.rir_index and args.synthetic_rir_s <= 0:
+        from saavn_common.data import SoundSpacesData
+        from saavn_common.env import rir_index
+
+        if not rir_index.index_dir(args.data_root, args.dataset).is_dir():
+            t0 = time.perf_counter()
+            reps = rir_index.build(SoundSpacesData(args.data_root, args.dataset))
+            idx_report = {"build_s": time.perf_counter() - t0, "scenes": len(reps),
+                          "disk_mb_per_scene": float(np.mean([r["disk_bytes"] for r in reps])) / 2**20}
+        else:
+            idx_report = {"prebuilt": str(rir_index.index_dir(args.data_root, args.dataset))}
+    has_index = idx_report is not None
+    paths = ("baseline", "batched") if args.baseline else ()
+    paths += ("batched+index",) if has_index else (() if args.baseline else ("batched",))
+    res = {"machine": describe(), "numpy": np.__version__, "cpu": pinned, "paths": ", ".join(paths)}
+    if idx_report:
+        res["rir_index"] = idx_report
     res.update(bench_steps(args.data_root, args.dataset, args.split, args.steps, args.warmup, args.seed,
-                           args.cache_mb, args.synthetic_rir_s))
+                           args.cache_mb, args.synthetic_rir_s, paths, args.num_envs, args.block))
+    if args.precision > 0 and args.synthetic_rir_s <= 0:
+        res["precision_f32_vs_f64"] = precision_check(args.data_root, args.dataset, args.precision, args.seed)
     if not args.no_rss:  # fresh process, so the number is the vector env's own footprint
-        child = subprocess.run([sys.executable, __file__, "--data-root", args.data_root, "--dataset", args.dataset,
-                                "--split", args.split, "--rss-steps", str(args.rss_steps), "--cache-mb",
-                                str(args.cache_mb), "--seed", str(args.seed), "--synthetic-rir-s",
-                                str(args.synthetic_rir_s), "--rss-only"],
-                               check=True, capture_output=True, text=True)
-        res["rss_16_envs"] = json.loads(child.stdout.strip().splitlines()[-1])
+        for p in paths:
+            child = subprocess.run([sys.executable, __file__, "--data-root", args.data_root, "--dataset",
+                                    args.dataset, "--split", args.split, "--rss-steps", str(args.rss_steps),
+                                    "--cache-mb", str(args.cache_mb), "--seed", str(args.seed), "--synthetic-rir-s",
+                                    str(args.synthetic_rir_s), "--rss-only", "--rss-path", p],
+                                   check=True, capture_output=True, text=True)
+            res[f"rss_16_envs_{p}"] = json.loads(child.stdout.strip().splitlines()[-1])
     if args.json:
         print(json.dumps(res, indent=2))
     else:

@@ -34,6 +34,7 @@ HOP = 160
 WIN = 400
 BLOCK = 4
 N_BINS = N_FFT // 2 + 1  # 257
+STFT_GROUP_BYTES = 2 << 20  # working set of one batched STFT call (see AudioRenderer._render_chunk)
 
 # Periodic Hann of 400 samples centred in a 512 frame (librosa pads the window to n_fft this way).
 _WIN_PAD = np.zeros(N_FFT, np.float32)
@@ -375,11 +376,16 @@ class AudioRenderer:
                 for g, y in ys[1:]:
                     np.multiply(y, np.float32(g), out=tmp)
                     acc += tmp
-        # 3) one STFT magnitude and block mean over the chunk
-        fb = frame_buf[:k]
-        np.multiply(frames[:k], _WIN_PAD, out=fb)
-        z = sfft.rfft(fb, axis=-1, workers=1, overwrite_x=True)
-        np.abs(z, out=bl_buf[:k, :, : z.shape[2], :N_BINS])
+        # 3) STFT magnitudes in groups of channel rows whose frames + spectra stay within STFT_GROUP_BYTES (the
+        # core's L2: at 44.1 kHz one channel is 1.1 MB, and larger calls ran slower), then one block mean
+        nf, rows2 = frames.shape[2], 2 * k
+        fr, fb = frames[:k].reshape(rows2, nf, N_FFT), frame_buf[:k].reshape(rows2, nf, N_FFT)
+        mag = bl_buf[:k].reshape(rows2, bl_buf.shape[2], bl_buf.shape[3])
+        g = max(1, STFT_GROUP_BYTES // (nf * (N_FFT * 4 + N_BINS * 8)))
+        for j in range(0, rows2, g):
+            np.multiply(fr[j: j + g], _WIN_PAD, out=fb[j: j + g])
+            z = sfft.rfft(fb[j: j + g], axis=-1, workers=1, overwrite_x=True)
+            np.abs(z, out=mag[j: j + g, :nf, :N_BINS])
         out[...] = block_log(None, bl_buf[:k])
 
 
