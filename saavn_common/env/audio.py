@@ -34,6 +34,7 @@ HOP = 160
 WIN = 400
 BLOCK = 4
 N_BINS = N_FFT // 2 + 1  # 257
+RENDER_BATCH_BYTES = 4 << 20  # cap on the rows of one batched render pass (see AudioRenderer.__init__)
 STFT_GROUP_BYTES = 2 << 20  # working set of one batched STFT call (see AudioRenderer._render_chunk)
 
 # Periodic Hann of 400 samples centred in a 512 frame (librosa pads the window to n_fft this way).
@@ -154,7 +155,10 @@ class AudioRenderer:
         self.wave_cache: ByteLRU = ByteLRU(int(cache_bytes * shares[0]))
         self.rir_cache: ByteLRU = ByteLRU(int(cache_bytes * shares[1]))
         self.sound_cache: ByteLRU = ByteLRU(int(cache_bytes * shares[2]))
-        self.batch_max = max(1, int(batch_max))
+        # rows per batched pass, capped so their frames + spectra stay near L2 size: at 16 kHz (0.8 MB a row) 4
+        # envs in one pass ran 10-25 % faster per env; at 44.1 kHz (2.3 MB a row) any batching ran slower
+        row_bytes = 2 * num_frames(self.sr) * (N_FFT * 4 + N_BINS * 8)
+        self.batch_max = max(1, min(int(batch_max), RENDER_BATCH_BYTES // row_bytes))
         self._batch: tuple | None = None  # buffers of render_batch, made on first use
         # Admission filter for waveforms: a key is stored the second time it is asked for within a window of
         # recent keys, so one-off sources (a random attacker's fresh pose/category) do not flush recurring ones.
