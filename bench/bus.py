@@ -44,20 +44,11 @@ def machine() -> str:
 
 
 def spec_for(T: int) -> ChunkSpec:
-    return ChunkSpec.from_env(OBS, HEADS, num_attackers=1, T=T, hidden_size=512)
+    return ChunkSpec(obs=OBS, T=T, hidden_size=512, num_attackers=1, head_sizes=tuple(HEADS.values()))
 
 
 def make_chunk(spec: ChunkSpec, B: int, worker: str = "w-0", seq: int = 0) -> TrajectoryChunk:
-    rng = np.random.default_rng(seq)
-    T = spec.T
-    return TrajectoryChunk(
-        run_id="bench", worker_id=worker, seq=seq, policy_version=0,
-        obs={k: rng.random((T + 1, B, *s), dtype=np.float32) for k, (s, _d) in spec.obs.items()},
-        hidden={k: np.zeros((B, *s), np.float32) for k, s in spec.hidden.items()},
-        actions={k: rng.integers(0, h.n, (T, B, *h.shape)) for k, h in spec.heads.items()},
-        logprobs={k: -rng.random((T, B, *h.shape), dtype=np.float32) for k, h in spec.heads.items()},
-        values={k: np.zeros((T + 1, B, *s), np.float32) for k, s in spec.values.items()},
-        rewards=np.zeros((T, B), np.float32), dones=np.zeros((T, B), bool), first=np.zeros(B, bool))
+    return TrajectoryChunk("bench", worker, seq, 0, *spec.example(B, seed=seq))
 
 
 def bench_codec(spec: ChunkSpec, B: int, reps: int = 15) -> None:
@@ -169,7 +160,7 @@ def bench_ingest(endpoint: str, spec: ChunkSpec, B: int, n_pub: int, seconds: fl
 
 
 def default_weights() -> dict[str, dict[str, np.ndarray]]:
-    from saavn_common.bus.weights import module_arrays
+    from saavn_common.rl.networks import module_arrays
     from saavn_common.rl.config import ModelConfig
     from saavn_common.rl.networks import AgentNet, AttackerPolicy
     obs = {k: (s, d) for k, (s, d) in OBS.items()}

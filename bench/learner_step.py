@@ -24,8 +24,8 @@ from machine_info import describe  # noqa: E402
 
 from saavn_common.rl.config import ModelConfig, PPOConfig  # noqa: E402
 from saavn_common.rl.networks import AgentNet, AttackerPolicy, count_parameters  # noqa: E402
-from saavn_common.rl.ppo import PPOLearner  # noqa: E402
-from saavn_common.rl.storage import Batch  # noqa: E402
+from saavn_common.rl.ppo import PPOLearner, with_advantages  # noqa: E402
+from saavn_common.rl.trajectory import Batch  # noqa: E402
 
 DATASETS = {
     "replica": {"depth": (128, 128, 1), "spectrogram": (65, 69, 2)},
@@ -64,7 +64,7 @@ def run(device: torch.device, dataset: str, T: int, B: int, reps: int, cats: int
     attacker = AttackerPolicy(spec, cfg, {"pos": 4, "vol": 11, "cat": cats}).to(device)
     ppo = PPOConfig()
     learner = PPOLearner(agent, attacker, ppo)
-    batch = synthetic_batch(shapes, T, B, cats, cfg.hidden_size, device).with_advantages(ppo)
+    batch = with_advantages(synthetic_batch(shapes, T, B, cats, cfg.hidden_size, device), ppo)
     learner.update(batch)  # warm-up (allocator, cuDNN autotune)
     times = []
     for _ in range(reps):

@@ -162,7 +162,7 @@ def loader(endpoint: str) -> None:
 
     from saavn_common.bus.channels import RunBus
     from saavn_common.bus.session import BusConfig, open_session
-    from saavn_common.bus.weights import load_arrays, template
+    from saavn_common.rl.networks import load_arrays, template
     from saavn_common.bus.wire import Weights, decode
 
     torch.set_num_threads(1)
@@ -189,7 +189,7 @@ def loader(endpoint: str) -> None:
 def bench_broadcast(args: argparse.Namespace) -> None:
     from saavn_common.bus.channels import RunBus
     from saavn_common.bus.session import BusConfig, free_port, open_session
-    from saavn_common.bus.weights import module_arrays
+    from saavn_common.rl.networks import module_arrays
     from saavn_common.bus.wire import Weights, encode
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"

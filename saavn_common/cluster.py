@@ -216,7 +216,7 @@ class Cluster:
         with self._lock:
             self.heartbeats[(hb.role, hb.id)] = (hb, time.monotonic())
             if hb.role == "learner":
-                self.samples.append((time.monotonic(), int(hb.counters.get("step", 0))))
+                self.samples.append((time.monotonic(), hb.steps))
 
     def _on_eval(self, _key: str, payload: bytes) -> None:
         from .bus import wire
@@ -253,13 +253,12 @@ class Cluster:
         el = time.monotonic() - self.t0
         if hb is None:
             return f"[{el:5.0f}s] starting: waiting for the learner ..."
-        c = hb.counters
-        step, target = int(c.get("step", 0)), int(c.get("steps_target", self.opts.steps))
+        step, target = hb.steps, hb.steps_target or self.opts.steps
         workers = self._latest("sim_worker")
         running = [w for w in workers if w.status in ("running", "waiting_weights")]  # synchronous pacing waits
         vers = ",".join(f"v{w.policy_version}" for w in sorted(running, key=lambda w: w.id))
         line = (f"[{el:5.0f}s] step {step}/{target} ({100 * step / max(target, 1):.0f}%)  "
-                f"{self.steps_per_s():6.0f} steps/s  v{hb.policy_version}  lag {float(c.get('lag', 0)):.1f}  "
+                f"{self.steps_per_s():6.0f} steps/s  v{hb.policy_version}  lag {hb.lag:.1f}  "
                 f"workers {len(running)}/{self.opts.workers}" + (f" ({vers})" if vers else ""))
         with self._lock:
             evals = [e for e, _ in self.evals]
@@ -281,7 +280,7 @@ class Cluster:
             return []
         t_req = time.monotonic()
         self.bus.send_control(wire.Control(run_id=self.run_id, command="eval", target="evaluator",
-                                           args={"split": split, "episodes": episodes}))
+                                           split=split, episodes=episodes))
         end = t_req + self.opts.final_eval_timeout_s
         print(f"final evaluation on {split} ({episodes} episodes per environment) ...", file=sys.stderr, flush=True)
         while time.monotonic() < end and ev.alive:
@@ -346,7 +345,7 @@ class Cluster:
                     print(file=sys.stderr)
                 print(self.progress_line(), file=sys.stderr, flush=True)
                 hb = self.learner_state()
-                done = hb is not None and bool(hb.counters.get("done"))
+                done = hb is not None and hb.done
                 if o.final_eval and done:
                     cfg = json.loads((self.out / "config.json").read_text())
                     self.sup.poll(finished)

@@ -44,9 +44,10 @@ def stop_on_signals() -> threading.Event:
 
 
 class Heartbeater:
-    """Puts a Heartbeat every ``period_s`` from a daemon thread; ``state()`` supplies (status, version, counters)."""
+    """Puts a Heartbeat every ``period_s`` from a daemon thread; ``state()`` supplies its status fields (status,
+    policy_version, epoch, steps, ..., counters: the keyword fields of ``wire.Heartbeat``)."""
 
-    def __init__(self, bus: RunBus, role: str, iid: str, state: Callable[[], tuple[str, int, dict]],
+    def __init__(self, bus: RunBus, role: str, iid: str, state: Callable[[], dict[str, Any]],
                  period_s: float = 1.0, metrics_port: int = 0) -> None:
         self.bus, self.role, self.id, self.state, self.period = bus, role, iid, state, period_s
         self.metrics_port = metrics_port
@@ -56,13 +57,11 @@ class Heartbeater:
         self._thread.start()
 
     def beat(self) -> None:
-        status, version, counters = self.state()
         self.seq += 1
         try:
             self.bus.heartbeat(wire.Heartbeat(run_id=self.bus.run_id, role=self.role, id=self.id, seq=self.seq,
-                                              status=status, policy_version=int(version), pid=os.getpid(),
-                                              host=socket.gethostname()[:255], metrics_port=self.metrics_port,
-                                              counters=counters))
+                                              pid=os.getpid(), host=socket.gethostname()[:255],
+                                              metrics_port=self.metrics_port, **self.state()))
         except Exception as exc:  # a closing session: the next beat (or none) follows
             log.debug("heartbeat failed: %s", exc)
 
@@ -76,7 +75,7 @@ class Heartbeater:
 
 
 def wait_for(fetch: Callable[[float], bytes | None], what: str, stop: threading.Event, timeout_s: float | None,
-             poll_s: float = 1.0) -> bytes | None:
+             poll_s: float = 1.0, run_id: str = "") -> bytes | None:
     """Ask a queryable until it answers; None if ``stop`` is set first; UserError after ``timeout_s``."""
     t0 = time.monotonic()
     warned = False
@@ -85,7 +84,8 @@ def wait_for(fetch: Callable[[float], bytes | None], what: str, stop: threading.
         if data is not None:
             return data
         if timeout_s is not None and time.monotonic() - t0 > timeout_s:
-            raise UserError(f"no {what} from the learner after {timeout_s:.0f} s (is the learner of this run up?)")
+            raise UserError(f"run {run_id}: no {what} from the learner after {timeout_s:g} s (is the learner of this "
+                            "run up?)")
         if not warned and time.monotonic() - t0 > 5:
             log.info("waiting for the learner to serve the %s ...", what)
             warned = True
@@ -97,7 +97,7 @@ def fetch_run_config(bus: RunBus, stop: threading.Event, timeout_s: float | None
     """The run's ClusterConfig from the learner's ``config`` queryable (None if stopped while waiting)."""
     from .run_config import config_from_json
 
-    data = wait_for(bus.fetch_config, "run configuration", stop, timeout_s)
+    data = wait_for(bus.fetch_config, "run configuration", stop, timeout_s, run_id=bus.run_id)
     if data is None:
         return None
     try:
@@ -122,7 +122,7 @@ def decode_control(bus: RunBus, payload: bytes, role: str, iid: str) -> "wire.Co
     except wire.WireError as exc:
         log.warning("control message refused: %s", exc)
         return None
-    return ctl if ctl.target in ("all", role, iid) else None
+    return ctl if ctl.addressed_to(role, iid) else None
 
 
 def exit_on_user_error(body: Callable[[], int]) -> int:

@@ -34,7 +34,8 @@ def main(endpoint: str, run_id: str) -> int:
 
     def on_heartbeat(_key: str, payload: bytes) -> None:
         hb = wire.decode(payload, wire.Heartbeat, run_id=run_id)
-        out("HB", hb.role, hb.id, hb.status, hb.policy_version, json.dumps(hb.counters, sort_keys=True))
+        typed = {k: getattr(hb, k) for k in ("steps", "steps_target", "done", "epoch", "lag")}
+        out("HB", hb.role, hb.id, hb.status, hb.policy_version, json.dumps({**hb.counters, **typed}, sort_keys=True))
 
     def on_eval(_key: str, payload: bytes) -> None:
         res = wire.decode(payload, wire.EvalResult, run_id=run_id)

@@ -7,7 +7,7 @@ import torch
 
 from saavn_common.rl.config import ModelConfig
 from saavn_common.rl.networks import AgentNet, AttackerPolicy
-from saavn_common.rl.storage import Batch
+from saavn_common.rl.trajectory import Batch
 
 # pytest-xdist runs two workers on two cores: more torch threads only oversubscribe them
 torch.set_num_threads(1)

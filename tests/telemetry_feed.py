@@ -62,11 +62,11 @@ def main(ports_file: str, seconds: float = 60.0) -> None:
             lm.record_train_episodes(got.episodes)
         if i % 5 == 4:
             version += 1
-            stats = {"agent": float(got.rewards.mean()), "attacker": -float(got.rewards.mean())}
+            stats = {"agent": float(got.arrays["rewards"].mean()), "attacker": -float(got.arrays["rewards"].mean())}
             lm.record_update(time.perf_counter() - t0, spec.T * 2 * 4, version,
                              losses={p: {"policy": v, "value": v * v, "entropy": 1.0, "total": v} for p, v in stats.items()},
                              approx_kl={"agent": 0.01, "attacker": 0.02}, clip_fraction={"agent": 0.1, "attacker": 0.2},
-                             entropy={h: 1.0 for h in spec.heads})
+                             entropy={h: 1.0 for h in ("agent", "pos", "vol", "cat")})
             wm.weights_version.set(version)
             wm.weight_loads.inc()
             wm.weight_latency.observe(0.005)

@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch import nn
 
-from saavn_common.bus.weights import load_arrays, module_arrays, template
+from saavn_common.rl.networks import load_arrays, module_arrays, template
 from saavn_common.bus.wire import Weights, WireError, decode, encode
 
 

@@ -34,9 +34,8 @@ class FakeBus:
 
 
 def beat(role: str, done: bool | None, version: int = 7, run_id: str = RUN) -> bytes:
-    counters = {} if done is None else {"done": done}
     return wire.encode(wire.Heartbeat(run_id=run_id, role=role, id=role, seq=1, policy_version=version,
-                                      counters=counters))
+                                      done=bool(done)))
 
 
 def make_worker(exit_when_done: bool) -> tuple[SimWorker, FakeBus]:

@@ -19,7 +19,7 @@ import torch
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.recording import read_episodes, render_run
 from saavn_common.bus.session import BusConfig, free_port, open_session
-from saavn_common.bus.weights import module_arrays
+from saavn_common.rl.networks import module_arrays
 from saavn_common.bus.wire import Control, EvalResult, Heartbeat, RunConfig, Weights, decode
 from saavn_common.config import to_dict
 from saavn_common.data import SoundSpacesData
@@ -83,7 +83,7 @@ class Learner:
     def publish(self, version: int) -> None:
         tensors = {"agent": module_arrays(self.models.agent), "attacker": module_arrays(self.models.attacker)}
         self.bus.publish_weights(Weights(run_id=self.run_id, version=version, tensors=tensors,
-                                         meta={"steps": 1000 * version, "variant": self.cfg.variant}))
+                                         steps=1000 * version))
 
     def evaluated(self, split: str = "val_telephone") -> dict[int, set[str]]:
         with self._lock:
@@ -166,7 +166,7 @@ def test_follows_versions_every_e_serves_on_demand_test_eval_metrics_and_stops(l
         learner.publish(3)   # due
         assert wait_until(lambda: 3 in learner.evaluated(), 30, proc), "v3 not evaluated"
         learner.bus.send_control(Control(run_id=learner.run_id, command="eval", target="evaluator",
-                                         args={"split": "test_telephone", "envs": "clean", "episodes": 1}))
+                                         split="test_telephone", envs="clean", episodes=1))
         assert wait_until(lambda: learner.evaluated("test_telephone") == {3: {"clean"}}, 30, proc)
         # liveness and Prometheus: the heartbeat names the metrics port
         assert wait_until(lambda: any(h.metrics_port for h in learner.heartbeats), 10, proc)

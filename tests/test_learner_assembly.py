@@ -1,5 +1,6 @@
-"""The learner's chunk → Batch assembly reproduces the local trainer's RolloutStorage batch number for number (through
-the real wire encoding), and the ingest's stale-chunk / rejection / queue-full handling counts what it does."""
+"""The learner's batch from wire-decoded chunks is the local trainer's batch from the same rollout's chunk, number
+for number (through the real wire encoding), and the ingest's stale-chunk / rejection / queue-full handling counts
+what it does."""
 
 import dataclasses
 
@@ -12,10 +13,9 @@ from saavn_common.bus.telemetry import LearnerMetrics
 from saavn_common.env.config import EnvConfig
 from saavn_common.env.vector import VectorEnv
 from saavn_common.rl.actor import RolloutActor, build_models
-from saavn_common.rl.chunking import batch_from_chunks, chunk_from_rollout, chunk_spec, revalue_chunk
 from saavn_common.rl.config import ModelConfig, PPOConfig
 from saavn_common.rl.ppo import PPOLearner
-from saavn_common.rl.storage import Batch, RolloutStorage
+from saavn_common.rl.trajectory import Batch, RolloutStorage, batch_from_chunks, chunk_spec, revalue_chunk
 from saavn_common.rl.variants import parse_variant
 from services.learner.ingest import ChunkIngest
 
@@ -33,23 +33,19 @@ def _setup(variant: str = "saavn:PVC", seed: int = 1):
     models = build_models(venv, ModelConfig.preset("small"), torch.device("cpu"))
     actor = RolloutActor(venv, models.agent, models.attacker, torch.device("cpu"))
     actor.restart(seed)
-    storage = RolloutStorage(T, K, venv.obs_spec, 64, venv.num_attackers, 64)
     spec = chunk_spec(venv.obs_spec, venv.head_sizes, venv.num_attackers, T, 64)
+    storage = RolloutStorage(spec, K)
     return venv, models, actor, storage, spec
 
 
 def _roll(actor, storage, models, seq: int, version: int = 0):
-    """One rollout → (the local trainer's batch, a wire round-tripped chunk of the same rollout)."""
+    """One rollout → (the local trainer's batch of it, its chunk as a worker publishes it)."""
     eps = actor.rollout(storage)
-    boot, a_boot = actor.bootstrap()
-    ref = storage.batch(boot, a_boot, models.learned)
-    def clone(v):  # the storage is refilled by the next rollout
-        if isinstance(v, dict):
-            return {k: x.clone() for k, x in v.items()}
-        return v.clone() if isinstance(v, torch.Tensor) else v
-    ref = Batch(**{f.name: clone(getattr(ref, f.name)) for f in dataclasses.fields(ref)})
-    chunk = chunk_from_rollout(storage, actor.obs, boot, a_boot, run_id="r1", worker_id="w1", seq=seq,
-                               policy_version=version, episodes=eps)
+    chunk = storage.chunk(run_id="r1", worker_id="w1", seq=seq, policy_version=version, episodes=eps)
+    ref = batch_from_chunks([chunk], models.learned)
+    ref = Batch(**{f.name: ({k: x.clone() for k, x in v.items()} if isinstance(v, dict) else
+                            v.clone() if isinstance(v, torch.Tensor) else v)
+                   for f in dataclasses.fields(ref) for v in [getattr(ref, f.name)]})
     return ref, chunk
 
 
@@ -67,7 +63,7 @@ def _same(a: Batch, b: Batch) -> None:
 
 
 @pytest.mark.parametrize("variant", ["saavn:PVC", "avn"])
-def test_one_chunk_through_the_wire_is_the_local_storage_batch(variant):
+def test_one_chunk_through_the_wire_is_the_local_trainers_batch(variant):
     venv, models, actor, storage, spec = _setup(variant)
     for seq in range(2):  # the second rollout starts mid-episode: hidden0, masks[0], prev actions carried over
         ref, chunk = _roll(actor, storage, models, seq)
@@ -151,16 +147,16 @@ def test_stale_chunks_can_be_corrected_with_current_critics():
     got, lag = ing.accept(chunk.encode(), version=5)
     assert lag == 5 and ing.stale_counts == {"dropped": 0, "corrected": 1, "other_epoch": 0}
     assert _sample(m, "saavn_learner_stale_chunks_total", action="corrected") == 1
-    assert not np.allclose(got.values["agent"], chunk.values["agent"])
+    assert not np.allclose(got.arrays["agent_value"], chunk.arrays["agent_value"])
     # the corrected values are the current critic on the chunk's own sequence (T+1 steps from hidden0)
-    masks = np.ones((T + 1, K), np.float32)
-    masks[0] = ~chunk.first
-    masks[1:] = ~chunk.dones
+    a = chunk.arrays
+    masks = np.concatenate([a["masks"], (~a["dones"][-1:]).astype(np.float32)])
     with torch.no_grad():
         _, v, _ = models.agent({k: torch.from_numpy(np.array(x)) for k, x in chunk.obs.items()},
-                               torch.from_numpy(np.array(chunk.hidden["agent"])), torch.from_numpy(masks))
-    assert np.allclose(got.values["agent"], v.numpy(), atol=1e-6)
-    assert np.array_equal(got.logprobs["agent"], chunk.logprobs["agent"])  # behaviour log-probs are kept
+                               torch.from_numpy(np.array(a["agent_hidden0"])), torch.from_numpy(masks))
+    assert np.allclose(got.arrays["agent_value"], v.numpy()[:T], atol=1e-6)
+    assert np.allclose(got.arrays["agent_bootstrap"], v.numpy()[T], atol=1e-6)
+    assert np.array_equal(got.arrays["agent_logp"], a["agent_logp"])  # behaviour log-probs are kept
     batch_from_chunks([got], models.learned)  # still assembles
 
 
@@ -171,7 +167,7 @@ def test_rejections_by_reason_and_queue_drops_are_counted():
     assert ing.accept(b"\x00garbage", 0) is None
     other = dataclasses.replace(chunk, run_id="r2")
     assert ing.accept(other.encode(), 0) is None
-    short = dataclasses.replace(chunk, rewards=chunk.rewards[:-1])
+    short = dataclasses.replace(chunk, arrays={**chunk.arrays, "rewards": chunk.arrays["rewards"][:-1]})
     assert ing.accept(short.encode(), 0) is None
     assert ing.rejected == {"malformed": 1, "run_id": 1, "shape": 1}
     assert _sample(m, "saavn_learner_chunks_rejected_total", reason="run_id") == 1

@@ -111,7 +111,7 @@ def test_workers_in_own_namespaces_train_the_learner_over_veth(small_tree, tmp_p
     learner_beats = [json.loads(c) for _, role, _id, _s, _v, c in beats if role == "learner"]
     assert max(c["workers_alive"] for c in learner_beats) == 2
     final = learner_beats[-1]
-    assert final["done"] and final["update"] >= 3 and final["step"] >= 192
+    assert final["done"] and final["update"] >= 3 and final["steps"] >= 192
     # the weight version advanced >= 2, trained on chunks from both workers (per-update record of the learner)
     updates = [m for _t, _ns, m in read_messages(find_recordings(run / "recordings"), ["/train/metrics"])]
     assert max(u["version"] for u in updates) >= 2

@@ -1,8 +1,8 @@
 import torch
 
 from saavn_common.rl.config import PPOConfig
-from saavn_common.rl.gae import gae
-from saavn_common.rl.storage import Batch
+from saavn_common.rl.ppo import gae, with_advantages
+from saavn_common.rl.trajectory import Batch
 
 
 def test_gae_matches_hand_computed_case():
@@ -36,11 +36,11 @@ def test_attacker_advantage_is_zero_sum_negation_of_agent():
                   attacker_action=z(T, B, N, 3, dtype=torch.long), attacker_prev_action=z(T, B, N, 3, dtype=torch.long),
                   attacker_logp=z(T, B, N, 3), attacker_value=z(T, B, N, 3), attacker_bootstrap=z(B, N, 3),
                   attacker_learned=torch.ones(N, 3, dtype=torch.bool))
-    out = batch.with_advantages(PPOConfig())
+    out = with_advantages(batch, PPOConfig())
     assert (out.agent_adv > 0).all()
     assert (out.attacker_adv < 0).all()
     for i in range(3):
         assert torch.allclose(out.attacker_adv[:, :, 0, i], -out.agent_adv)
     # the 'total' critic option gives every head the same (negated) advantage when critics agree
-    tot = batch.with_advantages(PPOConfig(attacker_advantage="total"))
+    tot = with_advantages(batch, PPOConfig(attacker_advantage="total"))
     assert torch.allclose(tot.attacker_adv[..., 0, 1], -out.agent_adv)

@@ -5,7 +5,7 @@ import torch
 
 from saavn_common.rl.config import PPOConfig
 from saavn_common.rl.networks import HEADS
-from saavn_common.rl.ppo import PPOLearner, branch_terms, joint_loss, learned_branches
+from saavn_common.rl.ppo import PPOLearner, branch_terms, joint_loss, learned_branches, with_advantages
 
 from rl_helpers import random_batch, small_nets
 
@@ -48,7 +48,7 @@ def test_branch_terms_match_direct_recomputation():
 def test_joint_loss_is_paper_weighted_sum_of_branches():
     agent, attacker = small_nets()
     cfg = dataclasses.replace(PPOConfig(), normalize_branch_weights=False)
-    batch = random_batch(agent, attacker).with_advantages(cfg)
+    batch = with_advantages(random_batch(agent, attacker), cfg)
     total, stats = joint_loss(agent, attacker, batch, cfg, learned_branches(batch))
     # L = 1/6·L^cat + 1/6·L^vol + 1/6·L^pos + 1/2·L^agent
     expect = (stats["cat/loss"] + stats["vol/loss"] + stats["pos/loss"]) / 6 + stats["agent/loss"] / 2
@@ -66,7 +66,7 @@ def test_joint_loss_is_paper_weighted_sum_of_branches():
 def test_fixed_heads_get_no_gradient():
     agent, attacker = small_nets()
     cfg = PPOConfig()
-    batch = random_batch(agent, attacker, learned=(True, False, False)).with_advantages(cfg)  # saavn:P
+    batch = with_advantages(random_batch(agent, attacker, learned=(True, False, False)), cfg)  # saavn:P
     branches = learned_branches(batch)
     assert branches == {"agent": True, "pos": True, "vol": False, "cat": False}
     loss, stats = joint_loss(agent, attacker, batch, cfg, branches)
@@ -87,7 +87,7 @@ def test_partially_learned_attackers_mask_entries():
     cfg = PPOConfig()
     batch = random_batch(agent, attacker, N=2)
     batch.attacker_learned = torch.tensor([[True, True, True], [True, False, True]])
-    batch = batch.with_advantages(cfg)
+    batch = with_advantages(batch, cfg)
     loss, _ = joint_loss(agent, attacker, batch, cfg, learned_branches(batch))
     loss.backward()
     assert float(attacker.nets[1].actors["vol"].weight.grad.abs().max()) == 0.0
@@ -97,7 +97,7 @@ def test_partially_learned_attackers_mask_entries():
 def test_update_improves_surrogate_and_reports_stats():
     agent, attacker = small_nets()
     cfg = PPOConfig()
-    batch = random_batch(agent, attacker).with_advantages(cfg)
+    batch = with_advantages(random_batch(agent, attacker), cfg)
     learner = PPOLearner(agent, attacker, cfg)
     before, _ = joint_loss(agent, attacker, batch, cfg, learned_branches(batch))
     stats = learner.update(batch)
@@ -112,7 +112,7 @@ def test_update_improves_surrogate_and_reports_stats():
 def test_idl_alternates_between_agent_and_attacker():
     agent, attacker = small_nets()
     cfg = PPOConfig()
-    batch = random_batch(agent, attacker).with_advantages(cfg)
+    batch = with_advantages(random_batch(agent, attacker), cfg)
     learner = PPOLearner(agent, attacker, cfg, mode="idl")
     snap = lambda m: [p.detach().clone() for p in m.parameters()]  # noqa: E731
     changed = lambda m, s: any(not torch.equal(p, q) for p, q in zip(m.parameters(), s))  # noqa: E731

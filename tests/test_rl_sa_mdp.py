@@ -1,6 +1,7 @@
 import torch
 
 from saavn_common.rl.config import PPOConfig
+from saavn_common.rl.ppo import with_advantages
 from saavn_common.rl.sa_mdp import _kl, make_regularizer, perturb_step, pgd_delta
 
 from rl_helpers import random_batch, small_nets
@@ -38,7 +39,7 @@ def test_perturb_step_touches_only_the_spectrogram():
 def test_sa_regularizer_is_differentiable_and_nonnegative():
     agent, _ = small_nets()
     cfg = PPOConfig(sa_epsilon=0.2, sa_steps=2, sa_reg_coef=0.1)
-    mb = random_batch(agent, None).with_advantages(cfg)
+    mb = with_advantages(random_batch(agent, None), cfg)
     reg = make_regularizer(cfg)(agent, mb)
     assert float(reg.detach()) >= 0
     reg.backward()

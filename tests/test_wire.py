@@ -17,33 +17,21 @@ HEADS = {"pos": 4, "vol": 11, "cat": 5}
 
 
 def make_spec(T: int = 6, **kw) -> ChunkSpec:
-    return ChunkSpec.from_env(OBS_SPEC, HEADS, num_attackers=1, T=T, hidden_size=16, **kw)
+    return ChunkSpec(obs=OBS_SPEC, T=T, hidden_size=16, num_attackers=1, head_sizes=tuple(HEADS.values()), **kw)
 
 
 def make_chunk(spec: ChunkSpec, B: int = 3, seed: int = 0, run_id: str = "run1") -> TrajectoryChunk:
-    rng = np.random.default_rng(seed)
-    T = spec.T
-    return TrajectoryChunk(
-        run_id=run_id, worker_id="w-0", seq=7, policy_version=3,
-        obs={k: rng.random((T + 1, B, *s)).astype(d) for k, (s, d) in spec.obs.items()},
-        hidden={k: rng.standard_normal((B, *s)).astype(np.float32) for k, s in spec.hidden.items()},
-        actions={k: rng.integers(0, h.n, (T, B, *h.shape)).astype(np.int64) for k, h in spec.heads.items()},
-        logprobs={k: -rng.random((T, B, *h.shape)).astype(np.float32) for k, h in spec.heads.items()},
-        values={k: rng.standard_normal((T + 1, B, *s)).astype(np.float32) for k, s in spec.values.items()},
-        rewards=rng.standard_normal((T, B)).astype(np.float32),
-        dones=rng.random((T, B)) < 0.1, first=np.array([True] + [False] * (B - 1)),
-        episodes=[{"env": 1, "spl": 0.5, "success": True, "scene": "s0"}],
-    )
+    obs, arrays = spec.example(B, seed)
+    return TrajectoryChunk(run_id=run_id, worker_id="w-0", seq=7, policy_version=3, obs=obs, arrays=arrays,
+                           episodes=[{"env": 1, "spl": 0.5, "success": True, "scene": "s0"}])
 
 
 def assert_chunks_equal(a: TrajectoryChunk, b: TrajectoryChunk) -> None:
-    for group in ("obs", "hidden", "actions", "logprobs", "values", "extras"):
+    for group in ("obs", "arrays"):
         ga, gb = getattr(a, group), getattr(b, group)
         assert ga.keys() == gb.keys()
         for k in ga:
             assert ga[k].dtype == gb[k].dtype and np.array_equal(ga[k], gb[k]), (group, k)
-    for name in ("rewards", "dones", "first"):
-        assert np.array_equal(getattr(a, name), getattr(b, name))
     assert (a.run_id, a.worker_id, a.seq, a.policy_version, a.episodes) == (
         b.run_id, b.worker_id, b.seq, b.policy_version, b.episodes)
 
@@ -63,10 +51,10 @@ def test_chunk_round_trip_against_spec():
     assert spec.nbytes(3) <= len(data) < spec.nbytes(3) + 4096
 
 
-def test_chunk_with_extras_and_zenoh_like_payload():
-    spec = make_spec(extras={"attacker_applied": ((1, 3), np.int64)})
+def test_agent_only_chunk_and_zenoh_like_payload():
+    spec = ChunkSpec(obs=OBS_SPEC, T=4, hidden_size=16)  # no attacker: the agent arrays only
     chunk = make_chunk(spec)
-    chunk.extras = {"attacker_applied": np.zeros((spec.T, 3, 1, 3), np.int64)}
+    assert "attacker_action" not in chunk.arrays
 
     class FakeZBytes:  # anything with to_bytes() is accepted, like zenoh.ZBytes
         def __init__(self, b: bytes) -> None:
@@ -77,33 +65,37 @@ def test_chunk_with_extras_and_zenoh_like_payload():
 
     back = decode(FakeZBytes(encode(chunk)), TrajectoryChunk, spec=spec)
     assert_chunks_equal(chunk, back)
+    assert _reason(encode(make_chunk(make_spec(T=4))), spec=spec) == "bad_field"  # attacker arrays it has no use for
 
 
 def test_other_messages_round_trip():
     w = Weights(run_id="r", version=12, tensors={"agent": {"fc.weight": np.ones((3, 4), np.float32),
                                                            "steps": np.array(5, np.int64)},
                                                  "attacker": {"fc.bias": np.zeros(4, np.float16)}},
-                meta={"variant": "saavn:PVC", "updates": np.int64(4)})
+                steps=300, update=4)
     wb = decode(encode(w), Weights, template={"agent": {"fc.weight": ((3, 4), "float32"), "steps": ((), "int64")},
                                               "attacker": {"fc.bias": ((4,), "float16")}})
-    assert wb.version == 12 and wb.meta == {"variant": "saavn:PVC", "updates": 4}
+    assert (wb.version, wb.steps, wb.update) == (12, 300, 4)
     assert np.array_equal(wb.tensors["agent"]["fc.weight"], w.tensors["agent"]["fc.weight"])
     assert wb.tensors["agent"]["steps"].shape == () and wb.nbytes() == w.nbytes()
 
     hb = Heartbeat(run_id="r", role="sim_worker", id="w-1", seq=3, status="waiting_weights", policy_version=-1,
-                   pid=42, host="h", metrics_port=9102, counters={"steps": 10, "steps_per_s": np.float32(1.5)})
+                   pid=42, host="h", metrics_port=9102, steps=10, epoch=3,
+                   counters={"chunks": 2, "steps_per_s": np.float32(1.5)})
     hb2 = decode(encode(hb), Heartbeat)
-    assert (hb2.role, hb2.id, hb2.status, hb2.counters["steps"], hb2.counters["steps_per_s"]) == (
-        "sim_worker", "w-1", "waiting_weights", 10, 1.5)
+    assert (hb2.role, hb2.id, hb2.status, hb2.steps, hb2.epoch, hb2.done, hb2.counters["steps_per_s"]) == (
+        "sim_worker", "w-1", "waiting_weights", 10, 3, False, 1.5)
 
     ev = EvalResult(run_id="r", policy_version=5, split="val_telephone", env="P_random", episodes=20,
                     metrics={"spl": 0.3, "success": 0.4, "r_mean": 2.5}, variant="saavn:PVC")
     ev2 = decode(encode(ev), EvalResult)
     assert (ev2.env, ev2.episodes, ev2.metrics) == ("P_random", 20, ev.metrics)
 
-    ctl = Control(run_id="r", command="eval", target="evaluator", args={"split": "test_telephone"}, seq=1)
+    ctl = Control(run_id="r", command="eval", target="evaluator", split="test_telephone", episodes=5, seq=1)
     ctl2 = decode(encode(ctl), Control, run_id="r")
-    assert (ctl2.command, ctl2.target, ctl2.args) == ("eval", "evaluator", {"split": "test_telephone"})
+    assert (ctl2.command, ctl2.target, ctl2.split, ctl2.envs, ctl2.episodes) == (
+        "eval", "evaluator", "test_telephone", "", 5)
+    assert ctl2.addressed_to("evaluator", "ev-1") and not ctl2.addressed_to("learner", "l")
 
 
 def _reason(data: bytes, **kw) -> str:
@@ -129,7 +121,7 @@ def test_every_rejection_reason():
         assert _reason(data, **kw) == reason
         seen.add(reason)
 
-    small = ChunkSpec.from_env(OBS_SPEC, HEADS, 1, T=spec.T, hidden_size=16, max_envs=1, max_episodes=1)
+    small = make_spec(T=spec.T, max_envs=1, max_episodes=1)
     check("too_large", encode(make_chunk(spec, B=40)), spec=small)
     check("too_large", encode(Heartbeat(run_id="r", role="learner", id="l", seq=0)) + b"\0" * (70 << 10),
           expect=Heartbeat)
@@ -139,30 +131,42 @@ def test_every_rejection_reason():
     check("schema_version", _tamper(chunk, lambda o: o.__setitem__("v", 99)))
     check("wrong_type", _tamper(chunk, lambda o: o.__setitem__("type", "nope")))
     check("wrong_type", good, expect=Weights, spec=None)
-    check("missing_field", _tamper(chunk, lambda o: o.pop("rewards")))
+    check("missing_field", _tamper(chunk, lambda o: o.pop("arrays")))
+    check("missing_field", _tamper(chunk, lambda o: o["arrays"].pop("agent_logp")))
     check("missing_field", _tamper(chunk, lambda o: o["obs"].pop("depth")))
     check("bad_field", _tamper(chunk, lambda o: o.__setitem__("surprise", 1)))
     check("bad_field", _tamper(chunk, lambda o: o.__setitem__("worker_id", "a/*")))
     check("bad_field", _tamper(chunk, lambda o: o.__setitem__("seq", "7")))
-    check("dtype", _tamper(chunk, lambda o: o["rewards"].__setitem__("dtype", "object")))
+    check("dtype", _tamper(chunk, lambda o: o["arrays"]["rewards"].__setitem__("dtype", "object")))
     bad = make_chunk(spec)
-    bad.rewards = bad.rewards.astype(np.float64)
+    bad.arrays["rewards"] = bad.arrays["rewards"].astype(np.float64)
     check("dtype", encode(bad))
     check("shape", encode(make_chunk(make_spec(T=5))))
     bad = make_chunk(spec)
     bad.obs["depth"] = bad.obs["depth"][:, :, :4]
     check("shape", encode(bad))
-    check("size_mismatch", _tamper(chunk, lambda o: o["rewards"].__setitem__("data", o["rewards"]["data"][:-4])))
+    check("size_mismatch", _tamper(chunk, lambda o: o["arrays"]["rewards"].__setitem__(
+        "data", o["arrays"]["rewards"]["data"][:-4])))
     check("run_id", good, run_id="other")
     bad = make_chunk(spec)
-    bad.actions["vol"][0, 0, 0] = 11
+    bad.arrays["attacker_action"][0, 0, 0, 1] = 11  # vol has 11 choices
     check("value_range", encode(bad))
     bad = make_chunk(spec)
-    bad.logprobs["agent"][1, 1] = 0.5
+    bad.arrays["attacker_prev_action"][0, 0, 0, 2] = -2  # -1 is "no previous action", -2 is nothing
     check("value_range", encode(bad))
+    bad = make_chunk(spec)
+    bad.arrays["agent_logp"][1, 1] = 0.5
+    check("value_range", encode(bad))
+    bad = make_chunk(spec)
+    bad.arrays["masks"][0, 0] = 0.5
+    check("value_range", encode(bad))
+    bad = make_chunk(spec)
+    bad.arrays["rewards"][0, 0] = 1e9  # a forged reward beyond what the run's reward definition allows
+    check("value_range", encode(bad), spec=make_spec(reward_bound=20.0))
+    assert decode(encode(bad), spec=spec).arrays["rewards"][0, 0] == 1e9  # unchecked without a bound
     check("value_range", _tamper(chunk, lambda o: o.__setitem__("policy_version", -3)))
     bad = make_chunk(spec)
-    bad.rewards[2, 0] = np.nan
+    bad.arrays["rewards"][2, 0] = np.nan
     check("non_finite", encode(bad))
     assert seen == set(wire.REASONS)
 

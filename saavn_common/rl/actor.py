@@ -1,4 +1,5 @@
-"""The acting half of a trainer: networks built for a vector env, and the step loop that fills a RolloutStorage.
+"""The acting half of a trainer: networks built for a vector env, one-step action selection, and the step loop
+that fills a RolloutStorage.
 
 Shared by the single-process trainer (``train_local.LocalTrainer``) and the distributed sim worker, so both sample
 exactly the same way (same RNG consumption, same masks / hidden-state / previous-action bookkeeping).
@@ -7,16 +8,54 @@ exactly the same way (same RNG consumption, same masks / hidden-state / previous
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Mapping
 
 import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
+from torch.distributions import Categorical
 
-from .acting import act_agent, act_attacker, agent_value
 from .config import ModelConfig, PPOConfig
 from .networks import HEADS, AgentNet, AttackerPolicy
 from .sa_mdp import perturb_step
-from .storage import RolloutStorage
+from .trajectory import RolloutStorage
+
+
+def _step(obs: Mapping[str, Tensor]) -> dict[str, Tensor]:
+    return {k: v.unsqueeze(0) for k, v in obs.items()}
+
+
+@torch.no_grad()
+def act_agent(agent: nn.Module, obs: Mapping[str, Tensor], hidden: Tensor, masks: Tensor,
+              deterministic: bool = False) -> dict[str, Tensor]:
+    """obs (B, ...), hidden (B, H), masks (B,) → action (B,), logp (B,), value (B,), hidden (B, H), logits (B, A)."""
+    logits, value, h = agent(_step(obs), hidden, masks.unsqueeze(0))
+    logits, value = logits[0], value[0]
+    dist = Categorical(logits=logits)
+    action = logits.argmax(-1) if deterministic else dist.sample()
+    return {"action": action, "logp": dist.log_prob(action), "value": value, "hidden": h, "logits": logits}
+
+
+@torch.no_grad()
+def agent_value(agent: nn.Module, obs: Mapping[str, Tensor], hidden: Tensor, masks: Tensor) -> Tensor:
+    """V(s) for bootstrapping the last step of a rollout."""
+    _, value, _ = agent(_step(obs), hidden, masks.unsqueeze(0))
+    return value[0]
+
+
+@torch.no_grad()
+def act_attacker(attacker: nn.Module, obs: Mapping[str, Tensor], hidden: Tensor, masks: Tensor,
+                 prev_action: Tensor, deterministic: bool = False) -> dict[str, Tensor]:
+    """obs (B, ...), hidden (B, N, H), masks (B,), prev_action (B, N, 3) → action/logp/value (B, N, 3), hidden."""
+    logits, values, h = attacker(_step(obs), hidden, masks.unsqueeze(0), prev_action.unsqueeze(0))
+    actions, logps = [], []
+    for k in HEADS:
+        lg = logits[k][0]
+        dist = Categorical(logits=lg)
+        a = lg.argmax(-1) if deterministic else dist.sample()
+        actions.append(a)
+        logps.append(dist.log_prob(a))
+    return {"action": torch.stack(actions, -1), "logp": torch.stack(logps, -1), "value": values[0], "hidden": h}
 
 
 def tensors(obs: dict[str, np.ndarray], device: torch.device) -> dict[str, Tensor]:
@@ -116,14 +155,15 @@ class RolloutActor:
                 "done": done, "done_t": done_t, "info": info}
 
     def rollout(self, storage: RolloutStorage) -> list[dict]:
-        """Fill ``storage`` with its T steps; returns the metric dicts of the episodes that finished."""
+        """Fill ``storage`` with its T steps, the observation after them and its bootstrap values V(s_T); returns
+        the metric dicts of the episodes that finished."""
         storage.reset(self.hidden, self.a_hidden)
         episodes: list[dict] = []
         for _ in range(storage.T):
             s = self.step()
-            storage.insert(s["obs"], s["masks"], s["agent"], torch.from_numpy(s["reward"]).to(self.device),
-                           s["done_t"], s["attacker"])
+            storage.insert(s["obs"], s["masks"], s["agent"], s["reward"], s["done"], s["attacker"])
             episodes.extend(s["info"]["episodes"])
+        storage.finish(self.obs, *self.bootstrap())
         return episodes
 
     def bootstrap(self) -> tuple[Tensor, Tensor | None]:

@@ -2,17 +2,21 @@
 
 Every policy works on time-major sequences: observations ``(T, B, ...)``, masks ``(T, B)`` (0.0 where ``obs[t]``
 starts a new episode, so the GRU state is zeroed before step t) and an initial hidden state ``(B, H)``.
+Parameters travel on the bus as named numpy arrays (``module_arrays`` / ``load_arrays``, the ``wire.Weights``
+contents).
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Mapping, Sequence
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
+from ..bus.codec import DTYPES, WireError
 from ..env.config import HEADS  # attacker action components, in the env's attacker_action order
 from ..errors import ConfigError
 from .config import ModelConfig
@@ -323,3 +327,42 @@ def count_parameters(module: nn.Module) -> int:
 def obs_spec_of(arrays: Mapping[str, np.ndarray], batch_dims: int = 1) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     """An obs_spec from example arrays with ``batch_dims`` leading batch axes."""
     return {k: (tuple(v.shape[batch_dims:]), v.dtype) for k, v in arrays.items()}
+
+
+# --------------------------------------------------------------------------------------------- on the wire
+
+def module_arrays(module: nn.Module) -> dict[str, np.ndarray]:
+    """A module's state dict as contiguous CPU numpy arrays (bfloat16, absent from numpy, travels as float32)."""
+    out: dict[str, np.ndarray] = {}
+    for name, t in module.state_dict().items():
+        t = t.detach()
+        if t.dtype == torch.bfloat16:
+            t = t.float()
+        out[name] = t.cpu().contiguous().numpy()
+    return out
+
+
+def template(module: nn.Module) -> dict[str, tuple[tuple[int, ...], str]]:
+    """The (shape, dtype) of every entry, for ``wire.decode(..., template={net: template(module)})``."""
+    return {k: (tuple(a.shape), a.dtype.name) for k, a in module_arrays(module).items()}
+
+
+def load_arrays(module: nn.Module, arrays: Mapping[str, np.ndarray]) -> None:
+    """Copy received arrays into ``module`` in place (same device/dtype as its parameters); a name or shape
+    mismatch raises WireError so a worker rejects weights of another architecture instead of crashing."""
+    state = module.state_dict()
+    missing, extra = sorted(set(state) - set(arrays)), sorted(set(arrays) - set(state))
+    if missing or extra:
+        raise WireError("missing_field" if missing else "bad_field",
+                        f"weights do not fit the model: missing {missing[:5]}, unexpected {extra[:5]}")
+    with torch.no_grad(), warnings.catch_warnings():
+        # np.frombuffer views are read-only; torch warns on wrapping them, but copy_ only reads the source,
+        # so wrapping without a writable copy is safe and saves one copy of every tensor.
+        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+        for name, dst in state.items():
+            src = arrays[name]
+            if tuple(src.shape) != tuple(dst.shape):
+                raise WireError("shape", f"weights[{name}]: shape {tuple(src.shape)} != model {tuple(dst.shape)}")
+            if src.dtype not in DTYPES.values():
+                raise WireError("dtype", f"weights[{name}]: dtype {src.dtype} not allowed")
+            dst.copy_(torch.as_tensor(np.asarray(src)).to(dst.dtype), non_blocking=False)

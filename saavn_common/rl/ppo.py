@@ -4,10 +4,13 @@ Symbols follow the paper: branch j ∈ {ω (agent), (ν,pos), (ν,vol), (ν,cat)
 L^j = 0.5·(V̂_θ^j(s) − V^j(s))² − [Â^j·log π_θ^j(a|s) + β·H(π_θ^j)], with PPO's clipped surrogate in place of
 Â·log π and PPO's clipped value error; L^ν = (L^{ν,cat} + L^{ν,vol} + L^{ν,pos}) / 3;
 L = w1·L^{ν,cat} + w2·L^{ν,vol} + w3·L^{ν,pos} + w4·L^ω.
+Advantages Â^j by GAE (Schulman et al. 2016), one call per branch: the agent on r, every attacker head on −r
+(zero-sum game, Sec. 3.1: R^ω = r, R^ν = −r), each with its own critic's values.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable, Literal
 
@@ -17,9 +20,61 @@ from torch.distributions import Categorical
 
 from .config import PPOConfig
 from .networks import HEADS
-from .storage import Batch
+from .trajectory import Batch
 
 BRANCHES = ("agent", "pos", "vol", "cat")
+
+
+def gae(rewards: Tensor, values: Tensor, dones: Tensor, bootstrap: Tensor, gamma: float, lam: float
+        ) -> tuple[Tensor, Tensor]:
+    """Advantages Â_t and returns Â_t + V_t.
+
+    rewards (T, B, ...) — reward received after the action at step t;
+    values (T, B, ...) — V(s_t) under the behaviour policy;
+    dones (T, B) — the episode ended after step t (no bootstrap across it); broadcast over trailing axes;
+    bootstrap (B, ...) — V(s_T), the value of the observation following the last step.
+
+    δ_t = r_t + γ·(1−done_t)·V_{t+1} − V_t;  Â_t = δ_t + γλ·(1−done_t)·Â_{t+1}.
+    """
+    T = rewards.shape[0]
+    nonterminal = 1.0 - dones.to(values.dtype)
+    while nonterminal.dim() < values.dim():
+        nonterminal = nonterminal.unsqueeze(-1)
+    adv = torch.zeros_like(values)
+    last = torch.zeros_like(bootstrap, dtype=values.dtype)
+    for t in reversed(range(T)):
+        next_value = bootstrap if t == T - 1 else values[t + 1]
+        delta = rewards[t] + gamma * nonterminal[t] * next_value - values[t]
+        last = delta + gamma * lam * nonterminal[t] * last
+        adv[t] = last
+    return adv, adv + values
+
+
+def total_attacker_value(batch: Batch, values: Tensor, cfg: PPOConfig) -> Tensor:
+    """V^ν = Σ_k w_k V^k / Σ_k w_k over the learned heads k of each attacker: (..., N, 3) → (..., N)."""
+    assert batch.attacker_learned is not None
+    w = torch.tensor([cfg.w_pos, cfg.w_vol, cfg.w_cat], dtype=values.dtype, device=values.device)
+    w = w * batch.attacker_learned.to(values.device, values.dtype)
+    return (values * w).sum(-1) / w.sum(-1).clamp_min(1e-12)
+
+
+def with_advantages(batch: Batch, cfg: PPOConfig) -> Batch:
+    """GAE(γ, τ) per branch: agent on r with V^ω; each attacker head on −r with its own critic V^j
+    (or, with ``cfg.attacker_advantage == 'total'``, with the attacker's total critic V^ν)."""
+    b = batch
+    adv, ret = gae(b.rewards.float(), b.agent_value.float(), b.dones, b.agent_bootstrap.float(), cfg.gamma,
+                   cfg.gae_lambda)
+    out = dataclasses.replace(b, agent_adv=adv, agent_ret=ret)
+    if b.attacker_value is not None and b.attacker_learned is not None:
+        values, boot = b.attacker_value.float(), b.attacker_bootstrap.float()
+        neg_r = (-b.rewards.float())[:, :, None, None].expand_as(values)  # zero-sum: R^ν = −r
+        a_adv, a_ret = gae(neg_r, values, b.dones, boot, cfg.gamma, cfg.gae_lambda)
+        if cfg.attacker_advantage == "total":
+            tv, tb = total_attacker_value(b, values, cfg), total_attacker_value(b, boot, cfg)
+            t_adv, _ = gae(neg_r[..., 0], tv, b.dones, tb, cfg.gamma, cfg.gae_lambda)
+            a_adv = t_adv.unsqueeze(-1).expand_as(values).contiguous()
+        out = dataclasses.replace(out, attacker_adv=a_adv, attacker_ret=a_ret)
+    return out
 
 
 def _masked_mean(x: Tensor, mask: Tensor | None) -> Tensor:
@@ -90,7 +145,7 @@ def joint_loss(agent: nn.Module, attacker: nn.Module | None, mb: Batch, cfg: PPO
                branches: dict[str, bool], sa_regularizer: Callable[[nn.Module, Batch], Tensor] | None = None,
                weights: dict[str, float] | None = None) -> tuple[Tensor, dict[str, float]]:
     """Eq. (loss) on one minibatch; returns L and a stats dict (per-branch pieces, KL, clip fraction, entropy)."""
-    assert mb.agent_adv is not None, "call Batch.with_advantages first"
+    assert mb.agent_adv is not None, "call with_advantages(batch, cfg) first"
     w = dict(weights if weights is not None else cfg.branch_weights())
     active = [j for j in BRANCHES if branches.get(j)]
     if not active:
@@ -134,7 +189,7 @@ def joint_loss(agent: nn.Module, attacker: nn.Module | None, mb: Batch, cfg: PPO
             losses[h] = terms.loss(cfg)
             record(h, terms, losses[h])
         with torch.no_grad():
-            tv = mb.total_attacker_value(values, cfg)               # attacker total critic V^ν
+            tv = total_attacker_value(mb, values, cfg)               # attacker total critic V^ν
             stats["attacker/total_value"] = float(tv.mean())
         learned_att = [losses[h] for h in HEADS if h in losses]
         stats["attacker/loss"] = float(sum(learned_att).detach() / 3.0)      # L^ν = (L^cat + L^vol + L^pos) / 3 (report)
@@ -196,7 +251,7 @@ class PPOLearner:
         """PPO epochs × minibatches on one rollout; returns the mean of each stat over the optimisation steps."""
         cfg = self.cfg
         if batch.agent_adv is None:
-            batch = batch.with_advantages(cfg)
+            batch = with_advantages(batch, cfg)
         branches = learned_branches(batch, self.train_agent)
         opt_name, branches, params = self._phase(branches)
         opt = self.optimizers[opt_name]

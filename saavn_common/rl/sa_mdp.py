@@ -13,7 +13,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from .config import PPOConfig
-from .storage import Batch
+from .trajectory import Batch
 
 KEY = "spectrogram"
 

@@ -18,11 +18,11 @@ import torch
 
 from ..atomic import atomic_write_text
 from ..errors import UserError
-from .acting import act_agent, agent_value
+from .actor import act_agent, agent_value
 from .config import PPOConfig, cartpole_ppo
 from .networks import MLPPolicy
 from .ppo import PPOLearner
-from .storage import RolloutStorage
+from .trajectory import RolloutStorage, batch_from_chunks, chunk_spec
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +56,8 @@ def train_gym(env_id: str = "CartPole-v1", seed: int = 0, steps: int = 500_000, 
     T = cfg.num_steps
     total_updates = max(1, steps // (T * num_envs))
     learner = PPOLearner(policy, None, cfg, seed=seed, total_updates=total_updates)
-    store = RolloutStorage(T, num_envs, {"obs": ((obs_dim,), np.float32)}, agent_hidden=0)
+    spec = chunk_spec({"obs": ((obs_dim,), np.float32)}, {}, 0, T, hidden_size=0, agent_actions=int(space.n))
+    store = RolloutStorage(spec, num_envs)
 
     obs = np.stack([e.reset(seed=seed * 1000 + i)[0] for i, e in enumerate(envs)]).astype(np.float32)
     ep_ret = np.zeros(num_envs)
@@ -87,7 +88,7 @@ def train_gym(env_id: str = "CartPole-v1", seed: int = 0, steps: int = 500_000, 
                     ep_ret[i] = 0.0
                     ob, _ = e.reset()
                 nxt[i] = ob
-            store.insert(o, masks, step_out, torch.from_numpy(rewards), torch.from_numpy(dones))
+            store.insert(o, masks, step_out, rewards, dones)
             masks = torch.from_numpy((~dones).astype(np.float32))
             obs = nxt
             global_step += num_envs
@@ -95,8 +96,9 @@ def train_gym(env_id: str = "CartPole-v1", seed: int = 0, steps: int = 500_000, 
                 hit = global_step
                 log.info("%s seed %d: mean return of last %d episodes >= %.0f at step %d", env_id, seed, window,
                          target, hit)
-        boot = agent_value(policy, {"obs": torch.from_numpy(obs)}, hidden, masks)
-        stats = learner.update(store.batch(boot))
+        last = {"obs": torch.from_numpy(obs)}
+        store.finish(last, agent_value(policy, last, hidden, masks), None)
+        stats = learner.update(batch_from_chunks([store.chunk()]))
         mean_ret = float(np.mean(returns)) if returns else float("nan")
         curve.append((global_step, mean_ret))
         if update % 50 == 0 or update == total_updates - 1:

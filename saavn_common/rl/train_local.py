@@ -39,7 +39,7 @@ from .evaluation import evaluate
 from .networks import HEADS, AttackerPolicy
 from .ppo import PPOLearner
 from .sa_mdp import make_regularizer
-from .storage import RolloutStorage
+from .trajectory import RolloutStorage, batch_from_chunks, chunk_spec
 from .variants import Variant, parse_variant
 
 log = logging.getLogger(__name__)
@@ -72,8 +72,8 @@ class LocalTrainer:
                                   sa_regularizer=make_regularizer(ppo) if self.sa else None, seed=cfg.seed,
                                   total_updates=total_updates)
         self.total_updates = total_updates
-        self.storage = RolloutStorage(ppo.num_steps, cfg.num_envs, self.venv.obs_spec, cfg.model.hidden_size,
-                                      self.N, cfg.model.hidden_size, self.device)
+        spec = chunk_spec(self.venv.obs_spec, self.venv.head_sizes, self.N, ppo.num_steps, cfg.model.hidden_size)
+        self.storage = RolloutStorage(spec, cfg.num_envs)
         self.step = 0
         self.update = 0
         self.log = Curve(self.out, cfg.variant)
@@ -136,8 +136,8 @@ class LocalTrainer:
         t0, s0 = time.time(), self.step
         while self.step < self.cfg.steps:
             self._rollout()
-            boot, a_boot = self.actor.bootstrap()
-            batch = self.storage.batch(boot, a_boot, self.learned if self.attacker is not None else None)
+            learned = self.learned if self.attacker is not None else None
+            batch = batch_from_chunks([self.storage.chunk()], learned).to(self.device)  # the learner's path, one chunk
             stats = self.learner.update(batch)
             self.update += 1
             row = self._progress(stats, (self.step - s0) / max(time.time() - t0, 1e-9))

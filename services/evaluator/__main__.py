@@ -119,33 +119,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def acquire_spec(bus: RunBus, wait_s: float | None, stop: threading.Event) -> RunSpec | None:
-    """The run's configuration from the learner's config queryable, or (a learner without one) from the meta of
-    its latest weights; ``wait_s`` None waits until stopped. UserError when nothing answers in time."""
-    from saavn_common.bus.wire import Weights, WireError, decode
-
-    deadline = None if wait_s is None else time.monotonic() + wait_s
-    while not stop.is_set():
-        left = None if deadline is None else max(0.0, deadline - time.monotonic())
-        try:
-            cfg = fetch_run_config(bus, stop, timeout_s=5.0 if left is None else min(5.0, left))
-        except UserError:
-            cfg = None  # nobody answered within this slice: try the weights' meta, then ask again
-        if cfg is not None:
-            return RunSpec.from_config(cfg)
-        if stop.is_set():
-            break
-        data = bus.fetch_latest_weights(timeout_s=1.0)
-        if data is not None:
-            try:
-                meta = decode(data, Weights, run_id=bus.run_id).meta
-            except WireError as exc:
-                raise UserError(f"run {bus.run_id}: unreadable weights: {exc}") from None
-            if "config" in meta or "variant" in meta:
-                return RunSpec.from_meta(meta)
-        if deadline is not None and time.monotonic() >= deadline:
-            raise UserError(f"run {bus.run_id}: no learner served a run config or weights within {wait_s:g} s")
-        log.info("waiting for the learner of run %s ...", bus.run_id)
-    return None
+    """The run's configuration from the learner's config queryable; ``wait_s`` None waits until stopped (None
+    returned). UserError when nothing answers in time."""
+    cfg = fetch_run_config(bus, stop, timeout_s=wait_s)
+    return None if cfg is None else RunSpec.from_config(cfg)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -35,7 +35,7 @@ from saavn_common.service import Heartbeater, instance_id
 from . import envs as envmod
 from .plot import plot_learning_curve
 from .results import BASELINE, BASELINE_VERSION, ResultRow, ResultsStore
-from .runspec import RunSpec, build_nets, load_weights, needs_attacker, weights_steps
+from .runspec import RunSpec, build_nets, load_weights, needs_attacker
 from .sampling import EpisodeSampler, Interrupted
 from .table import render_report
 
@@ -82,7 +82,7 @@ class Evaluator:
         self._wake = threading.Event()
         self._lock = threading.Lock()
         self._pending: bytes | None = None   # newest weights payload not looked at yet
-        self._requests: queue.Queue[dict] = queue.Queue(maxsize=16)   # on-demand evaluations (Control "eval")
+        self._requests: queue.Queue[Control] = queue.Queue(maxsize=16)   # on-demand evaluations (Control "eval")
         self._current: Weights | None = None  # the newest decoded version
         self.status = "starting"
         self.evaluations = 0
@@ -135,7 +135,7 @@ class Evaluator:
             self.request_stop()
         elif ctl.command == "eval":
             try:
-                self._requests.put_nowait(dict(ctl.args))
+                self._requests.put_nowait(ctl)
             except queue.Full:
                 log.warning("dropping an on-demand evaluation request: %d already queued", self._requests.qsize())
             self._wake.set()
@@ -146,7 +146,7 @@ class Evaluator:
             hb = decode(payload, Heartbeat, run_id=self.bus.run_id)
         except WireError:
             return
-        if hb.role == "learner" and hb.counters.get("done") is True and self.final_version is None:
+        if hb.role == "learner" and hb.done and self.final_version is None:
             log.info("the learner reached the run's step target at v%d: evaluating it, then stopping",
                      hb.policy_version)
             self.final_version, self._final_t = hb.policy_version, time.monotonic()
@@ -222,8 +222,8 @@ class Evaluator:
             if w is None:
                 log.warning("on-demand evaluation requested before any weights arrived; ignored")
                 return None
-            envs = envmod.parse_env_names(str(args["envs"])) if args.get("envs") else self.env_names
-            return Request(w, str(args.get("split") or self.split), envs, int(args.get("episodes") or
+            envs = envmod.parse_env_names(args.envs) if args.envs else self.env_names
+            return Request(w, args.split or self.split, envs, int(args.episodes or
                                                                               self.opts.episodes), "requested")
         if w is not None and self.due(w.version):
             return Request(w, self.split, self.env_names, self.opts.episodes, "scheduled")
@@ -245,7 +245,7 @@ class Evaluator:
         cfg = self.spec.cfg
         eval_envs = envmod.resolve(req.envs, cfg.env, self.spec.variant, cfg.num_attackers)
         self.status = "evaluating"
-        steps = weights_steps(w)
+        steps = w.steps
         log.info("evaluating v%d (%s, %s steps) on %s: %s, %d episodes each", w.version, req.reason,
                  steps if steps >= 0 else "?", req.split, ", ".join(e.name for e in eval_envs), req.episodes)
         rec = Recorder(Path(self.opts.out) / "recordings",
@@ -322,12 +322,13 @@ class Evaluator:
         log.info("evaluation table (%s):\n%s", self.eval_dir / "table.md", text)
 
     # --- liveness -------------------------------------------------------------------------------------------------
-    def heartbeat_state(self) -> tuple[str, int, dict]:
-        """(status, policy version, counters) for ``saavn_common.service.Heartbeater``."""
+    def heartbeat_state(self) -> dict:
+        """The Heartbeat fields for ``saavn_common.service.Heartbeater``."""
         version = self._current.version if self._current is not None else -1
         status = self.status if self._current is not None or self.status == "stopping" else "waiting_weights"
         last = self.last_version if self.last_version is not None else -1
-        return status, version, {"evaluations": self.evaluations, "last_evaluated_version": last}
+        return {"status": status, "policy_version": version,
+                "counters": {"evaluations": self.evaluations, "last_evaluated_version": last}}
 
     def follow(self) -> None:
         """Run until stopped: the evaluation thread works, heartbeats come from their own thread."""

@@ -29,12 +29,12 @@ from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.recording import Recorder
 from saavn_common.bus.telemetry import LearnerMetrics
-from saavn_common.bus.weights import module_arrays
 from saavn_common.config import to_dict
 from saavn_common.errors import UserError
 from saavn_common.rl.actor import build_models
 from saavn_common.rl.curve import Curve
-from saavn_common.rl.chunking import batch_from_chunks, chunk_spec, revalue_chunk
+from saavn_common.rl.networks import module_arrays
+from saavn_common.rl.trajectory import batch_from_chunks, chunk_spec, revalue_chunk
 from saavn_common.run_config import ClusterConfig
 from saavn_common.rl.ppo import BRANCHES, PPOLearner
 from saavn_common.rl.sa_mdp import make_regularizer
@@ -123,7 +123,7 @@ class Learner:
         self.heart = Heartbeater(bus, "learner", self.id, self._state, cfg.dist.heartbeat_s, self.port)
 
     # -------------------------------------------------------------------------------------------- bus side
-    def _state(self) -> tuple[str, int, dict]:
+    def _state(self) -> dict:
         now = time.time()
         alive_ids = {w for w, t in self.workers.items() if now - t < self.cfg.dist.worker_timeout_s}
         for w in sorted(self._alive - alive_ids):
@@ -139,14 +139,12 @@ class Learner:
         except OSError:
             pass
         sps = (self.step - self.step_start) / max(now - self.t_start, 1e-9)
-        return self.status, self.version, {
-            "step": self.step, "steps_target": self.cfg.steps, "update": self.update, "steps_per_s": round(sps, 2),
-            "lag": self.last_lag, "queue": self.ingest.q.qsize(), "queue_dropped": self.ingest.dropped,
-            "stale_dropped": self.ingest.stale_counts["dropped"],
-            "stale_corrected": self.ingest.stale_counts["corrected"],
-            "rejected": sum(self.ingest.rejected.values()), "workers_alive": alive, "epoch": self.epoch,
-            "stale_other_epoch": self.ingest.stale_counts["other_epoch"],
-            "done": self.step >= self.cfg.steps}
+        return {"status": self.status, "policy_version": self.version, "epoch": self.epoch, "steps": self.step,
+                "steps_target": self.cfg.steps, "done": self.step >= self.cfg.steps, "lag": self.last_lag,
+                "counters": {"update": self.update, "steps_per_s": round(sps, 2), "queue": self.ingest.q.qsize(),
+                             "queue_dropped": self.ingest.dropped, "workers_alive": alive,
+                             "rejected": sum(self.ingest.rejected.values()),
+                             **{f"stale_{k}": v for k, v in self.ingest.stale_counts.items()}}}
 
     def _on_heartbeat(self, _key: str, payload: bytes) -> None:
         try:
@@ -162,7 +160,7 @@ class Learner:
             if hb.id not in self.workers:
                 log.info("worker %s joined (v%d)", hb.id, hb.policy_version)
             self.workers[hb.id] = time.time()
-            epoch = hb.counters.get("epoch")
+            epoch = hb.epoch
             # a worker on another epoch or ahead of us (we resumed from an older checkpoint): send our weights
             # again (a worker that missed a broadcast re-queries weights/latest by itself, see SimWorker._resync)
             if hb.status != "starting" and (epoch != self.epoch or hb.policy_version > self.version):
@@ -184,8 +182,7 @@ class Learner:
             tensors["attacker"] = module_arrays(self.attacker)
         self._last_publish = time.monotonic()
         w = wire.Weights(run_id=self.bus.run_id, version=self.version, epoch=self.epoch, tensors=tensors,
-                         meta={"steps": self.step, "update": self.update, "variant": self.cfg.variant,
-                               "T": self.T, "hidden_size": self.cfg.model.hidden_size})
+                         steps=self.step, update=self.update)
         data = self.bus.publish_weights(w)
         self.metrics.weights_version.set(self.version)
         self.metrics.weights_size.set(len(data))

@@ -18,10 +18,9 @@ import torch
 from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.telemetry import WorkerMetrics
-from saavn_common.bus.weights import load_arrays, template
 from saavn_common.rl.actor import RolloutActor, build_models
-from saavn_common.rl.chunking import chunk_from_rollout
-from saavn_common.rl.storage import RolloutStorage
+from saavn_common.rl.networks import load_arrays, template
+from saavn_common.rl.trajectory import RolloutStorage, chunk_spec
 from saavn_common.device import resolve_device
 from saavn_common.rl.variants import parse_variant
 from saavn_common.service import Heartbeater, decode_control, fetch_run_config, wait_for
@@ -101,10 +100,9 @@ class SimWorker:
             bus.subscribe_heartbeats(self._on_heartbeat)
 
     # -------------------------------------------------------------------------------------------- bus callbacks
-    def _state(self) -> tuple[str, int, dict]:
-        return self.status, self.version, {"steps": self.steps, "chunks": self.seq,
-                                           "envs": getattr(self, "K", 0), "epoch": self.epoch,
-                                           "resent": self.resent}
+    def _state(self) -> dict:
+        return {"status": self.status, "policy_version": self.version, "epoch": self.epoch, "steps": self.steps,
+                "counters": {"chunks": self.seq, "envs": getattr(self, "K", 0), "resent": self.resent}}
 
     def _on_control(self, _key: str, payload: bytes) -> None:
         ctl = decode_control(self.bus, payload, "sim_worker", self.id)
@@ -124,7 +122,7 @@ class SimWorker:
             hb = wire.decode(payload, wire.Heartbeat, run_id=self.bus.run_id)
         except wire.WireError:
             return
-        if hb.role == "learner" and hb.counters.get("done") is True and not self.stop.is_set():
+        if hb.role == "learner" and hb.done and not self.stop.is_set():
             log.info("worker %s: the learner reached the run's step target; stopping", self.id)
             self.stop.set()
 
@@ -160,12 +158,13 @@ class SimWorker:
         sa = (cfg.ppo, torch.Generator().manual_seed(seed + 7)) if variant.kind == "sa-mdp" else None
         self.actor = RolloutActor(self.venv, self.agent, self.attacker, self.device, sa=sa)
         N = venv.num_attackers
-        self.storage = RolloutStorage(cfg.ppo.num_steps, self.K, venv.obs_spec, cfg.model.hidden_size, N,
-                                      cfg.model.hidden_size, self.device)
+        self.storage = RolloutStorage(chunk_spec(venv.obs_spec, venv.head_sizes, N, cfg.ppo.num_steps,
+                                                 cfg.model.hidden_size), self.K)
         self.publisher = self.bus.chunk_publisher(self.id)
         self.bus.subscribe_weights(self._on_weights)
         self.status = "waiting_weights"
-        first = wait_for(self.bus.fetch_latest_weights, "weights", self.stop, self.opts.wait_timeout_s)
+        first = wait_for(self.bus.fetch_latest_weights, "weights", self.stop, self.opts.wait_timeout_s,
+                         run_id=self.bus.run_id)
         if first is None:
             return False
         with self._slot_lock:  # a broadcast that raced the query may already be newer
@@ -241,12 +240,10 @@ class SimWorker:
             self.venv.seconds = 0.0
             t0 = time.perf_counter()
             episodes = self.actor.rollout(self.storage)
-            boot, a_boot = self.actor.bootstrap()
             T = self.storage.T
             self.metrics.inference.observe(max(0.0, time.perf_counter() - t0 - self.venv.seconds) / (T + 1))
-            chunk = chunk_from_rollout(self.storage, self.actor.obs, boot, a_boot, run_id=self.bus.run_id,
-                                       worker_id=self.id, seq=self.seq, policy_version=self.version,
-                                       episodes=episodes, policy_epoch=self.epoch)
+            chunk = self.storage.chunk(run_id=self.bus.run_id, worker_id=self.id, seq=self.seq,
+                                       policy_version=self.version, episodes=episodes, policy_epoch=self.epoch)
             t1 = time.perf_counter()
             nbytes = self.publisher.put(chunk)
             self.metrics.publish.observe(time.perf_counter() - t1)
