@@ -16,6 +16,7 @@ from pyroomacoustics.directivities import CardioidFamily, DirectionVector
 from pyroomacoustics.simulation.ism import compute_ism_rir
 from pyroomacoustics.simulation.rt import adjust_length_and_stack, interp_hist
 
+from . import fastism
 from .floorplan import FloorPlan
 
 MODEL_VERSION = 2        # bump when the RIRs of a given (plan, seed) change; trees of another version are refused
@@ -54,20 +55,38 @@ def build_room(plan: FloorPlan, sample_rate: int, max_order: int, ray_tracing: b
     return room
 
 
+_RT_ROOMS: dict[tuple, pra.Room] = {}   # fast path: one ray-tracing room per (plan, rate, order) and process
+
+
+def _rt_room(plan: FloorPlan, sample_rate: int, max_order: int, receivers: np.ndarray, reuse: bool) -> pra.Room:
+    """The ray-tracing room with one omni receiver per node; ``reuse`` keeps it for the plan's next source
+    (building it, mostly pyroomacoustics' non-convex wall search, costs ~0.3 s on an mp3d-like house)."""
+    key = (plan.name, id(plan), sample_rate, max_order, tuple(int(r) for r in receivers))
+    room = _RT_ROOMS.get(key) if reuse else None
+    if room is None:
+        room = build_room(plan, sample_rate, max_order, ray_tracing=True)
+        room.set_ray_tracing(n_rays=RT_RAYS, receiver_radius=min(0.5, plan.grid / 2), energy_thres=1e-7,
+                             time_thres=2.0, hist_bin_size=0.004)
+        centres = np.array([[plan.nodes[n][0], plan.nodes[n][1], plan.ear_height] for n in receivers]).T
+        room.add_microphone_array(centres)
+        if reuse:
+            _RT_ROOMS.clear()   # one plan at a time: a synthesis worker moves through scenes
+            _RT_ROOMS[key] = room
+    room.sources = []
+    return room
+
+
 def late_tails(plan: FloorPlan, source: int, receivers: np.ndarray, sample_rate: int, max_order: int,
-               seed: int) -> list[np.ndarray]:
+               seed: int, rt_rays: int = RT_RAYS, reuse_room: bool = False) -> list[np.ndarray]:
     """Diffuse late reverberation per ear microphone (receiver-major, MIC_AZIMUTHS), from pyroomacoustics' ray
     tracer in hybrid mode (it only records energy beyond the image-source order, so nothing is counted twice).
 
     pyroomacoustics has no directional receivers for ray tracing, so one omni sphere per node collects the energy
     histogram and each ear gets its own noise realisation (a diffuse field decorrelates across the head)."""
-    room = build_room(plan, sample_rate, max_order, ray_tracing=True)
-    room.set_ray_tracing(n_rays=RT_RAYS, receiver_radius=min(0.5, plan.grid / 2), energy_thres=1e-7,
-                         time_thres=2.0, hist_bin_size=0.004)
+    room = _rt_room(plan, sample_rate, max_order, receivers, reuse_room)
+    room.rt_args["n_rays"] = int(rt_rays)
     sx, sy = plan.nodes[source]
     room.add_source([float(sx), float(sy), plan.ear_height])
-    centres = np.array([[plan.nodes[n][0], plan.nodes[n][1], plan.ear_height] for n in receivers]).T
-    room.add_microphone_array(centres)
     # the ray tracer is random (libroom RNG) and so is the tail noise: seed both per source so lazy synthesis
     # reproduces full mode bit for bit
     pra.random.seed(numpy=[seed, source], libroom=int(seed) * 1_000_003 + int(source))
@@ -118,13 +137,70 @@ def trim_tail(rir: np.ndarray, db: float = TAIL_DB) -> np.ndarray:
 
 
 def simulate_source(plan: FloorPlan, source: int, sample_rate: int, max_order: int,
-                    receivers: np.ndarray | None = None, late_seed: int | None = 0) -> dict[tuple[int, int], np.ndarray]:
+                    receivers: np.ndarray | None = None, late_seed: int | None = 0, ism: str = "pra",
+                    rt_rays: int = RT_RAYS, tail_db: float = TAIL_DB) -> dict[tuple[int, int], np.ndarray]:
     """All binaural RIRs from ``source``: {(receiver, azimuth_folder): float32 (T, 2) (left, right)}.
 
     Early part: image sources up to ``max_order`` with cardioid ears; late part: ray-traced diffuse tail
-    (``late_seed=None`` leaves it out)."""
+    (``late_seed=None`` leaves it out). ``ism="numpy"`` finds the same image sources with
+    :mod:`fastism` (order <= 2) and keeps the scene's ray-tracing room between sources; ``rt_rays`` and ``tail_db``
+    are the ray count and trim level (see the presets: tiny keeps the defaults, so its RIRs are unchanged)."""
     if receivers is None:
         receivers = np.arange(len(plan.nodes))
+    if ism == "numpy":
+        mono = fastism.ism_rirs(plan, source, ear_positions(plan, receivers),
+                                np.array([az for _ in receivers for az in MIC_AZIMUTHS], np.float64),
+                                EAR_PATTERN_P, sample_rate, max_order)
+    elif ism == "pra":
+        mono = _pra_ism(plan, source, sample_rate, max_order, receivers)
+    else:
+        raise ValueError(f"unknown image-source implementation {ism!r} (pra or numpy)")
+    if late_seed is not None:
+        tails = late_tails(plan, source, receivers, sample_rate, max_order, late_seed, rt_rays=rt_rays,
+                           reuse_room=ism == "numpy")
+        for m, tail in enumerate(tails):
+            if len(tail) > len(mono[m]):
+                mono[m] = np.concatenate([mono[m], np.zeros(len(tail) - len(mono[m]), np.float32)])
+            mono[m][:len(tail)] += tail
+    out: dict[tuple[int, int], np.ndarray] = {}
+    for i, rcv in enumerate(receivers):
+        for theta in THETAS:
+            k = MIC_AZIMUTHS.index(theta)
+            right = mono[4 * i + k]
+            left = mono[4 * i + (k + 2) % 4]
+            pair = np.zeros((max(len(left), len(right)), 2), dtype=np.float32)
+            pair[:len(left), 0] = left
+            pair[:len(right), 1] = right
+            out[(int(rcv), azimuth_folder(theta))] = trim_tail(pair, tail_db)
+    return out
+
+
+def cap_length(rir: np.ndarray, max_len: int, fade: int) -> np.ndarray:
+    """Cut a (T, 2) RIR to ``max_len`` samples, the last ``fade`` of them faded out by a raised cosine."""
+    if max_len <= 0 or len(rir) <= max_len:
+        return rir
+    out = np.array(rir[:max_len], dtype=np.float32)
+    f = min(fade, max_len)
+    out[max_len - f:] *= (0.5 + 0.5 * np.cos(np.pi * (np.arange(f) + 1) / f)).astype(np.float32)[:, None]
+    return out
+
+
+def batch_from_params(plan: FloorPlan, source: int, params: dict) -> dict[tuple[int, int], np.ndarray]:
+    """One source's batch with the acoustic parameters a scene records (``saavn_floorplan.json["acoustics"]``);
+    keys missing from older trees mean the v2 defaults (pyroomacoustics ISM, 2000 rays, -60 dB, no cap)."""
+    sr = int(params["sample_rate"])
+    batch = simulate_source(plan, int(source), sr, int(params["ism_order"]), late_seed=params["late_seed"],
+                            ism=params.get("ism", "pra"), rt_rays=int(params.get("rt_rays", RT_RAYS)),
+                            tail_db=float(params.get("tail_db", TAIL_DB)))
+    cap = int(round(float(params.get("max_rir_s", 0.0)) * sr))
+    if cap > 0:
+        fade = int(0.01 * sr)
+        batch = {k: cap_length(v, cap, fade) for k, v in batch.items()}
+    return batch
+
+
+def _pra_ism(plan: FloorPlan, source: int, sample_rate: int, max_order: int, receivers: np.ndarray) -> list[np.ndarray]:
+    """Early RIR per ear microphone (receiver-major, MIC_AZIMUTHS) from pyroomacoustics' non-convex ISM."""
     room = build_room(plan, sample_rate, max_order)
     sx, sy = plan.nodes[source]
     room.add_source([float(sx), float(sy), plan.ear_height])
@@ -144,19 +220,4 @@ def simulate_source(plan: FloorPlan, source: int, sample_rate: int, max_order: i
                                                src.directions[m, :, :], vis[m, :], fdl, room.c, room.fs,
                                                room.octave_bands, min_phase=False, air_abs_coeffs=None),
                                dtype=np.float32))
-    if late_seed is not None:
-        for m, tail in enumerate(late_tails(plan, source, receivers, sample_rate, max_order, late_seed)):
-            if len(tail) > len(mono[m]):
-                mono[m] = np.concatenate([mono[m], np.zeros(len(tail) - len(mono[m]), np.float32)])
-            mono[m][:len(tail)] += tail
-    out: dict[tuple[int, int], np.ndarray] = {}
-    for i, rcv in enumerate(receivers):
-        for theta in THETAS:
-            k = MIC_AZIMUTHS.index(theta)
-            right = mono[4 * i + k]
-            left = mono[4 * i + (k + 2) % 4]
-            pair = np.zeros((max(len(left), len(right)), 2), dtype=np.float32)
-            pair[:len(left), 0] = left
-            pair[:len(right), 1] = right
-            out[(int(rcv), azimuth_folder(theta))] = trim_tail(pair)
-    return out
+    return mono
