@@ -14,7 +14,7 @@ from scipy.io import wavfile
 
 from ..errors import DataError
 from . import layout
-from .loader import SoundSpacesData, load_graph, read_points
+from .loader import SoundSpacesData, _read_wav_samples, load_graph, read_points
 from .safe_pickle import safe_load
 
 
@@ -164,7 +164,7 @@ def _check_rirs(rep: CheckReport, data: SoundSpacesData, scene: str, nodes: list
         if not path.exists():
             continue  # the partial release lacks RIRs for unreachable nodes: silence, as the original
         try:
-            sr, x = wavfile.read(path)
+            sr, x = _read_wav_samples(path)   # float32/PCM wavs and the compact µ-law form
         except (ValueError, OSError, EOFError) as exc:
             rep.add(path, f"unreadable wav ({exc})")
             continue

@@ -26,7 +26,7 @@ from scipy.signal import resample_poly
 
 from ..cache import ByteLRU
 from ..errors import DataError
-from . import layout
+from . import layout, rirfile
 from .safe_pickle import safe_load
 
 log = logging.getLogger(__name__)
@@ -247,11 +247,13 @@ def _read_wav_samples(path: Path | str) -> tuple[int, np.ndarray]:
 
     A plain PCM-16/32 or float-32/64 RIFF file is parsed here from one read of the whole file — RIR misses are on
     the step's path and scipy's chunk-by-chunk reading costs several times more; anything else (other formats,
-    odd or truncated chunks) goes to scipy, which reads it or raises as before.
+    odd or truncated chunks) goes to scipy, which reads it or raises as before. The compact µ-law RIRs of generated
+    trees (:mod:`saavn_common.data.rirfile`) come back decoded, float32, at their stored peak.
     """
     with open(path, "rb") as fh:
         buf = fh.read()
     fmt = None
+    peak = None
     if len(buf) >= 12 and buf[:4] == b"RIFF" and buf[8:12] == b"WAVE":
         pos = 12
         while pos + 8 <= len(buf):
@@ -262,6 +264,14 @@ def _read_wav_samples(path: Path | str) -> tuple[int, np.ndarray]:
                 if tag == 0xFFFE and size >= 26:  # WAVE_FORMAT_EXTENSIBLE: the sub-format GUID starts with the tag
                     tag = struct.unpack_from("<H", buf, body + 24)[0]
                 fmt = (tag, channels, rate, align, bits)
+            elif cid == rirfile.SCALE_CHUNK and size == 4 and body + 4 <= len(buf):
+                peak = struct.unpack_from("<f", buf, body)[0]
+            elif cid == b"data" and fmt and fmt[0] == rirfile.ULAW_TAG and fmt[4] == 8 and fmt[1] >= 1:
+                if body + size > len(buf) or size % fmt[1]:
+                    break
+                codes = np.frombuffer(buf, np.uint8, count=size, offset=body).reshape(-1, fmt[1])
+                x = rirfile.ulaw_decode(codes, rirfile.ULAW_PEAK / 32768.0 if peak is None else peak)
+                return int(fmt[2]), (x if fmt[1] > 1 else x[:, 0])
             elif cid == b"data":
                 dtype = _WAV_DTYPES.get((fmt[0], fmt[4])) if fmt else None
                 if (dtype is None or fmt[1] < 1 or fmt[3] != fmt[1] * fmt[4] // 8 or body + size > len(buf)
@@ -271,6 +281,25 @@ def _read_wav_samples(path: Path | str) -> tuple[int, np.ndarray]:
                 return int(fmt[2]), (x.reshape(-1, fmt[1]) if fmt[1] > 1 else x)
             pos = body + size + (size & 1)
     return wavfile.read(path)
+
+
+def wav_frames(path: Path | str) -> int:
+    """Sample frames in a wav file from its header alone (data size / block align), any encoding saavn writes."""
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+    pos, align = 12, 0
+    if head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+        raise ValueError(f"{path}: not a RIFF/WAVE file")
+    while pos + 8 <= len(head):
+        cid, size = struct.unpack_from("<4sI", head, pos)
+        if cid == b"fmt " and pos + 8 + 16 <= len(head):
+            align = struct.unpack_from("<H", head, pos + 8 + 12)[0]
+        elif cid == b"data":
+            if not align:
+                break
+            return size // align
+        pos += 8 + size + (size & 1)
+    raise ValueError(f"{path}: no fmt/data chunk in the first 512 bytes")
 
 
 def _read_json_gz(path: Path) -> Any:
@@ -304,7 +333,8 @@ class SoundSpacesData:
         dmeta = ((self.manifest or {}).get("datasets") or {}).get(dataset, {})
         self.sample_rate = int(dmeta.get("sample_rate", layout.SAMPLE_RATE[dataset]))
         self.grid_size = float(dmeta.get("grid_size", layout.GRID_SIZE[dataset]))
-        self.lazy_rirs = dmeta.get("rirs") == "lazy"
+        # a lazy tree whose RIRs were all precomputed (`saavn data rirs`) behaves exactly like a full one
+        self.lazy_rirs = dmeta.get("rirs") == "lazy" and not dmeta.get("rirs_complete", False)
         self.scene_names = sorted(p.name for p in meta.iterdir() if (p / "graph.pkl").is_file())
         if not self.scene_names:
             raise DataError(f"{meta}: no scenes (no <scene>/graph.pkl)")
@@ -316,6 +346,8 @@ class SoundSpacesData:
         self._obs: dict[str, dict] = {}
         self._lock = threading.RLock()
         self._synth = None
+        self._ready: set[tuple[str, int]] = set()
+        self._pool = None
 
     # --- episodes --------------------------------------------------------------------------------------------
     def _detect_version(self) -> str:
@@ -417,6 +449,41 @@ class SoundSpacesData:
         if np.issubdtype(x.dtype, np.integer):
             x = x.astype(np.float32) / float(np.iinfo(x.dtype).max)
         return x.astype(np.float32, copy=False)
+
+    # --- lazy trees: background synthesis -----------------------------------------------------------------
+    def rir_source_ready(self, scene: str, source: int, request: bool = True) -> bool:
+        """Whether every RIR from ``source`` is on disk (always true off a lazy tree); never blocks. On a miss,
+        ``request`` asks the background pool (:meth:`start_rir_pool`) for that source next."""
+        if not self.lazy_rirs:
+            return True
+        key = (scene, int(source))
+        if key in self._ready:
+            return True
+        if self._synthesizer().batch_done(scene, int(source)):
+            self._ready.add(key)
+            return True
+        if request and self._pool is not None:
+            self._pool.request(scene, int(source))
+        return False
+
+    def start_rir_pool(self, warm: list[tuple[str, int]] = ()) -> None:
+        """Start (once) the background process that fills this lazy tree, working through ``warm`` between
+        requests; later calls add their warm-up order. A no-op off a lazy tree."""
+        if not self.lazy_rirs:
+            return
+        from .generate.lazy import SynthesisPool
+
+        with self._lock:
+            if self._pool is None:
+                self._pool = SynthesisPool(self.root, self.dataset, warm)
+            elif warm:
+                self._pool.warm(list(warm))
+
+    def close_rir_pool(self) -> None:
+        with self._lock:
+            if self._pool is not None:
+                self._pool.close()
+                self._pool = None
 
     def _synthesizer(self):
         with self._lock:

@@ -31,6 +31,14 @@ class Preset:
     scene_splits: tuple[int, int, int]  # scenes in (train, val, test); tiny reuses scenes: (0, 0, 0)
     episodes: dict[str, int] = field(default_factory=dict)  # split -> episodes per scene
     min_component: int = 4            # connected components smaller than this are removed from the graph
+    # How the RIRs are made and stored (recorded per scene in saavn_floorplan.json, so lazy synthesis and
+    # `saavn data rirs` reproduce them): tiny keeps pyroomacoustics' ISM, 2000 rays, -60 dB and float32, so its
+    # RIRs are byte-identical to acoustics model v2 before these knobs existed.
+    ism: str = "pra"                  # image sources: "pra" (pyroomacoustics, any order) or "numpy" (fastism, order <= 2)
+    rt_rays: int = 2000               # ray-tracing rays for the diffuse tail
+    tail_db: float = -60.0            # trim each RIR where the energy still to come is below this (dB re total)
+    max_rir_s: float = 0.0            # cap on RIR length in seconds (faded out over 10 ms); 0 = no cap
+    rir_format: str = "f32"           # "f32": float32 wav; "ulaw": compact µ-law wav (saavn_common/data/rirfile.py)
 
     @property
     def reuse_scenes(self) -> bool:
@@ -64,7 +72,10 @@ PRESETS: dict[str, Preset] = {
         house_cells=((16, 20), (12, 15)), min_room_cells=3, max_room_cells=7, notch_prob=0.4, wall_height=2.8,
         ism_order=2, scene_splits=(8, 2, 2),
         episodes={"train_telephone": 2000, "val_telephone": 50, "test_telephone": 500,
-                  "train_multiple": 2000, "val_multiple": 50, "test_multiple_unheard": 500}),
+                  "train_multiple": 2000, "val_multiple": 50, "test_multiple_unheard": 500},
+        # the fast trade (docs/data.md, bench/rir_synthesis.py): same image sources in numpy, half the rays,
+        # RIRs trimmed at -45 dB and capped at 0.375 s (3 disk blocks as µ-law), stored as µ-law
+        ism="numpy", rt_rays=1000, tail_db=-45.0, max_rir_s=0.375, rir_format="ulaw"),
 }
 
 

@@ -15,6 +15,7 @@ import numpy as np
 from scipy.io import wavfile
 
 from ...atomic import atomic_write_bytes
+from ..rirfile import ulaw_wav_bytes
 from .floorplan import FloorPlan, sim_position
 from .presets import Y_OFFSET
 
@@ -48,18 +49,41 @@ def write_replace(path: Path, data: bytes) -> None:
         raise
 
 
-def write_rirs(root: Path, dataset: str, scene: str, source: int, rirs: dict, sr: int) -> int:
-    """Write one source's batch {(receiver, azimuth): (T, 2)}; returns bytes written."""
+def rir_bytes(rir: np.ndarray, sr: int, fmt: str = "f32") -> bytes:
+    if fmt == "ulaw":
+        return ulaw_wav_bytes(rir, sr)
+    if fmt != "f32":
+        raise ValueError(f"unknown RIR format {fmt!r} (f32 or ulaw)")
+    return wav_bytes(np.ascontiguousarray(rir, dtype=np.float32), sr)
+
+
+def batch_order(rirs: dict) -> list:
+    """Write order of a batch: the key :func:`batch_marker` names comes last, so its file existing means the whole
+    batch is on disk (each file is renamed into place only when complete)."""
+    return sorted(rirs, key=lambda k: (k[1], k[0]))
+
+
+def batch_marker(n_nodes: int) -> tuple[int, int]:
+    """(receiver, azimuth) of the last file a source batch writes."""
+    return (n_nodes - 1, 270)
+
+
+def write_rirs(root: Path, dataset: str, scene: str, source: int, rirs: dict, sr: int, fmt: str = "f32") -> int:
+    """Write one source's batch {(receiver, azimuth): (T, 2)} (the marker file last); returns bytes written."""
     total = 0
-    for (receiver, azimuth), rir in rirs.items():
-        data = wav_bytes(np.ascontiguousarray(rir, dtype=np.float32), sr)
+    for receiver, azimuth in batch_order(rirs):
+        data = rir_bytes(rirs[(receiver, azimuth)], sr, fmt)
         write_replace(rir_path(root, dataset, scene, azimuth, receiver, source), data)
         total += len(data)
     return total
 
 
 def read_rir(path: Path) -> np.ndarray:
-    _, data = wavfile.read(path)
+    from ..loader import _read_wav_samples
+
+    _, data = _read_wav_samples(path)
+    if np.issubdtype(data.dtype, np.integer):
+        data = data.astype(np.float32) / float(np.iinfo(data.dtype).max)
     return np.asarray(data, dtype=np.float32).reshape(-1, 2)
 
 
