@@ -26,6 +26,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--no-progress", action="store_true", help="no progress bars")
     m.set_defaults(func=_make)
 
+    r = dsub.add_parser("rirs", help="precompute a lazy tree's RIRs, in shards that processes or hosts run together")
+    r.add_argument("--data-root", required=True, type=Path, help="a tree made with `saavn data make --rirs lazy`")
+    r.add_argument("--dataset", required=True, choices=("replica", "mp3d"))
+    r.add_argument("--shard", default="0/1", help="I/N: this process does batches k with k %% N == I (default 0/1)")
+    r.add_argument("--workers", type=int, default=1, help="processes for this shard (default 1)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.set_defaults(func=_rirs)
+
     c = dsub.add_parser("check", help="validate a data root (real or generated)")
     c.add_argument("--data-root", required=True, type=Path)
     c.add_argument("--dataset", required=True, choices=("replica", "mp3d"))
@@ -41,6 +49,20 @@ def _make(args: argparse.Namespace) -> int:
     counts = manifest.get("counts", {})
     print(f"wrote {args.out} (preset {args.preset}, seed {args.seed}): "
           + ", ".join(f"{k}={v}" for k, v in counts.items() if not isinstance(v, dict)))
+    return 0
+
+
+def _rirs(args: argparse.Namespace) -> int:
+    from .generate.shards import fill_shard, parse_shard
+
+    if args.workers < 1:
+        raise UserError("--workers must be >= 1")
+    shard = parse_shard(args.shard)
+    if not args.data_root.is_dir():
+        raise UserError(f"--data-root {args.data_root}: not a directory")
+    st = fill_shard(args.data_root, args.dataset, shard, workers=args.workers, progress=not args.no_progress)
+    print(f"shard {st['shard']}: {st['done']}/{st['total']} source batches on disk ({st['computed']} computed now, "
+          f"{st['seconds']} s); tree {'complete' if st['complete'] else 'not complete yet'}")
     return 0
 
 
