@@ -46,13 +46,24 @@ class EnvSource:
     sample_rate: int
     episodes: list
     name: str = ""
+    ready: Callable[..., bool] | None = None
+    """lazy trees only: ``ready(scene, node, request=True)`` says (without blocking) whether every RIR from a source
+    at ``node`` is on disk, and on a miss asks the background pool for it; None = every RIR exists"""
+    ready_episodes: dict = field(default_factory=dict, repr=False, compare=False)
+    """lazy trees: indices of the episodes whose goal RIRs are known to be on disk (shared by the envs)"""
 
     @classmethod
     def from_data(cls, data, split: str) -> "EnvSource":
         episodes = data.episodes(split)
         if not episodes:
             raise DataError(f"split '{split}' of {data.root} ({data.dataset}) has no episodes")
-        return cls(data.scene, data.sounds, int(data.sample_rate), episodes, f"{data.dataset}/{split}")
+        ready = None
+        if getattr(data, "lazy_rirs", False):
+            # never wait for room acoustics: a background process synthesises the split's goal sources first
+            # (most played first), then every node of its scenes; goals and attackers stay where RIRs exist
+            data.start_rir_pool(warm_order(data, episodes))
+            ready = data.rir_source_ready
+        return cls(data.scene, data.sounds, int(data.sample_rate), episodes, f"{data.dataset}/{split}", ready)
 
     @classmethod
     def from_scenes(cls, scenes: list, sounds, sample_rate: int, episodes: list) -> "EnvSource":
@@ -66,6 +77,20 @@ class EnvSource:
                 raise DataError(f"episode refers to unknown scene '{name}'") from None
 
         return cls(get, sounds, int(sample_rate), list(episodes), "memory")
+
+
+def warm_order(data, episodes: list) -> list[tuple[str, int]]:
+    """(scene, source node) in warm-up order: the episodes' goal nodes, most frequent first, then the remaining
+    nodes of their scenes."""
+    counts: dict[tuple[str, int], int] = {}
+    for ep in episodes:
+        key = (ep.scene, data.scene(ep.scene).node_at(ep.goal_position))
+        counts[key] = counts.get(key, 0) + 1
+    order = sorted(counts, key=lambda k: (-counts[k], k))
+    seen = set(order)
+    for name in sorted({ep.scene for ep in episodes}):
+        order += [(name, int(n)) for n in data.scene(name).nodes if (name, int(n)) not in seen]
+    return order
 
 
 @dataclass
@@ -112,11 +137,46 @@ class NavSim:
     def _pick_episode(self):
         eps = self.source.episodes
         if self.cfg.episode_order == "sequential":
+            # exact order even on a lazy tree (evaluation): a goal whose RIRs are missing is synthesised in-process
             self.episode_seq = self._next_seq  # position in the (cycled) split: env i plays i, i+K, i+2K, ...
             self._next_seq += self.num_envs
             return eps[self.episode_seq % len(eps)]
         self.episode_seq = int(self.rng.integers(len(eps)))
+        if self.source.ready is not None and not self._goal_ready(self.episode_seq):
+            self.episode_seq = self._ready_episode(self.episode_seq)
         return eps[self.episode_seq]
+
+    # --- lazy trees: play only where the RIRs exist (a complete tree never gets here) ----------------------------
+    def _goal_ready(self, i: int, request: bool = True) -> bool:
+        ready_eps = self.source.ready_episodes
+        if i in ready_eps:
+            return True
+        ep = self.source.episodes[i]
+        if self.source.ready(ep.scene, self.source.scene(ep.scene).node_at(ep.goal_position), request=request):
+            ready_eps[i] = None
+            return True
+        return False
+
+    def _ready_episode(self, first: int) -> int:
+        """A shuffled episode whose goal RIRs exist: a few more draws (the misses are queued for synthesis), then
+        one of those known ready; with none known yet (the very first reset), ``first`` (synthesised in-process)."""
+        eps = self.source.episodes
+        for _ in range(8):
+            i = int(self.rng.integers(len(eps)))
+            if self._goal_ready(i):
+                return i
+        known = list(self.source.ready_episodes)
+        if known:
+            return known[int(self.rng.integers(len(known)))]
+        self.source.ready_episodes[first] = None   # its first observation synthesises it in-process
+        return first
+
+    def _source_nodes(self, scene) -> np.ndarray:
+        """Nodes an attacker may stand on: every node, or on a lazy tree those whose RIRs exist."""
+        if self.source.ready is None:
+            return scene.nodes
+        ok = [int(n) for n in scene.nodes if self.source.ready(scene.name, int(n), request=False)]
+        return np.asarray(ok if ok else [self.goal], dtype=scene.nodes.dtype)
 
     def _begin(self, ep) -> object:
         """Scene, goal and sound of episode ``ep`` (no random draws)."""
@@ -134,7 +194,8 @@ class NavSim:
         d0 = scene.geodesic_distance(self.node, self.goal)
         self.distance = d0
         self.stats = EpisodeStats(start_distance=d0)
-        self.attackers = [self.heads.reset(self.attacker_rng, scene.nodes, self.goal)
+        nodes = self._source_nodes(scene) if self.num_attackers else scene.nodes
+        self.attackers = [self.heads.reset(self.attacker_rng, nodes, self.goal)
                           for _ in range(self.num_attackers)]
         for i, a in enumerate(self.attackers):
             self.applied[i] = (0, a.vol, a.cat)
@@ -181,10 +242,14 @@ class NavSim:
         if node != self.node:
             st.path_length += scene.euclidean_distance(self.node, node)
         self.node, self.theta = node, theta
+        ready = self.source.ready
         for i, a in enumerate(self.attackers):
             act = None if attacker_action is None else attacker_action[i]
             pos, vol, cat = self.heads.choose(a, act, self.attacker_rng)
-            a.node, a.theta, _ = move(scene, a.node, a.theta, pos)  # bodiless: never blocked by the agent
+            node, a.theta, _ = move(scene, a.node, a.theta, pos)  # bodiless: never blocked by the agent
+            if node != a.node and ready is not None and not ready(scene.name, node):
+                node = a.node   # lazy tree: the new node's RIRs are not on disk yet (now queued): wait here
+            a.node = node
             a.vol, a.cat = vol, cat
             self.applied[i] = (pos, vol, cat)
         d = scene.geodesic_distance(self.node, self.goal)
