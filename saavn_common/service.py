@@ -1,8 +1,15 @@
-"""Plumbing every service main shares: logging, stop signals, instance ids, heartbeats, and the start-up wait for
-the run's configuration and weights served by the learner (``config`` and ``weights/latest`` queryables)."""
+"""The one skeleton of every service (sim worker, learner, evaluator) and the plumbing its main shares.
+
+:class:`Service` is the shape each one has: ``setup()`` (the start-up wait for the run's configuration and weights
+served by the learner's ``config`` and ``weights/latest`` queryables), ``loop()`` (its work until stopped),
+``on_command`` (Control messages addressed to it: ``stop`` for all), ``heartbeat_fields`` (its Heartbeat), a
+Prometheus server when ``--metrics-port`` is given, and ``close()``. :func:`service_main` is the whole ``__main__``
+of a service: the shared flags (:class:`ServiceOptions` + the service's own options dataclass + the bus flags),
+logging, signals, session, run, one ``error:`` line for a user mistake."""
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import signal
@@ -11,10 +18,12 @@ import sys
 import threading
 import time
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, ClassVar
 
-from .bus import wire
+from . import options as optmod
+from .bus import keys, wire
 from .bus.channels import RunBus
 from .errors import UserError
 
@@ -136,3 +145,126 @@ def exit_on_user_error(body: Callable[[], int]) -> int:
     except PermissionError as exc:
         print(f"error: {exc.filename or 'a file'}: permission denied", file=sys.stderr)
         return 2
+
+
+@dataclass(kw_only=True)
+class ServiceOptions:
+    """The flags every service takes (its own options dataclass adds the rest; the bus flags come from
+    ``bus/session.py:add_bus_args``)."""
+
+    data_root: Path
+    """the SoundSpaces tree (the learner's dataset, on this machine; saavn data make --preset tiny)."""
+    run_id: str = "default"
+    """the run to join (bus key prefix saavn/<run_id>/; default $SAAVN_RUN_ID or 'default')."""
+    id: str = ""
+    """this instance's id (default <role>-<random>); chunks and heartbeats carry it."""
+    metrics_port: int | None = None
+    """Prometheus port (default: no metrics server; 0 = any free port)."""
+    metrics_addr: str = "127.0.0.1"
+    """address the metrics server binds (loopback unless told otherwise; 0.0.0.0 to be scraped by another host)."""
+    device: str = "cpu"
+    """torch device: cpu, cuda, cuda:N or auto (CUDA when present)."""
+    threads: int = 1
+    """torch CPU threads."""
+    log_level: str = "INFO"
+    _ranges: ClassVar[dict[str, tuple]] = {"metrics_port": (0, 65535), "threads": (1, 256)}
+
+    def check(self) -> None:
+        """User mistakes the flags alone do not catch (one line each)."""
+        check_data_root(self.data_root)
+        keys.check_id(self.run_id, "--run-id")
+        if self.id:
+            keys.check_id(self.id, "--id")
+
+
+class Service:
+    """The shape of every service; subclasses set ROLE and implement ``loop`` (and ``setup`` when they wait)."""
+
+    ROLE: ClassVar[str]
+    FIXED_ID: ClassVar[str | None] = None
+    """the id of a role with one instance per run (default: <role>-<random>)."""
+
+    def __init__(self, bus: RunBus, opts: ServiceOptions, stop: threading.Event, metrics_cls: type) -> None:
+        self.bus, self.opts, self.stop = bus, opts, stop
+        self.id = opts.id or self.FIXED_ID or instance_id(self.ROLE)
+        self.status = "starting"
+        self.metrics = metrics_cls(bus.run_id, self.id)  # a bus/telemetry.py ServiceMetrics subclass
+        self.port = self.metrics.serve(opts.metrics_port, opts.metrics_addr) if opts.metrics_port is not None else 0
+        self.heart: Heartbeater | None = None
+
+    # --- what a service overrides ---------------------------------------------------------------------------------
+    def heartbeat_fields(self) -> dict[str, Any]:
+        """The keyword fields of this instance's ``wire.Heartbeat`` (status, policy_version, steps, counters ...)."""
+        return {"status": self.status}
+
+    def on_command(self, ctl: wire.Control) -> None:
+        """A Control addressed to this instance (its id, its role or all)."""
+        if ctl.command == "stop":
+            log.info("%s %s: stop requested over the bus", self.ROLE, self.id)
+            self.stop.set()
+
+    def setup(self) -> bool:
+        """Start-up (e.g. wait for the run's configuration and weights): False when stopped while waiting."""
+        return True
+
+    def loop(self) -> int:
+        raise NotImplementedError
+
+    # --- the skeleton ------------------------------------------------------------------------------------------------
+    def start(self, heartbeat_s: float = 1.0) -> None:
+        """Heartbeats and Control start flowing (before setup, so a waiting instance is visible)."""
+        if self.heart is None:
+            self.heart = Heartbeater(self.bus, self.ROLE, self.id, self.heartbeat_fields, heartbeat_s, self.port)
+            self.bus.subscribe_control(self._on_control)
+
+    def run(self) -> int:
+        self.start()
+        if not self.setup():
+            return 0
+        return self.loop()
+
+    def _on_control(self, _key: str, payload: bytes) -> None:
+        ctl = decode_control(self.bus, payload, self.ROLE, self.id)
+        if ctl is not None:
+            self.on_command(ctl)
+
+    def close(self) -> None:
+        self.status = "stopping"
+        if self.heart is not None:
+            self.heart.beat()  # the last one says 'stopping'
+            self.heart.close()
+        self.metrics.close()
+
+
+def service_main(options_cls: type, make: Callable[[RunBus, Any, threading.Event], Service], argv: list[str] | None,
+                 *, prog: str, doc: str, role: str) -> int:
+    """The ``__main__`` of a service: parse, log, open the bus, build, run, close; a user mistake is one line."""
+    from .bus.session import add_bus_args, bus_config_from_args, open_session
+
+    p = argparse.ArgumentParser(prog=prog, description=doc.strip().splitlines()[0])
+    add_bus_args(p, role=role)
+    optmod.add_options(p.add_argument_group(f"{role} options"), options_cls)
+    p.set_defaults(run_id=os.environ.get("SAAVN_RUN_ID", "default"))
+    args = p.parse_args(argv)
+    setup_logging(args.log_level)
+    stop = stop_on_signals()
+
+    def body() -> int:
+        import torch
+
+        opts = optmod.from_args(options_cls, args)
+        opts.check()
+        torch.set_num_threads(opts.threads)
+        session = open_session(bus_config_from_args(args))
+        bus = RunBus(session, opts.run_id)
+        try:
+            svc = make(bus, opts, stop)
+            try:
+                return svc.run()
+            finally:
+                svc.close()
+        finally:
+            bus.close()
+            session.close()
+
+    return exit_on_user_error(body)

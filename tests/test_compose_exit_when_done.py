@@ -12,7 +12,8 @@ from types import SimpleNamespace
 
 from saavn_common.bus import wire
 from services.evaluator.service import Evaluator
-from services.sim_worker.worker import SimWorker, WorkerOptions
+from services.sim_worker.options import WorkerOptions
+from services.sim_worker.worker import SimWorker
 
 RUN = "donetest"
 
@@ -40,7 +41,7 @@ def beat(role: str, done: bool | None, version: int = 7, run_id: str = RUN) -> b
 
 def make_worker(exit_when_done: bool) -> tuple[SimWorker, FakeBus]:
     bus = FakeBus()
-    w = SimWorker(bus, WorkerOptions(run_id=RUN, worker_id="sim-worker-t", data_root=Path("."),
+    w = SimWorker(bus, WorkerOptions(run_id=RUN, id="sim-worker-t", data_root=Path("."),
                                      exit_when_done=exit_when_done), threading.Event())
     return w, bus
 
@@ -56,8 +57,7 @@ def test_worker_stops_when_the_learner_is_done():
         on("k", beat("learner", True))
         assert w.stop.is_set()
     finally:
-        w.heart.close()
-        w.metrics.close()
+        w.close()
 
 
 def test_worker_without_the_flag_does_not_listen():
@@ -65,8 +65,7 @@ def test_worker_without_the_flag_does_not_listen():
     try:
         assert "heartbeats" not in bus.subs
     finally:
-        w.heart.close()
-        w.metrics.close()
+        w.close()
 
 
 def bare_evaluator(current: int | None, last: int | None) -> Evaluator:

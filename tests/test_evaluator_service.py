@@ -29,7 +29,7 @@ from saavn_common.env.vector import VectorEnv
 from saavn_common.rl.actor import build_models
 from saavn_common.run_config import build_cluster_config
 from saavn_common.rl.variants import parse_variant
-from services.evaluator.envs import DEFAULT_ENVS
+from saavn_common.rl.eval_envs import DEFAULT_ENVS
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -196,7 +196,7 @@ def test_once_without_a_learner_is_a_one_line_error(data_root, tmp_path):
     try:
         proc = subprocess.run([sys.executable, "-m", "services.evaluator", "--connect", f"tcp/127.0.0.1:{port}",
                                "--run-id", "nobody", "--data-root", str(data_root), "--out", str(tmp_path),
-                               "--metrics-port", "-1", "--once", "--wait-s", "2"], cwd=ROOT, capture_output=True,
+                               "--once", "--wait-s", "2"], cwd=ROOT, capture_output=True,
                               text=True, timeout=60)
     finally:
         session.close()

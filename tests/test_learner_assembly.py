@@ -17,7 +17,7 @@ from saavn_common.rl.config import ModelConfig, PPOConfig
 from saavn_common.rl.ppo import PPOLearner
 from saavn_common.rl.trajectory import Batch, RolloutStorage, batch_from_chunks, chunk_spec, revalue_chunk
 from saavn_common.rl.variants import parse_variant
-from services.learner.ingest import ChunkIngest
+from services.learner.learner import ChunkIngest
 
 import rl_helpers  # noqa: F401  (one torch thread per xdist worker)
 from env_world import nine_node_world as _world

@@ -66,7 +66,8 @@ def test_workers_in_own_namespaces_train_the_learner_over_veth(small_tree, tmp_p
                 start(f"w{i}", f"leaf{i}", [PY, "-m", "services.sim_worker", "--connect",
                                             f"tcp/{net.hub_addr(i)}:{PORT}", "--run-id", RUN_ID, "--data-root",
                                             str(small_tree), "--num-envs", "2", "--id", f"w-ns{i}",
-                                            "--metrics-port", "9102", "--no-shm", "--wait-timeout", "120"])
+                                            "--metrics-port", "9102", "--metrics-addr", "0.0.0.0",  # scraped from the hub
+                                            "--no-shm", "--wait-timeout", "120"])
             t0 = time.monotonic()
             # 192 steps / (2 chunks x 2 envs x 16 steps) = 3 updates; the learner then checkpoints and exits 0
             try:

@@ -145,6 +145,23 @@ class LearnerMetrics(ServiceMetrics):
                 if (f := _finite(v)) is not None:
                     gauge.labels(**{label: k}).set(f)
 
+    def record_ppo(self, duration_s: float, steps: int, version: int, stats: Mapping[str, float]) -> None:
+        """One update from PPOLearner.update's stats ("<branch>/policy_loss", ... for the branches it trained)."""
+        on = [b for b in ("agent", "pos", "vol", "cat") if f"{b}/loss" in stats]
+        self.record_update(
+            duration_s, steps, version,
+            losses={b: {"policy": stats[f"{b}/policy_loss"], "value": stats[f"{b}/value_loss"],
+                        "entropy": stats[f"{b}/entropy"], "total": stats[f"{b}/loss"]} for b in on},
+            approx_kl={b: stats[f"{b}/approx_kl"] for b in on}, clip_fraction={b: stats[f"{b}/clipfrac"] for b in on},
+            entropy={b: stats[f"{b}/entropy"] for b in on})
+
+    def record_disk_free(self, path: str | os.PathLike) -> None:
+        try:
+            st = os.statvfs(path)
+        except OSError:
+            return
+        self.disk_free.set(st.f_bavail * st.f_frsize)
+
     def record_train_episodes(self, episodes: list[Mapping[str, Any]]) -> None:
         if not episodes:
             return

@@ -17,7 +17,6 @@ from __future__ import annotations
 import abc
 import dataclasses
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, ClassVar, Mapping, TypeVar
@@ -26,7 +25,7 @@ import msgpack
 import numpy as np
 
 from .codec import (DTYPES, LIMITS, REASONS, WireError, arrays_map, check_float, check_id, check_int,  # noqa: F401
-                    check_scalars, check_str, decode_array, dtype_name, encode_array, finite, get_arrays,
+                    check_scalars, check_str, decode_array, encode_array, finite, get_arrays,
                     plain_map, same_keys)
 from .codec import AGENT_ARRAYS, ATTACKER_ARRAYS, CHUNK_ARRAYS, ChunkSpec  # noqa: F401
 from .codec import expect as expect_shape

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import random
 import shutil
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +62,23 @@ def load_model_state(st: dict, agent: nn.Module, attacker: nn.Module | None, lea
     if attacker is not None:
         attacker.load_state_dict(st["attacker"])
     learner.load_state_dict(st["learner"])
+
+
+def training_state(agent: nn.Module, attacker: nn.Module | None, learner, *, step: int, update: int,
+                   episodes, config: dict, rng: dict, **extra) -> dict:
+    """What both trainers checkpoint: nets, optimisers, counters, the recent training episodes, config, RNG."""
+    return {**model_state(agent, attacker, learner), "step": step, "update": update, "episodes": list(episodes),
+            "config": config, "rng": rng, **extra}
+
+
+def restore_training(st: dict, agent: nn.Module, attacker: nn.Module | None, learner, curve, window: int
+                     ) -> tuple[int, int, deque]:
+    """Load :func:`training_state` back (and the curve up to its update) → (step, update, recent episodes)."""
+    load_model_state(st, agent, attacker, learner)
+    update = int(st["update"])
+    curve.start(update, st.get("curve"))
+    set_rng_state(st["rng"])
+    return int(st["step"]), update, deque(st["episodes"], maxlen=window)
 
 
 def keep_checkpoint(run_dir: Path, version: int, keep_max: int) -> Path:

@@ -12,6 +12,8 @@ import logging
 import os
 from pathlib import Path
 
+import numpy as np
+
 from ..atomic import atomic_write_text
 from ..plots import plot_curve
 
@@ -39,6 +41,16 @@ def read_curve(run_dir: str | os.PathLike) -> list[dict]:
         except ValueError:
             continue
     return rows
+
+
+def update_row(step: int, update: int, episodes, stats: dict, **extra) -> dict:
+    """One curve row: counters, ``extra`` (steps/s, version, ...), the mean return/SR/SPL of the recent training
+    episodes and the update's loss, entropy, KL and clip-fraction statistics."""
+    eps = list(episodes)
+    mean = lambda k: float(np.mean([e[k] for e in eps])) if eps else float("nan")  # noqa: E731
+    return {"step": step, "update": update, **extra, "return": mean("reward"), "success": mean("success"),
+            "spl": mean("spl"), "episodes": len(eps),
+            **{k: v for k, v in stats.items() if k.endswith(("loss", "entropy", "approx_kl", "clipfrac"))}}
 
 
 class Curve:

@@ -16,13 +16,12 @@ import dataclasses
 import re
 from dataclasses import dataclass
 
-from saavn_common.env.config import EnvConfig
-from saavn_common.errors import ConfigError
-from saavn_common.rl.variants import Variant
+from ..env.config import EnvConfig
+from ..errors import ConfigError
+from .variants import HEAD_LETTERS, Variant
 
 DEFAULT_ENVS = ("clean", "P_fix", "P_random", "V_random", "C_random", "PVC_random", "learned")
 LEARNED = "learned"
-_LETTER = {"P": "pos", "V": "vol", "C": "cat"}
 _NAME = re.compile(r"([PVC]{1,3})_(fix|random)")
 
 
@@ -68,9 +67,9 @@ def env_config(name: str, base: EnvConfig, variant: Variant, num_attackers: int)
     if m is None:
         raise ConfigError(f"unknown evaluation env {name!r}")
     letters, mode = m.groups()
-    heads = {h: "fix" for h in _LETTER.values()}
+    heads = {h: "fix" for h in HEAD_LETTERS.values()}
     for c in letters:
-        heads[_LETTER[c]] = mode
+        heads[HEAD_LETTERS[c]] = mode
     # the fixed values (vol_fix, cat_fix) follow the variant where it names them (SAAVN:P,V=0.1,C=person6)
     attacker = variant.attacker_config(base.attacker) if variant.heads else base.attacker
     attacker = dataclasses.replace(attacker, **heads)
@@ -89,6 +88,6 @@ def resolve(names: list[str], base: EnvConfig, variant: Variant, num_attackers: 
 def column_label(name: str, variant: Variant | None = None) -> str:
     """Table header: 'learned' shows which heads the attacker learned (the paper's P / V / C / PVC columns)."""
     if name == LEARNED and variant is not None and variant.learned_heads:
-        inv = {v: k for k, v in _LETTER.items()}
+        inv = {v: k for k, v in HEAD_LETTERS.items()}
         return "learned " + "".join(inv[h] for h in variant.learned_heads)
     return name

@@ -33,8 +33,8 @@ from ..env.config import AttackerConfig, EnvConfig
 from ..errors import ConfigError, UserError
 from ..run_config import TrainConfig
 from .actor import RolloutActor, build_models
-from .curve import Curve
-from .checkpoint import load_model_state, model_state, read_checkpoint, rng_state, set_rng_state, write_checkpoint
+from .curve import Curve, update_row
+from .checkpoint import read_checkpoint, restore_training, rng_state, training_state, write_checkpoint
 from .evaluation import evaluate
 from .networks import HEADS, AttackerPolicy
 from .ppo import PPOLearner
@@ -96,9 +96,8 @@ class LocalTrainer:
     def state_dict(self) -> dict:
         rng = rng_state()
         rng["sa"] = self.sa_gen.get_state()
-        return {**model_state(self.agent, self.attacker, self.learner), "step": self.step, "update": self.update,
-                "episodes": list(self.episodes), "rng": rng, "config": to_dict(self.cfg),
-                "actor": self.actor.state_dict()}
+        return training_state(self.agent, self.attacker, self.learner, step=self.step, update=self.update,
+                              episodes=self.episodes, config=to_dict(self.cfg), rng=rng, actor=self.actor.state_dict())
 
     def save(self) -> None:
         write_checkpoint(self.out / "checkpoint.pt", self.state_dict())
@@ -106,11 +105,8 @@ class LocalTrainer:
 
     def load(self, path: Path) -> None:
         st = read_checkpoint(path, self.device)
-        load_model_state(st, self.agent, self.attacker, self.learner)
-        self.step, self.update = int(st["step"]), int(st["update"])
-        self.log.start(self.update, st.get("curve"))
-        self.episodes = deque(st["episodes"], maxlen=self.cfg.window)
-        set_rng_state(st["rng"])
+        self.step, self.update, self.episodes = restore_training(st, self.agent, self.attacker, self.learner, self.log,
+                                                                 self.cfg.window)
         self.sa_gen.set_state(st["rng"]["sa"])
         if "actor" not in st:
             raise UserError(f"{path} predates exact resume (no environment state); start a new run")
@@ -147,16 +143,11 @@ class LocalTrainer:
         return self.curve[-1] if self.curve else {}
 
     def _progress(self, stats: dict, sps: float) -> dict:
-        eps = list(self.episodes)
-        mean = lambda k: float(np.mean([e[k] for e in eps])) if eps else float("nan")  # noqa: E731
-        row = {"step": self.step, "update": self.update, "steps_per_s": sps, "return": mean("reward"),
-               "success": mean("success"), "spl": mean("spl"), "episodes": len(eps),
-               **{k: v for k, v in stats.items() if k.endswith("loss") or k.endswith("entropy")
-                  or k.endswith("approx_kl") or k.endswith("clipfrac")}}
+        row = update_row(self.step, self.update, self.episodes, stats, steps_per_s=sps)
         if self.update % self.cfg.log_every == 0:
             parts = " ".join(f"{j}={stats[f'{j}/loss']:.3f}" for j in ("agent", *HEADS) if f"{j}/loss" in stats)
             log.info("step %d/%d  %.0f steps/s  return %.2f  SR %.3f  SPL %.3f  (last %d eps)  loss %.3f [%s]  "
-                     "kl %.4f", self.step, self.cfg.steps, sps, row["return"], row["success"], row["spl"], len(eps),
+                     "kl %.4f", self.step, self.cfg.steps, sps, row["return"], row["success"], row["spl"], row["episodes"],
                      stats["loss"], parts, stats.get("agent/approx_kl", float("nan")))
         return row
 

@@ -17,7 +17,8 @@ from typing import Literal
 from ..env.config import AttackerConfig, EnvConfig
 from ..errors import ConfigError
 
-_LETTER = {"P": "pos", "V": "vol", "C": "cat"}
+HEAD_LETTERS = {"P": "pos", "V": "vol", "C": "cat"}
+"""the paper's head letters (P = position, V = volume, C = category)."""
 
 
 @dataclass(frozen=True)
@@ -78,13 +79,13 @@ def _parse_heads(spec: str, name: str) -> tuple[dict[str, str], float | None, st
     for item in items:
         if "=" not in item:
             letters = item.upper()
-            if not letters or any(c not in _LETTER for c in letters):
+            if not letters or any(c not in HEAD_LETTERS for c in letters):
                 raise ConfigError(f"variant '{name}': '{item}' is not a set of heads from P, V, C")
             for c in letters:
-                heads[_LETTER[c]] = "learned"
+                heads[HEAD_LETTERS[c]] = "learned"
             continue
         key, value = (s.strip() for s in item.split("=", 1))
-        head = _LETTER.get(key.upper())
+        head = HEAD_LETTERS.get(key.upper())
         if head is None:
             raise ConfigError(f"variant '{name}': '{key}' is not one of P, V, C")
         if value.lower() in ("random", "fix", "learned"):

@@ -10,9 +10,6 @@ import logging
 import threading
 import time
 import zlib
-from dataclasses import dataclass
-from pathlib import Path
-
 import torch
 
 from saavn_common.bus import wire
@@ -23,40 +20,11 @@ from saavn_common.rl.networks import load_arrays, template
 from saavn_common.rl.trajectory import RolloutStorage, chunk_spec
 from saavn_common.device import resolve_device
 from saavn_common.rl.variants import parse_variant
-from saavn_common.service import Heartbeater, decode_control, fetch_run_config, wait_for
+from saavn_common.service import Service, fetch_run_config, wait_for
+
+from .options import WorkerOptions
 
 log = logging.getLogger("saavn.sim_worker")
-
-
-@dataclass
-class WorkerOptions:
-    """One sim worker (the run's configuration itself comes from the learner over the bus)."""
-
-    run_id: str
-    """bus run id shared by the learner, workers and evaluator."""
-    worker_id: str
-    """this instance's id (unique; chunks and heartbeats carry it)."""
-    data_root: Path
-    """the SoundSpaces tree (the same data as the learner's, on this machine)."""
-    num_envs: int | None = None
-    """environments K (None: the run's dist.envs_per_worker, i.e. num_envs / chunks_per_update)."""
-    device: str = "cpu"
-    """torch device for batched inference."""
-    threads: int = 1
-    """torch CPU threads."""
-    seed: int | None = None
-    """env/torch seed (None: derived from worker_id, so replicas differ)."""
-    max_chunks: int = 0
-    """exit after this many chunks (0 = run until stopped)."""
-    metrics_port: int | None = None
-    """Prometheus port (0 = any free port, None = no metrics server)."""
-    wait_timeout_s: float | None = None
-    """give up (exit 0) after this long without a learner at start-up (None = wait forever)."""
-    resync_s: float = 5.0
-    """waiting this long for newer weights, query the learner's weights/latest (a broadcast lost in a router
-    restart, or a restarted learner) and again every resync_s; a line is logged every 30 s of waiting"""
-    exit_when_done: bool = False
-    """stop (exit 0) once the learner's heartbeat says the run reached its --steps (compose: nothing else stops it)"""
 
 
 class _TimedEnv:
@@ -77,13 +45,15 @@ class _TimedEnv:
         return getattr(self._venv, name)
 
 
-class SimWorker:
+class SimWorker(Service):
+    """Samples T-step chunks with the newest weights; stateless (config and weights come from the learner)."""
+
+    ROLE = "sim_worker"
+
     def __init__(self, bus: RunBus, opts: WorkerOptions, stop: threading.Event) -> None:
-        self.bus, self.opts, self.stop = bus, opts, stop
-        self.id = opts.worker_id
-        self.metrics = WorkerMetrics(opts.run_id, self.id)
-        self.port = self.metrics.serve(opts.metrics_port) if opts.metrics_port is not None else 0
-        self.status, self.version, self.seq = "starting", -1, 0
+        super().__init__(bus, opts, stop, WorkerMetrics)
+        self.opts: WorkerOptions = opts
+        self.version, self.seq = -1, 0
         self.epoch = 0  # the learner epoch of the loaded weights (wire.Weights.epoch)
         self.resent = 0  # extra chunks sampled because the learner stayed at our version (chunks lost in transit)
         self.steps = 0
@@ -94,23 +64,17 @@ class SimWorker:
         self._weights_arrived = threading.Event()
         self.load_latency: list[float] = []
         self.recv_latency: list[float] = []
-        self.heart = Heartbeater(bus, "sim_worker", self.id, self._state, metrics_port=self.port)
-        bus.subscribe_control(self._on_control)
         if opts.exit_when_done:
             bus.subscribe_heartbeats(self._on_heartbeat)
 
     # -------------------------------------------------------------------------------------------- bus callbacks
-    def _state(self) -> dict:
+    def heartbeat_fields(self) -> dict:
         return {"status": self.status, "policy_version": self.version, "epoch": self.epoch, "steps": self.steps,
                 "counters": {"chunks": self.seq, "envs": getattr(self, "K", 0), "resent": self.resent}}
 
-    def _on_control(self, _key: str, payload: bytes) -> None:
-        ctl = decode_control(self.bus, payload, "sim_worker", self.id)
-        if ctl is None:
-            return
-        if ctl.command == "stop":
-            self.stop.set()
-        elif ctl.command == "pause":
+    def on_command(self, ctl: wire.Control) -> None:
+        super().on_command(ctl)
+        if ctl.command == "pause":
             self.paused.set()
         elif ctl.command == "resume":
             self.paused.clear()
@@ -136,11 +100,10 @@ class SimWorker:
         from saavn_common.data import SoundSpacesData
         from saavn_common.env.vector import VectorEnv
 
-        cfg = fetch_run_config(self.bus, self.stop, self.opts.wait_timeout_s)
+        cfg = fetch_run_config(self.bus, self.stop, self.opts.wait_timeout)
         if cfg is None:
             return False
         self.cfg = cfg
-        torch.set_num_threads(self.opts.threads)
         self.device = resolve_device(self.opts.device)
         seed = self.opts.seed if self.opts.seed is not None else zlib.crc32(self.id.encode()) & 0x7FFFFFFF
         torch.manual_seed(seed)
@@ -163,7 +126,7 @@ class SimWorker:
         self.publisher = self.bus.chunk_publisher(self.id)
         self.bus.subscribe_weights(self._on_weights)
         self.status = "waiting_weights"
-        first = wait_for(self.bus.fetch_latest_weights, "weights", self.stop, self.opts.wait_timeout_s,
+        first = wait_for(self.bus.fetch_latest_weights, "weights", self.stop, self.opts.wait_timeout,
                          run_id=self.bus.run_id)
         if first is None:
             return False
@@ -208,9 +171,7 @@ class SimWorker:
         self.version, self.epoch = w.version, w.epoch
 
     # -------------------------------------------------------------------------------------------- loop
-    def run(self) -> int:
-        if not self.setup():
-            return 0
+    def loop(self) -> int:
         limit = self.cfg.dist.worker_chunks_per_version
         version, used = (self.epoch, self.version), 0  # chunks sampled with the loaded weights
         waiting_since = asked = time.monotonic()
@@ -275,10 +236,7 @@ class SimWorker:
         return latest is not None
 
     def close(self) -> None:
-        self.status = "stopping"
-        self.heart.beat()
-        self.heart.close()
-        self.metrics.close()
+        super().close()
         lat = sorted(self.load_latency[1:])  # the first load is the start-up fetch, not a broadcast
         recv = sorted(self.recv_latency)
         if lat and recv:

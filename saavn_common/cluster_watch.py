@@ -1,0 +1,109 @@
+"""What ``saavn up`` sees of its run on the bus: heartbeats and eval results → the live progress line, the
+learner's state, and the final evaluation on the test split (requested from the evaluator, awaited, bounded)."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections import deque
+
+from .bus import wire
+from .bus.channels import RunBus
+
+
+class BusWatch:
+    """Subscribes to one run's heartbeats and eval results (zenoh threads only store them)."""
+
+    def __init__(self, bus: RunBus, workers: int, steps: int) -> None:
+        self.bus, self.workers, self.steps = bus, workers, steps
+        self.heartbeats: dict[tuple[str, str], tuple[wire.Heartbeat, float]] = {}
+        self.evals: list[tuple[wire.EvalResult, float]] = []
+        self._lock = threading.Lock()
+        self.samples: deque[tuple[float, int]] = deque(maxlen=64)
+        self.t0 = time.monotonic()
+        bus.subscribe_heartbeats(self._on_heartbeat)
+        bus.subscribe_eval(self._on_eval)
+
+    def _on_heartbeat(self, _key: str, payload: bytes) -> None:
+        try:
+            hb = wire.decode(payload, wire.Heartbeat, run_id=self.bus.run_id)
+        except wire.WireError:
+            return
+        with self._lock:
+            self.heartbeats[(hb.role, hb.id)] = (hb, time.monotonic())
+            if hb.role == "learner":
+                self.samples.append((time.monotonic(), hb.steps))
+
+    def _on_eval(self, _key: str, payload: bytes) -> None:
+        try:
+            res = wire.decode(payload, wire.EvalResult, run_id=self.bus.run_id)
+        except wire.WireError:
+            return
+        with self._lock:
+            self.evals.append((res, time.monotonic()))
+
+    def latest(self, role: str, window_s: float = 10.0) -> list[wire.Heartbeat]:
+        now = time.monotonic()
+        with self._lock:
+            return [hb for (r, _), (hb, t) in self.heartbeats.items() if r == role and now - t < window_s
+                    and hb.status != "stopping"]
+
+    def learner_state(self) -> wire.Heartbeat | None:
+        """The learner's newest heartbeat (its last one, status 'stopping', says whether the run is done)."""
+        with self._lock:
+            hbs = [(t, hb) for (r, _), (hb, t) in self.heartbeats.items() if r == "learner"]
+        return max(hbs, key=lambda x: x[0])[1] if hbs else None
+
+    def steps_per_s(self) -> float:
+        with self._lock:
+            s = list(self.samples)
+        now = time.monotonic()
+        recent = [x for x in s if now - x[0] <= 15.0] or s[-2:]
+        if len(recent) < 2 or recent[-1][0] <= recent[0][0]:
+            return 0.0
+        return (recent[-1][1] - recent[0][1]) / (recent[-1][0] - recent[0][0])
+
+    def progress_line(self) -> str:
+        hb = self.learner_state()
+        el = time.monotonic() - self.t0
+        if hb is None:
+            return f"[{el:5.0f}s] starting: waiting for the learner ..."
+        step, target = hb.steps, hb.steps_target or self.steps
+        running = [w for w in self.latest("sim_worker") if w.status in ("running", "waiting_weights")]
+        vers = ",".join(f"v{w.policy_version}" for w in sorted(running, key=lambda w: w.id))
+        line = (f"[{el:5.0f}s] step {step}/{target} ({100 * step / max(target, 1):.0f}%)  "
+                f"{self.steps_per_s():6.0f} steps/s  v{hb.policy_version}  lag {hb.lag:.1f}  "
+                f"workers {len(running)}/{self.workers}" + (f" ({vers})" if vers else ""))
+        with self._lock:
+            evals = [e for e, _ in self.evals]
+        if evals:
+            v = max(e.policy_version for e in evals)
+            at = {e.env: e for e in evals if e.policy_version == v}
+            e = at.get("clean") or next(iter(at.values()))
+            line += (f"  eval v{v} {e.env}: SR {float(e.metrics.get('success', float('nan'))):.2f} "
+                     f"SPL {float(e.metrics.get('spl', float('nan'))):.2f}")
+        return line
+
+    def final_evaluation(self, split: str, episodes: int, timeout_s: float, alive) -> list[wire.EvalResult]:
+        """Ask the evaluator for ``split`` on the newest version and wait (bounded, while ``alive()``) until its
+        results stop coming and it is no longer evaluating."""
+        t_req = time.monotonic()
+        self.bus.send_control(wire.Control(run_id=self.bus.run_id, command="eval", target="evaluator",
+                                           split=split, episodes=episodes))
+        print(f"final evaluation on {split} ({episodes} episodes per environment) ...", file=sys.stderr, flush=True)
+        while time.monotonic() < t_req + timeout_s and alive():
+            time.sleep(0.5)
+            with self._lock:
+                got = [(e, t) for e, t in self.evals if t >= t_req and e.split == split]
+                hb = next((v for k, v in self.heartbeats.items() if k[0] == "evaluator"), None)
+            if not got or hb is None:
+                continue
+            last = max(t for _, t in got)
+            if hb[1] > last + 0.5 and hb[0].status != "evaluating" and time.monotonic() - last > 1.5:
+                return [e for e, _ in got]
+        with self._lock:
+            got = [(e, t) for e, t in self.evals if t >= t_req and e.split == split]
+        if not got:
+            print("warning: no final evaluation results arrived (see logs/evaluator.log)", file=sys.stderr)
+        return [e for e, _ in got]

@@ -1,0 +1,158 @@
+"""Scoring one weight version: each requested environment evaluated (the shared ``rl/evaluation.py:evaluate``),
+the random-policy reference once per split and env, results appended to ``RUN_DIR/eval/`` and published on the bus,
+sampled episodes recorded to MCAP, the table and plot redrawn."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from saavn_common.atomic import atomic_write_text
+from saavn_common.bus.channels import RunBus
+from saavn_common.bus.recording import Recorder
+from saavn_common.bus.wire import EvalResult, Weights, WireError
+from saavn_common.data import SoundSpacesData
+from saavn_common.device import resolve_device
+from saavn_common.env.vector import VectorEnv
+from saavn_common.errors import ConfigError
+from saavn_common.rl.evaluation import evaluate
+
+from saavn_common.rl import eval_envs as envmod
+from .plot import plot_learning_curve
+from saavn_common.rl.eval_results import BASELINE, BASELINE_VERSION, ResultRow, ResultsStore
+from .runspec import RunSpec, build_nets, load_weights, needs_attacker
+from .sampling import EpisodeSampler
+from saavn_common.rl.eval_table import render_report
+
+log = logging.getLogger("saavn.evaluator")
+
+
+@dataclass
+class Request:
+    """One evaluation to do: a decoded version, where and how."""
+
+    weights: Weights
+    split: str
+    envs: list[str]
+    episodes: int
+    reason: str
+
+
+class Scorer:
+    """The data, networks and result store of one evaluator; ``score(request)`` evaluates one version."""
+
+    def __init__(self, opts, spec: RunSpec, bus: RunBus, metrics, instance_id: str, stop: threading.Event) -> None:
+        self.opts, self.spec, self.bus, self.metrics, self.id, self.stop = opts, spec, bus, metrics, instance_id, stop
+        cfg = spec.cfg
+        dataset = opts.dataset or cfg.dataset
+        self.data = SoundSpacesData(opts.data_root, dataset)
+        splits = self.data.splits()
+        self.split = opts.split or spec.default_split(splits)
+        if self.split not in splits:
+            raise ConfigError(f"--split {self.split!r} is not in {opts.data_root} ({dataset}); has: {', '.join(splits)}")
+        self.env_names = envmod.parse_env_names(opts.envs)
+        self.eval_envs = envmod.resolve(self.env_names, cfg.env, spec.variant, cfg.num_attackers)
+        skipped = sorted(set(self.env_names) - {e.name for e in self.eval_envs})
+        if skipped:
+            log.info("variant %s learns no attacker heads: skipping env(s) %s", cfg.variant, ", ".join(skipped))
+        if not self.eval_envs:
+            raise ConfigError("--envs: none of the named evaluation envs applies to this run")
+        probe_cfg = envmod.env_config(envmod.LEARNED if needs_attacker(spec) else "clean", cfg.env, spec.variant,
+                                      cfg.num_attackers)
+        probe = VectorEnv(self.data, self.split, 1, probe_cfg, seed=cfg.seed)
+        self.device = resolve_device(opts.device)
+        self.models = build_nets(spec, probe, self.device)
+        probe.close()
+        self.models.agent.eval()
+        if self.models.attacker is not None:
+            self.models.attacker.eval()
+        self.eval_dir = Path(opts.out) / "eval"
+        self.store = ResultsStore(self.eval_dir)
+
+    def score(self, req: Request) -> list[ResultRow] | None:
+        """Evaluate one version on every env of the request (results written as each env finishes); None when the
+        weights do not fit the networks or the split is missing (logged)."""
+        w = req.weights
+        try:
+            load_weights(self.models, w)
+        except WireError as exc:
+            log.error("weights v%d do not fit this run's networks: %s", w.version, exc)
+            return None
+        if req.split not in self.data.splits():
+            log.error("evaluation split %r is not in the data; has %s", req.split, ", ".join(self.data.splits()))
+            return None
+        cfg = self.spec.cfg
+        eval_envs = envmod.resolve(req.envs, cfg.env, self.spec.variant, cfg.num_attackers)
+        log.info("evaluating v%d (%s, %d steps) on %s: %s, %d episodes each", w.version, req.reason, w.steps,
+                 req.split, ", ".join(e.name for e in eval_envs), req.episodes)
+        rec = Recorder(Path(self.opts.out) / "recordings",
+                       f"evaluator-v{w.version:06d}-{req.split}-{int(time.time() * 1000)}") if self.opts.record else None
+        rows: list[ResultRow] = []
+        try:
+            if cfg.variant != BASELINE:  # first, so the reference is on disk before this version's results go out
+                for env in eval_envs:
+                    if not self.stop.is_set() and not self.store.has_baseline(req.split, env.name):
+                        self._baseline(env, req)
+            for env in eval_envs:
+                rows.append(self._env(w, env, req, rec))
+        finally:
+            if rec is not None:
+                rec.close()
+        self.write_reports()
+        return rows
+
+    def _env(self, w: Weights, env: envmod.EvalEnv, req: Request, rec: Recorder | None) -> ResultRow:
+        cfg = self.spec.cfg
+        sampler = EpisodeSampler(env.name, req.split, w.version, min(self.opts.record, req.episodes), self.stop)
+        t0 = time.monotonic()
+        with torch.no_grad():
+            agg = evaluate(self.data, req.split, env.cfg, self.models.agent,
+                           self.models.attacker if env.uses_attacker_net else None, req.episodes, self.opts.num_envs,
+                           cfg.seed + 1, self.device, cfg.eval_deterministic, observer=sampler)
+        dt = time.monotonic() - t0
+        row = ResultRow.from_aggregate(agg, run_id=self.bus.run_id, policy_version=w.version, split=req.split,
+                                       env=env.name, variant=cfg.variant, steps=w.steps, duration_s=dt)
+        self.store.add([row])
+        result = EvalResult(run_id=self.bus.run_id, policy_version=w.version, split=req.split, env=env.name,
+                            episodes=row.episodes, metrics={**row.metrics, "steps": w.steps, "duration_s": dt},
+                            variant=cfg.variant, evaluator_id=self.id)
+        try:
+            self.bus.publish_eval(result)
+        except Exception as exc:  # a closed session while stopping: the files still have the row
+            log.warning("could not publish the eval result of %s: %s", env.name, exc)
+        self.metrics.record_result(env.name, req.split, w.version, row.episodes, row.metrics, dt)
+        if rec is not None:
+            rec.write_eval({"policy_version": w.version, "env": env.name, "split": req.split,
+                            "metrics": row.metrics, "steps": w.steps, "variant": cfg.variant})
+            for episode, scene in sampler.records:
+                rec.write_episode(episode, scene)
+        log.info("v%d %-10s SPL %.3f±%.3f  SR %.3f  R_mean %.2f±%.2f  (%d episodes, %.1f s)", w.version, env.name,
+                 row.metric("spl"), row.metric("spl_se"), row.metric("success"), row.metric("r_mean"),
+                 row.metric("r_mean_se"), row.episodes, dt)
+        return row
+
+    def _baseline(self, env: envmod.EvalEnv, req: Request) -> None:
+        """The random policy with perfect stopping in the same env (once per split and env): the reference row of
+        the table, like the paper's 'Random'. In the learned-attacker env it faces this version's attacker."""
+        cfg = self.spec.cfg
+        t0 = time.monotonic()
+        agg = evaluate(self.data, req.split, env.cfg, None, self.models.attacker if env.uses_attacker_net else None,
+                       req.episodes, self.opts.num_envs, cfg.seed + 1, self.device)
+        row = ResultRow.from_aggregate(agg, run_id=self.bus.run_id, policy_version=BASELINE_VERSION,
+                                       split=req.split, env=env.name, variant=BASELINE, steps=-1,
+                                       duration_s=time.monotonic() - t0)
+        self.store.add([row])
+        log.info("baseline %-10s SPL %.3f  SR %.3f  R_mean %.2f  (random policy, perfect stopping)", env.name,
+                 row.metric("spl"), row.metric("success"), row.metric("r_mean"))
+
+    def write_reports(self) -> None:
+        text = render_report(self.store.rows, self.opts.table_rows, self.spec.variant)
+        atomic_write_text(self.eval_dir / "table.md", text)
+        plot_learning_curve(self.store.rows, self.eval_dir / "learning_curve.png", self.split,
+                            f"{self.spec.cfg.variant}: evaluation on {self.split} ({self.bus.run_id})")
+        log.info("evaluation table (%s):\n%s", self.eval_dir / "table.md", text)
