@@ -58,6 +58,7 @@ services:
       - --steps=${SAAVN_STEPS:-1000000}
       - --out=/runs/${SAAVN_RUN_ID:-compose}
       - --metrics-port=9101
+      - --metrics-addr=0.0.0.0  # scraped by the prometheus container (default: loopback only)
       - --set=dist.ckpt_every=${SAAVN_CKPT_EVERY:-20}
       - --resume
     stop_grace_period: 60s   # SIGTERM writes a checkpoint before exit
@@ -83,6 +84,7 @@ services:
       - --data-root=/data/${SAAVN_PRESET:-tiny}
       - --num-envs=${SAAVN_ENVS_PER_WORKER:-4}
       - --metrics-port=9102
+      - --metrics-addr=0.0.0.0  # scraped by the prometheus container (default: loopback only)
       - --exit-when-done
     # a quarter of the learner's CPU weight (default 1024) when they compete: the update is the throughput
     # ceiling; workers sample with what it leaves (saavn up does the same with niceness)
@@ -100,6 +102,7 @@ services:
       - --data-root=/data/${SAAVN_PRESET:-tiny}
       - --out=/runs/${SAAVN_RUN_ID:-compose}
       - --metrics-port=9103
+      - --metrics-addr=0.0.0.0  # scraped by the prometheus container (default: loopback only)
       - --episodes=${SAAVN_EVAL_EPISODES:-50}
       - --every=${SAAVN_EVAL_EVERY:-1}
       - --exit-when-done

@@ -236,16 +236,23 @@ class Service:
         self.metrics.close()
 
 
-def service_main(options_cls: type, make: Callable[[RunBus, Any, threading.Event], Service], argv: list[str] | None,
-                 *, prog: str, doc: str, role: str) -> int:
-    """The ``__main__`` of a service: parse, log, open the bus, build, run, close; a user mistake is one line."""
-    from .bus.session import add_bus_args, bus_config_from_args, open_session
+def service_parser(options_cls: type, *, prog: str, doc: str, role: str) -> argparse.ArgumentParser:
+    """The flags of a service: the bus's (with its certificate role) and its options dataclass's."""
+    from .bus.session import add_bus_args
 
     p = argparse.ArgumentParser(prog=prog, description=doc.strip().splitlines()[0])
     add_bus_args(p, role=role)
     optmod.add_options(p.add_argument_group(f"{role} options"), options_cls)
     p.set_defaults(run_id=os.environ.get("SAAVN_RUN_ID", "default"))
-    args = p.parse_args(argv)
+    return p
+
+
+def service_main(options_cls: type, make: Callable[[RunBus, Any, threading.Event], Service], argv: list[str] | None,
+                 *, prog: str, doc: str, role: str) -> int:
+    """The ``__main__`` of a service: parse, log, open the bus, build, run, close; a user mistake is one line."""
+    from .bus.session import bus_config_from_args, open_session
+
+    args = service_parser(options_cls, prog=prog, doc=doc, role=role).parse_args(argv)
     setup_logging(args.log_level)
     stop = stop_on_signals()
 
