@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 import uuid
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, ClassVar
@@ -26,6 +27,7 @@ from . import options as optmod
 from .bus import keys, wire
 from .bus.channels import RunBus
 from .errors import UserError
+from .ratelimit import RateLimitedLog
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +85,31 @@ class Heartbeater:
         self._thread.join(timeout=2 * self.period + 1)
 
 
+class Inbox:
+    """The newest few payloads a bus callback stashed (weights: decoded later, between chunks / evaluations).
+    More than one, so a garbage message arriving after a valid one cannot knock the valid one out."""
+
+    def __init__(self, size: int = 4) -> None:
+        self._items: deque[tuple[bytes, float]] = deque(maxlen=size)
+        self._lock = threading.Lock()
+
+    def put(self, payload: bytes, arrived: float | None = None) -> None:
+        with self._lock:
+            self._items.append((payload, time.time() if arrived is None else arrived))
+
+    def put_if_empty(self, payload: bytes, arrived: float = 0.0) -> None:
+        """A queried payload: only when nothing newer came in by broadcast meanwhile."""
+        with self._lock:
+            if not self._items:
+                self._items.append((payload, arrived))
+
+    def take(self) -> list[tuple[bytes, float]]:
+        """Everything stashed, newest first (and the inbox emptied)."""
+        with self._lock:
+            items, self._items = list(self._items), deque(maxlen=self._items.maxlen)
+        return items[::-1]
+
+
 def wait_for(fetch: Callable[[float], bytes | None], what: str, stop: threading.Event, timeout_s: float | None,
              poll_s: float = 1.0, run_id: str = "") -> bytes | None:
     """Ask a queryable until it answers; None if ``stop`` is set first; UserError after ``timeout_s``."""
@@ -124,14 +151,6 @@ def check_data_root(root: str | os.PathLike) -> Path:
     return path
 
 
-def decode_control(bus: RunBus, payload: bytes, role: str, iid: str) -> "wire.Control | None":
-    """A well-formed Control for this run addressed to ``all``, ``role`` or this instance; else None (logged)."""
-    try:
-        ctl = wire.decode(payload, wire.Control, run_id=bus.run_id)
-    except wire.WireError as exc:
-        log.warning("control message refused: %s", exc)
-        return None
-    return ctl if ctl.addressed_to(role, iid) else None
 
 
 def exit_on_user_error(body: Callable[[], int]) -> int:
@@ -191,6 +210,7 @@ class Service:
         self.metrics = metrics_cls(bus.run_id, self.id)  # a bus/telemetry.py ServiceMetrics subclass
         self.port = self.metrics.serve(opts.metrics_port, opts.metrics_addr) if opts.metrics_port is not None else 0
         self.heart: Heartbeater | None = None
+        self.warn = RateLimitedLog(log)
 
     # --- what a service overrides ---------------------------------------------------------------------------------
     def heartbeat_fields(self) -> dict[str, Any]:
@@ -223,9 +243,19 @@ class Service:
             return 0
         return self.loop()
 
+    def decode(self, payload: bytes, cls: type, kind: str, **kw: Any) -> Any:
+        """A message of this run, or None: a refusal is counted (``saavn_messages_rejected_total``) and logged at
+        most once a minute per kind and reason, so a flood of garbage neither fills the log nor slows us down."""
+        try:
+            return wire.decode(payload, cls, run_id=self.bus.run_id, **kw)
+        except wire.WireError as exc:
+            self.metrics.messages_rejected.labels(kind=kind, reason=exc.reason).inc()
+            self.warn.warning(f"{kind}/{exc.reason}", "%s message refused: %s", kind, exc)
+            return None
+
     def _on_control(self, _key: str, payload: bytes) -> None:
-        ctl = decode_control(self.bus, payload, self.ROLE, self.id)
-        if ctl is not None:
+        ctl = self.decode(payload, wire.Control, "control")
+        if ctl is not None and ctl.addressed_to(self.ROLE, self.id):
             self.on_command(ctl)
 
     def close(self) -> None:

@@ -4,6 +4,7 @@ itself and still asks the evaluator for a final test-split evaluation)."""
 
 from __future__ import annotations
 
+import logging
 import queue
 import threading
 import time
@@ -11,6 +12,9 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from saavn_common.bus import wire
+from saavn_common.bus.telemetry import EvaluatorMetrics
+from saavn_common.ratelimit import RateLimitedLog
+from saavn_common.service import Inbox
 from services.evaluator.service import Evaluator
 from services.sim_worker.options import WorkerOptions
 from services.sim_worker.worker import SimWorker
@@ -74,7 +78,8 @@ def bare_evaluator(current: int | None, last: int | None) -> Evaluator:
     ev.bus = FakeBus()
     ev.opts = SimpleNamespace(every=1)
     ev.stop, ev._wake, ev._lock = threading.Event(), threading.Event(), threading.Lock()
-    ev._pending, ev._requests = None, queue.Queue()
+    ev.inbox, ev._requests = Inbox(), queue.Queue()
+    ev.metrics, ev.warn = EvaluatorMetrics(RUN, "evaluator-t"), RateLimitedLog(logging.getLogger("test"))
     ev._current = None if current is None else SimpleNamespace(version=current)
     ev.last_version = last
     ev.final_version, ev._final_t = None, 0.0

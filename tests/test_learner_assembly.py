@@ -17,7 +17,7 @@ from saavn_common.rl.config import ModelConfig, PPOConfig
 from saavn_common.rl.ppo import PPOLearner
 from saavn_common.rl.trajectory import Batch, RolloutStorage, batch_from_chunks, chunk_spec, revalue_chunk
 from saavn_common.rl.variants import parse_variant
-from services.learner.learner import ChunkIngest
+from services.learner.learner import ChunkIngest, reward_bound
 
 import rl_helpers  # noqa: F401  (one torch thread per xdist worker)
 from env_world import nine_node_world as _world
@@ -176,3 +176,19 @@ def test_rejections_by_reason_and_queue_drops_are_counted():
     assert ing.dropped == 1 and _sample(m, "saavn_learner_queue_dropped_total") == 1
     assert _sample(m, "saavn_learner_queue_depth_chunks") == 2
     assert ing.next_chunk(0, 0.1)[0].seq == 0
+
+
+def test_forged_rewards_beyond_the_reward_definition_are_rejected_and_counted():
+    """A chunk posing as a worker with rewards of 1e9 (a hostile peer's) never reaches the update."""
+    venv, models, actor, storage, _ = _setup()
+    bound = reward_bound(EnvConfig(), grid_size=1.0)
+    assert 11.0 < bound < 11.2  # success 10 + one 1 m cell of progress + the slack 0.01, and a float32 margin
+    spec = chunk_spec(venv.obs_spec, venv.head_sizes, venv.num_attackers, T, 64, reward_bound=bound)
+    _, chunk = _roll(actor, storage, models, 0)
+    assert np.abs(chunk.arrays["rewards"]).max() <= bound  # what the env really gives passes
+    ing, m = _ingest(spec)
+    assert ing.accept(chunk.encode(), 0) is not None
+    forged = dataclasses.replace(chunk, arrays={**chunk.arrays, "rewards": chunk.arrays["rewards"] * 0 + 1e9})
+    assert ing.accept(forged.encode(), 0) is None
+    assert ing.rejected == {"value_range": 1}
+    assert _sample(m, "saavn_learner_chunks_rejected_total", reason="value_range") == 1

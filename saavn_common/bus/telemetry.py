@@ -42,6 +42,9 @@ class ServiceMetrics:
         info.labels(role=self.ROLE, run_id=run_id, instance=self.instance_id).set(1)
         Gauge("saavn_service_start_time_seconds", "Unix time the service started",
               registry=self.registry).set(time.time())
+        self.messages_rejected = Counter("saavn_messages_rejected_total", "Bus messages refused on decode, by kind "
+                                         "(control, weights, heartbeat) and wire.REASONS reason", ["kind", "reason"],
+                                         registry=self.registry)
         self._server = None
         self.port: int | None = None
 

@@ -19,9 +19,9 @@ import time
 
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.telemetry import EvaluatorMetrics
-from saavn_common.bus.wire import Control, Heartbeat, Weights, WireError, decode
+from saavn_common.bus.wire import Control, Heartbeat, Weights
 from saavn_common.errors import UserError
-from saavn_common.service import Service, fetch_run_config
+from saavn_common.service import Inbox, Service, fetch_run_config
 
 from saavn_common.rl import eval_envs as envmod
 from .options import EvaluatorOptions
@@ -42,8 +42,7 @@ class Evaluator(Service):
         super().__init__(bus, opts, stop, EvaluatorMetrics)
         self.opts: EvaluatorOptions = opts
         self._wake = threading.Event()
-        self._lock = threading.Lock()
-        self._pending: bytes | None = None   # newest weights payload not looked at yet
+        self.inbox = Inbox()   # newest weights payloads not looked at yet
         self._requests: queue.Queue[Control] = queue.Queue(maxsize=16)   # on-demand evaluations (Control "eval")
         self._current: Weights | None = None  # the newest decoded version
         self.evaluations = 0
@@ -91,8 +90,7 @@ class Evaluator(Service):
 
     # --- bus callbacks (zenoh threads: stash and return) ------------------------------------------------------------
     def on_weights(self, _key: str, payload: bytes) -> None:
-        with self._lock:
-            self._pending = payload
+        self.inbox.put(payload)
         self._wake.set()
 
     def on_command(self, ctl: Control) -> None:
@@ -106,11 +104,8 @@ class Evaluator(Service):
 
     def on_heartbeat(self, _key: str, payload: bytes) -> None:
         """The learner's heartbeat says ``done`` at its --steps: evaluate its last version (when due), then stop."""
-        try:
-            hb = decode(payload, Heartbeat, run_id=self.bus.run_id)
-        except WireError:
-            return
-        if hb.role == "learner" and hb.done and self.final_version is None:
+        hb = self.decode(payload, Heartbeat, "heartbeat")
+        if hb is not None and hb.role == "learner" and hb.done and self.final_version is None:
             log.info("the learner reached the run's step target at v%d: evaluating it, then stopping",
                      hb.policy_version)
             self.final_version, self._final_t = hb.policy_version, time.monotonic()
@@ -125,14 +120,11 @@ class Evaluator(Service):
 
     # --- weights -----------------------------------------------------------------------------------------------------
     def _take_pending(self) -> Weights | None:
-        with self._lock:
-            data, self._pending = self._pending, None
-        if data is None:
-            return None
-        try:
-            w = decode(data, Weights, run_id=self.bus.run_id)
-        except WireError as exc:
-            log.warning("ignoring weights that do not decode: %s", exc)
+        for data, _t in self.inbox.take():  # newest first: the newest that decodes
+            w = self.decode(data, Weights, "weights")
+            if w is not None:
+                break
+        else:
             return None
         if self.last_version is not None and w.version < self.last_version:
             # a fresh learner in this run directory (versions restart): follow it from here

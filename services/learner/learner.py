@@ -32,6 +32,7 @@ from saavn_common.bus.telemetry import LearnerMetrics
 from saavn_common.config import to_dict
 from saavn_common.device import resolve_device
 from saavn_common.errors import UserError
+from saavn_common.ratelimit import RateLimitedLog
 from saavn_common.rl.actor import build_models
 from saavn_common.rl.checkpoint import (keep_checkpoint, read_checkpoint, restore_training, rng_state, training_state,
                                          write_checkpoint)
@@ -61,6 +62,7 @@ class ChunkIngest:
         self.rejected: dict[str, int] = {}
         self.stale_counts = {"dropped": 0, "corrected": 0, "other_epoch": 0}
         self.dropped = 0
+        self.warn = RateLimitedLog(log)  # a flood of garbage: one line per reason per minute (all counted)
         metrics.queue_depth.set_function(self.q.qsize)
 
     def on_payload(self, _key: str, payload: bytes) -> None:
@@ -84,7 +86,7 @@ class ChunkIngest:
         except wire.WireError as exc:
             self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
             self.m.chunks_rejected.labels(reason=exc.reason).inc()
-            log.warning("chunk rejected (%s): %s", exc.reason, exc.detail)
+            self.warn.warning(exc.reason, "chunk rejected (%s): %s", exc.reason, exc.detail)
             return None
         if c.policy_epoch != epoch:
             self._stale("other_epoch")
@@ -252,11 +254,8 @@ class Learner(Service):
                              **{f"stale_{k}": v for k, v in ing.stale_counts.items()}}}
 
     def _on_heartbeat(self, _key: str, payload: bytes) -> None:
-        try:
-            hb = wire.decode(payload, wire.Heartbeat, run_id=self.bus.run_id)
-        except wire.WireError:
-            return
-        if hb.role == "sim_worker":
+        hb = self.decode(payload, wire.Heartbeat, "heartbeat")
+        if hb is not None and hb.role == "sim_worker":
             self.roster.on_heartbeat(hb, self.epoch, self.version)
 
     def on_command(self, ctl: wire.Control) -> None:

@@ -20,7 +20,7 @@ from saavn_common.rl.networks import load_arrays, template
 from saavn_common.rl.trajectory import RolloutStorage, chunk_spec
 from saavn_common.device import resolve_device
 from saavn_common.rl.variants import parse_variant
-from saavn_common.service import Service, fetch_run_config, wait_for
+from saavn_common.service import Inbox, Service, fetch_run_config, wait_for
 
 from .options import WorkerOptions
 
@@ -58,9 +58,7 @@ class SimWorker(Service):
         self.resent = 0  # extra chunks sampled because the learner stayed at our version (chunks lost in transit)
         self.steps = 0
         self.paused = threading.Event()
-        self._slot: bytes | None = None
-        self._slot_t = 0.0
-        self._slot_lock = threading.Lock()
+        self.inbox = Inbox()  # weights payloads from the zenoh thread, decoded between chunks on the main thread
         self._weights_arrived = threading.Event()
         self.load_latency: list[float] = []
         self.recv_latency: list[float] = []
@@ -82,17 +80,13 @@ class SimWorker(Service):
     def _on_heartbeat(self, _key: str, payload: bytes) -> None:
         """--exit-when-done: the learner's heartbeat says ``done`` once it reached its --steps, and this worker's
         part is over too (exit 0, so a restart policy `on-failure` leaves it stopped)."""
-        try:
-            hb = wire.decode(payload, wire.Heartbeat, run_id=self.bus.run_id)
-        except wire.WireError:
-            return
-        if hb.role == "learner" and hb.done and not self.stop.is_set():
+        hb = self.decode(payload, wire.Heartbeat, "heartbeat")
+        if hb is not None and hb.role == "learner" and hb.done and not self.stop.is_set():
             log.info("worker %s: the learner reached the run's step target; stopping", self.id)
             self.stop.set()
 
     def _on_weights(self, _key: str, payload: bytes) -> None:
-        with self._slot_lock:  # keep only the newest; decoding happens between chunks on the main thread
-            self._slot, self._slot_t = payload, time.time()
+        self.inbox.put(payload)
         self._weights_arrived.set()
 
     # -------------------------------------------------------------------------------------------- set-up
@@ -130,9 +124,7 @@ class SimWorker(Service):
                          run_id=self.bus.run_id)
         if first is None:
             return False
-        with self._slot_lock:  # a broadcast that raced the query may already be newer
-            if self._slot is None:
-                self._slot, self._slot_t = first, 0.0
+        self.inbox.put_if_empty(first)  # a broadcast that raced the query may already be newer
         self._swap_weights()
         self.actor.restart(seed)
         log.info("worker %s: %d envs of %s (%s), T=%d, policy version %d", self.id, self.K, cfg.train_split,
@@ -141,15 +133,11 @@ class SimWorker(Service):
         return True
 
     def _swap_weights(self) -> None:
-        with self._slot_lock:
-            payload, self._slot = self._slot, None
-            arrived = self._slot_t
-        if payload is None:
-            return
-        try:
-            w = wire.decode(payload, wire.Weights, run_id=self.bus.run_id, template=self.template)
-        except wire.WireError as exc:
-            log.warning("weights refused: %s", exc)
+        for payload, arrived in self.inbox.take():  # newest first: load the newest valid one
+            w = self.decode(payload, wire.Weights, "weights", template=self.template)
+            if w is not None:
+                break
+        else:
             return
         if not w.newer(self.epoch, self.version):
             return
@@ -223,9 +211,7 @@ class SimWorker(Service):
         learner answered."""
         latest = self.bus.fetch_latest_weights(timeout_s=1.0)
         if latest is not None:
-            with self._slot_lock:
-                if self._slot is None:
-                    self._slot, self._slot_t = latest, 0.0
+            self.inbox.put_if_empty(latest)
             self._weights_arrived.set()
         if waited >= self._next_wait_log:
             self._next_wait_log = waited + 30.0
