@@ -116,7 +116,10 @@ def test_stale_chunks_are_dropped_and_counted():
     assert ing.accept(data, version=4)[1] == 1            # lag 1 == max: accepted
     assert ing.accept(data, version=5) is None            # lag 2: dropped
     assert ing.accept(data, version=2) is None            # from a version this learner never had
-    assert ing.stale_counts == {"dropped": 2, "corrected": 0, "other_epoch": 0}
+    assert ing.accept(data, version=4) is None            # the same chunk delivered again: never counted twice
+    assert ing.stale_counts["duplicate"] == 1
+    ing.stale_counts["duplicate"] = 0
+    assert ing.stale_counts == {"dropped": 2, "corrected": 0, "other_epoch": 0, "duplicate": 0}
     assert _sample(m, "saavn_learner_stale_chunks_total", action="dropped") == 2
     assert _sample(m, "saavn_learner_steps_received_total") == T * K
 
@@ -145,7 +148,7 @@ def test_stale_chunks_can_be_corrected_with_current_critics():
     ing, m = _ingest(spec, stale="correct",
                      correct=lambda c: revalue_chunk(c, models.agent, models.attacker))
     got, lag = ing.accept(chunk.encode(), version=5)
-    assert lag == 5 and ing.stale_counts == {"dropped": 0, "corrected": 1, "other_epoch": 0}
+    assert lag == 5 and ing.stale_counts == {"dropped": 0, "corrected": 1, "other_epoch": 0, "duplicate": 0}
     assert _sample(m, "saavn_learner_stale_chunks_total", action="corrected") == 1
     assert not np.allclose(got.arrays["agent_value"], chunk.arrays["agent_value"])
     # the corrected values are the current critic on the chunk's own sequence (T+1 steps from hidden0)

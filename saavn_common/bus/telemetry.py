@@ -25,7 +25,7 @@ LAG_BUCKETS = (0, 1, 2, 3, 4, 6, 8, 12, 16, 32, 64)
 FAST_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
 SLOW_BUCKETS = (0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0)
 LOSS_TERMS = ("policy", "value", "entropy", "total")
-STALE_ACTIONS = ("dropped", "corrected", "other_epoch")
+STALE_ACTIONS = ("dropped", "corrected", "other_epoch", "duplicate")
 
 
 class ServiceMetrics:

@@ -60,7 +60,8 @@ class ChunkIngest:
         self.q: queue.Queue[bytes] = queue.Queue(maxsize=maxsize)
         self.max_lag, self.stale, self.correct = max_lag, stale, correct
         self.rejected: dict[str, int] = {}
-        self.stale_counts = {"dropped": 0, "corrected": 0, "other_epoch": 0}
+        self.stale_counts = {"dropped": 0, "corrected": 0, "other_epoch": 0, "duplicate": 0}
+        self.last_seq: dict[str, int] = {}  # per worker id: a chunk never counts twice
         self.dropped = 0
         self.warn = RateLimitedLog(log)  # a flood of garbage: one line per reason per minute (all counted)
         metrics.queue_depth.set_function(self.q.qsize)
@@ -99,6 +100,10 @@ class ChunkIngest:
                 return None
             c = self.correct(c)
             self._stale("corrected")
+        if c.seq <= self.last_seq.get(c.worker_id, -1):  # a re-delivery (a worker numbers its chunks 0, 1, 2 ...)
+            self._stale("duplicate")
+            return None
+        self.last_seq[c.worker_id] = c.seq
         self.m.policy_lag.observe(max(lag, 0))
         self.m.steps_received.inc(c.steps)
         return c, lag
