@@ -1,4 +1,4 @@
-"""A small preset on the mp3d-like fast path (numpy image sources, 1000 rays, -45 dB / 0.375 s, µ-law files)."""
+"""A small preset on the mp3d-like fast path (numpy image sources, kept ray-tracing room, -45 dB / 0.375 s, µ-law)."""
 
 from __future__ import annotations
 

@@ -23,7 +23,7 @@ from saavn_common.env.audio import convolve_truncated, spectrogram
 from fast_preset import FAST_SMALL
 
 SR = 16000
-PARAMS = {"sample_rate": SR, "ism_order": 2, "late_seed": 0, "ism": "numpy", "rt_rays": 1000, "tail_db": -45.0,
+PARAMS = {"sample_rate": SR, "ism_order": 2, "late_seed": 0, "ism": "numpy", "rt_rays": 2000, "tail_db": -45.0,
           "max_rir_s": 0.375}
 
 

@@ -22,9 +22,9 @@ from saavn_common.env.vector import VectorEnv
 
 from fast_preset import FAST_SMALL
 
-STEP_BOUND_S = 0.25
-# one ~110-node house: a source batch takes ~0.4-1 s here, far above a step (~2-10 ms)
-HOUSE = FAST_SMALL.with_(num_scenes=1, house_cells=((12, 12), (9, 9)), min_room_cells=3, max_room_cells=5)
+STEP_BOUND_S = 0.5
+# one ~190-node house: a source batch takes ~0.7-2 s here, far above a step (~2-10 ms)
+HOUSE = FAST_SMALL.with_(num_scenes=1, house_cells=((16, 16), (12, 12)), min_room_cells=3, max_room_cells=6)
 
 
 @pytest.fixture(scope="module")
@@ -80,3 +80,18 @@ def test_a_complete_tree_gets_no_pool_and_no_readiness_checks(tmp_path):
     data = SoundSpacesData(out, "mp3d")
     source = EnvSource.from_data(data, "train_telephone")
     assert source.ready is None and data._pool is None
+
+
+def test_a_lazy_tiny_tree_keeps_exact_synchronous_synthesis(tmp_path, monkeypatch):
+    from saavn_common.data.generate.presets import get_preset
+
+    out = tmp_path / "tiny"
+    make_dataset(get_preset("tiny").with_(num_scenes=1, house_cells=((4, 4), (4, 4))), out, seed=1, rirs="lazy",
+                 progress=False, workers=1)
+    monkeypatch.delenv("SAAVN_RIR_BACKGROUND", raising=False)
+    data = SoundSpacesData(out, "mp3d")
+    assert data.lazy_rirs and not data.background_rirs
+    source = EnvSource.from_data(data, "train_telephone")
+    assert source.ready is None and data._pool is None
+    monkeypatch.setenv("SAAVN_RIR_BACKGROUND", "1")   # opt in
+    assert SoundSpacesData(out, "mp3d").background_rirs

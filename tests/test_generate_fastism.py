@@ -11,7 +11,7 @@ from saavn_common.data.generate.presets import PRESETS, Y_OFFSET
 
 from test_generate_acoustics import SR, _direct_energy, _ild_db, _node, _plan
 
-FAST = {"sample_rate": SR, "late_seed": 0, "ism": "numpy", "rt_rays": 1000, "tail_db": -45.0, "max_rir_s": 0.375}
+FAST = {"sample_rate": SR, "late_seed": 0, "ism": "numpy", "rt_rays": 2000, "tail_db": -45.0, "max_rir_s": 0.375}
 
 
 def _ears(plan, receivers):
@@ -93,6 +93,6 @@ def test_fast_rirs_are_trimmed_and_capped_and_the_tail_keeps_its_energy():
     assert max(len(r) for r in fast.values()) <= int(0.375 * SR)
     full = acoustics.simulate_source(plan, src, SR, 2)   # v2: pyroomacoustics ISM, 2000 rays, -60 dB
     e = lambda r: float(np.sum(r.astype(np.float64) ** 2))  # noqa: E731
-    # total energy within 1 dB of the v2 model (the trimmed part is < -45 dB; 1000 rays vs 2000)
+    # the same tail as v2 (2000 rays): total energy within 0.1 dB (what is trimmed lies below -45 dB)
     for az in (0, 90):
-        assert abs(10 * np.log10(e(fast[(rcv, az)]) / e(full[(rcv, az)]))) < 1.0
+        assert abs(10 * np.log10(e(fast[(rcv, az)]) / e(full[(rcv, az)]))) < 0.1

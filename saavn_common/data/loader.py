@@ -12,6 +12,7 @@ import gzip
 import json
 import logging
 import math
+import os
 import struct
 import threading
 from dataclasses import dataclass, field
@@ -335,6 +336,11 @@ class SoundSpacesData:
         self.grid_size = float(dmeta.get("grid_size", layout.GRID_SIZE[dataset]))
         # a lazy tree whose RIRs were all precomputed (`saavn data rirs`) behaves exactly like a full one
         self.lazy_rirs = dmeta.get("rirs") == "lazy" and not dmeta.get("rirs_complete", False)
+        # environments on it never wait for synthesis (a background pool; play where RIRs exist): the manifest of a
+        # large preset asks for it, SAAVN_RIR_BACKGROUND=0/1 overrides (0: exact, synchronous lazy synthesis)
+        env = os.environ.get("SAAVN_RIR_BACKGROUND", "")
+        self.background_rirs = self.lazy_rirs and (env == "1" if env in ("0", "1")
+                                                   else bool(dmeta.get("rir_background", False)))
         self.scene_names = sorted(p.name for p in meta.iterdir() if (p / "graph.pkl").is_file())
         if not self.scene_names:
             raise DataError(f"{meta}: no scenes (no <scene>/graph.pkl)")
@@ -468,8 +474,8 @@ class SoundSpacesData:
 
     def start_rir_pool(self, warm: list[tuple[str, int]] = ()) -> None:
         """Start (once) the background process that fills this lazy tree, working through ``warm`` between
-        requests; later calls add their warm-up order. A no-op off a lazy tree."""
-        if not self.lazy_rirs:
+        requests; later calls add their warm-up order. A no-op unless :attr:`background_rirs`."""
+        if not self.background_rirs:
             return
         from .generate.lazy import SynthesisPool
 

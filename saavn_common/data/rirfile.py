@@ -33,6 +33,7 @@ ULAW_PEAK = float(ULAW_DECODE.max())
 _ORDER = np.argsort(ULAW_DECODE, kind="stable")
 _SORTED = ULAW_DECODE[_ORDER]
 _MIDS = (_SORTED[1:] + _SORTED[:-1]) / 2.0
+_LIN_TO_CODE = _ORDER[np.searchsorted(_MIDS, np.arange(-32768, 32768, dtype=np.float64))].astype(np.uint8)
 
 
 def ulaw_encode(x: np.ndarray) -> tuple[np.ndarray, float]:
@@ -41,9 +42,10 @@ def ulaw_encode(x: np.ndarray) -> tuple[np.ndarray, float]:
     # the peak as the file stores it (float32), so decode(encode(x)) equals a read of the written file bit for bit
     peak = float(np.float32(np.max(np.abs(x)))) if x.size else 0.0
     if peak == 0.0:
-        return np.full(x.shape, _ORDER[np.searchsorted(_MIDS, 0.0)], np.uint8), 0.0
-    codes = _ORDER[np.searchsorted(_MIDS, x * (ULAW_PEAK / peak))]
-    return codes.astype(np.uint8), peak
+        return np.full(x.shape, _LIN_TO_CODE[32768], np.uint8), 0.0
+    # to the 16-bit linear grid first (µ-law's finest step is 8 of its units), then a 65 536-entry table
+    lin = np.rint(np.clip(x * (ULAW_PEAK / peak), -ULAW_PEAK, ULAW_PEAK)).astype(np.int32)
+    return _LIN_TO_CODE[lin + 32768], peak
 
 
 def ulaw_decode(codes: np.ndarray, peak: float) -> np.ndarray:

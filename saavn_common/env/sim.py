@@ -58,7 +58,7 @@ class EnvSource:
         if not episodes:
             raise DataError(f"split '{split}' of {data.root} ({data.dataset}) has no episodes")
         ready = None
-        if getattr(data, "lazy_rirs", False):
+        if getattr(data, "background_rirs", False):
             # never wait for room acoustics: a background process synthesises the split's goal sources first
             # (most played first), then every node of its scenes; goals and attackers stay where RIRs exist
             data.start_rir_pool(warm_order(data, episodes))

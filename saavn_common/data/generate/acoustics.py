@@ -10,6 +10,8 @@ occluded source is heard only through reflection paths that pass the doorways.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pyroomacoustics as pra
 from pyroomacoustics.directivities import CardioidFamily, DirectionVector
@@ -138,13 +140,16 @@ def trim_tail(rir: np.ndarray, db: float = TAIL_DB) -> np.ndarray:
 
 def simulate_source(plan: FloorPlan, source: int, sample_rate: int, max_order: int,
                     receivers: np.ndarray | None = None, late_seed: int | None = 0, ism: str = "pra",
-                    rt_rays: int = RT_RAYS, tail_db: float = TAIL_DB) -> dict[tuple[int, int], np.ndarray]:
+                    rt_rays: int = RT_RAYS, tail_db: float = TAIL_DB,
+                    timings: dict | None = None) -> dict[tuple[int, int], np.ndarray]:
     """All binaural RIRs from ``source``: {(receiver, azimuth_folder): float32 (T, 2) (left, right)}.
 
     Early part: image sources up to ``max_order`` with cardioid ears; late part: ray-traced diffuse tail
     (``late_seed=None`` leaves it out). ``ism="numpy"`` finds the same image sources with
     :mod:`fastism` (order <= 2) and keeps the scene's ray-tracing room between sources; ``rt_rays`` and ``tail_db``
-    are the ray count and trim level (see the presets: tiny keeps the defaults, so its RIRs are unchanged)."""
+    are the ray count and trim level (see the presets: tiny keeps the defaults, so its RIRs are unchanged).
+    ``timings`` (a dict) receives the seconds of each stage."""
+    clock = time.perf_counter()
     if receivers is None:
         receivers = np.arange(len(plan.nodes))
     if ism == "numpy":
@@ -155,6 +160,7 @@ def simulate_source(plan: FloorPlan, source: int, sample_rate: int, max_order: i
         mono = _pra_ism(plan, source, sample_rate, max_order, receivers)
     else:
         raise ValueError(f"unknown image-source implementation {ism!r} (pra or numpy)")
+    clock = _lap(timings, "image sources", clock)
     if late_seed is not None:
         tails = late_tails(plan, source, receivers, sample_rate, max_order, late_seed, rt_rays=rt_rays,
                            reuse_room=ism == "numpy")
@@ -162,17 +168,31 @@ def simulate_source(plan: FloorPlan, source: int, sample_rate: int, max_order: i
             if len(tail) > len(mono[m]):
                 mono[m] = np.concatenate([mono[m], np.zeros(len(tail) - len(mono[m]), np.float32)])
             mono[m][:len(tail)] += tail
+    clock = _lap(timings, "ray tracing + tail", clock)
     out: dict[tuple[int, int], np.ndarray] = {}
+    # heading theta + 180 hears the same two microphones with the channels swapped (and trims identically: the
+    # per-sample energy is the same sum), so the numpy path assembles and trims two headings and mirrors them
+    mirror = ism == "numpy"
     for i, rcv in enumerate(receivers):
-        for theta in THETAS:
+        for theta in (THETAS[:2] if mirror else THETAS):
             k = MIC_AZIMUTHS.index(theta)
             right = mono[4 * i + k]
             left = mono[4 * i + (k + 2) % 4]
             pair = np.zeros((max(len(left), len(right)), 2), dtype=np.float32)
             pair[:len(left), 0] = left
             pair[:len(right), 1] = right
-            out[(int(rcv), azimuth_folder(theta))] = trim_tail(pair, tail_db)
+            out[(int(rcv), azimuth_folder(theta))] = trimmed = trim_tail(pair, tail_db)
+            if mirror:
+                out[(int(rcv), azimuth_folder(theta + 180))] = np.ascontiguousarray(trimmed[:, ::-1])
+    _lap(timings, "assemble + trim", clock)
     return out
+
+
+def _lap(timings: dict | None, name: str, since: float) -> float:
+    now = time.perf_counter()
+    if timings is not None:
+        timings[name] = timings.get(name, 0.0) + now - since
+    return now
 
 
 def cap_length(rir: np.ndarray, max_len: int, fade: int) -> np.ndarray:
@@ -185,17 +205,20 @@ def cap_length(rir: np.ndarray, max_len: int, fade: int) -> np.ndarray:
     return out
 
 
-def batch_from_params(plan: FloorPlan, source: int, params: dict) -> dict[tuple[int, int], np.ndarray]:
+def batch_from_params(plan: FloorPlan, source: int, params: dict,
+                      timings: dict | None = None) -> dict[tuple[int, int], np.ndarray]:
     """One source's batch with the acoustic parameters a scene records (``saavn_floorplan.json["acoustics"]``);
     keys missing from older trees mean the v2 defaults (pyroomacoustics ISM, 2000 rays, -60 dB, no cap)."""
     sr = int(params["sample_rate"])
     batch = simulate_source(plan, int(source), sr, int(params["ism_order"]), late_seed=params["late_seed"],
                             ism=params.get("ism", "pra"), rt_rays=int(params.get("rt_rays", RT_RAYS)),
-                            tail_db=float(params.get("tail_db", TAIL_DB)))
+                            tail_db=float(params.get("tail_db", TAIL_DB)), timings=timings)
     cap = int(round(float(params.get("max_rir_s", 0.0)) * sr))
     if cap > 0:
+        clock = time.perf_counter()
         fade = int(0.01 * sr)
         batch = {k: cap_length(v, cap, fade) for k, v in batch.items()}
+        _lap(timings, "assemble + trim", clock)
     return batch
 
 

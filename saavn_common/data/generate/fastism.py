@@ -69,19 +69,53 @@ def _obstructed(walls: Walls, p: np.ndarray, q: np.ndarray) -> np.ndarray:
     pyroomacoustics' BNDRY intersections)."""
     out = np.zeros(len(p), bool)
     step = max(1, _CHUNK // max(1, walls.count))
+    wlo, whi = np.minimum(walls.a, walls.b) - 1e-6, np.maximum(walls.a, walls.b) + 1e-6
     for s in range(0, len(p), step):
-        pp, qq = p[s:s + step, None, :], q[s:s + step, None, :]
-        t, u = _hit(pp, qq, walls.a[None], walls.d[None])
-        out[s:s + step] = np.any((t > _EPS) & (t < 1 - _EPS) & (u >= -_EPS) & (u <= 1 + _EPS), axis=1)
+        pp, qq = p[s:s + step], q[s:s + step]
+        lo, hi = np.minimum(pp, qq), np.maximum(pp, qq)
+        # only walls whose bounding box meets the segment's can cross it (most segments are short)
+        near = ((lo[:, None, 0] <= whi[None, :, 0]) & (hi[:, None, 0] >= wlo[None, :, 0])
+                & (lo[:, None, 1] <= whi[None, :, 1]) & (hi[:, None, 1] >= wlo[None, :, 1]))
+        k, w = np.nonzero(near)
+        t, u = _hit(pp[k], qq[k], walls.a[w], walls.d[w])
+        hit = (t > _EPS) & (t < 1 - _EPS) & (u >= -_EPS) & (u <= 1 + _EPS)
+        out[s + k[hit]] = True
     return out
 
 
-def _reflection_points(walls: Walls, p: np.ndarray, img: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Where the segment p -> img crosses wall w (its specular reflection point) and whether it does."""
+def _reflection_points(walls: Walls, p: np.ndarray, img: np.ndarray, w: np.ndarray,
+                       span: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Where the segment p -> img crosses wall w (its specular reflection point) and whether it does (within the
+    wall, or within ``span`` = (lo, hi) of its length when given)."""
     t, u = _hit(p, img, walls.a[w], walls.d[w])
-    ok = (t > _EPS) & (t < 1 - _EPS) & (u >= 0.0) & (u <= 1.0) & (walls.side(p, w) > _EPS)
+    lo, hi = (0.0, 1.0) if span is None else span
+    ok = (t > _EPS) & (t < 1 - _EPS) & (u >= lo) & (u <= hi) & (walls.side(p, w) > _EPS)
     x = p + np.nan_to_num(t)[..., None] * (img - p)
     return x, ok
+
+
+def _beam_on_wall(walls: Walls, img: np.ndarray, wi: np.ndarray, wj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) along wall j (0..1) of the points inside the cone from ``img`` through wall i, beyond wall i
+    (hi < lo: none). A little wider than exact (by the segment margin), so no path is lost to rounding."""
+    ea, eb = walls.a[wi] - img, walls.b[wi] - img
+    sigma = np.sign(_cross(ea, eb))
+    q0, dq = walls.a[wj] - img, walls.d[wj]
+    lo = np.zeros(len(wi))
+    hi = np.ones(len(wi))
+    # each constraint alpha + beta * u >= -tol on q(u) = a_j + u d_j
+    for alpha, beta in ((sigma * _cross(ea, q0), sigma * _cross(ea, dq)),
+                        (sigma * _cross(q0, eb), sigma * _cross(dq, eb)),
+                        (np.sum((walls.a[wj] - walls.a[wi]) * walls.n[wi], axis=1),
+                         np.sum(dq * walls.n[wi], axis=1))):
+        tol = 1e-6 * (1.0 + np.abs(alpha) + np.abs(beta))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = -(alpha + tol) / beta
+        pos, neg = beta > 0, beta < 0
+        lo = np.where(pos, np.maximum(lo, u), lo)
+        hi = np.where(neg, np.minimum(hi, u), hi)
+        flat = beta == 0
+        hi = np.where(flat & (alpha < -tol), -1.0, hi)
+    return lo - 1e-9, hi + 1e-9
 
 
 def plan_paths(plan: FloorPlan, source_xy: np.ndarray, mics_xy: np.ndarray, max_order: int):
@@ -108,7 +142,7 @@ def plan_paths(plan: FloorPlan, source_xy: np.ndarray, mics_xy: np.ndarray, max_
     # order 1: walls the source is in front of
     w1 = np.nonzero(walls.side(s, np.arange(W)) > _EPS)[0]
     img1 = walls.reflect(np.broadcast_to(s, (len(w1), 2)), w1)          # (K1, 2)
-    seqs = [(w1, None, img1)]
+    seqs = [(w1, None, img1, None)]
     if max_order >= 2:
         # order 2: wall j after wall i, where the first image lies in front of j and the two walls face each other
         ii, jj = np.meshgrid(np.arange(len(w1)), np.arange(W), indexing="ij")
@@ -118,10 +152,15 @@ def plan_paths(plan: FloorPlan, source_xy: np.ndarray, mics_xy: np.ndarray, max_
         keep &= np.maximum(walls.side(walls.a[wi], wj), walls.side(walls.b[wi], wj)) > _EPS
         keep &= np.maximum(walls.side(walls.a[wj], wi), walls.side(walls.b[wj], wi)) > _EPS
         ii, wi, wj = ii[keep], wi[keep], wj[keep]
+        # beam test: the second reflection point lies where the cone from the first image through wall i meets
+        # wall j; pairs whose cone misses wall j have no path at all, and for the rest only that part of j counts
+        lo, hi = _beam_on_wall(walls, img1[ii], wi, wj)
+        keep = hi >= lo
+        ii, wi, wj, lo, hi = ii[keep], wi[keep], wj[keep], lo[keep], hi[keep]
         img2 = walls.reflect(img1[ii], wj)
-        seqs.append((wj, (wi, img1[ii]), img2))
+        seqs.append((wj, (wi, img1[ii]), img2, (lo, hi)))
 
-    for last_wall, first, img in seqs:
+    for last_wall, first, img, span in seqs:
         K = len(last_wall)
         if K == 0:
             continue
@@ -130,7 +169,8 @@ def plan_paths(plan: FloorPlan, source_xy: np.ndarray, mics_xy: np.ndarray, max_
             kk = np.arange(k0, min(K, k0 + step))
             km, mm = np.meshgrid(kk, np.arange(M), indexing="ij")
             km, mm = km.ravel(), mm.ravel()
-            x_last, ok = _reflection_points(walls, m_xy[mm], img[km], last_wall[km])
+            x_last, ok = _reflection_points(walls, m_xy[mm], img[km], last_wall[km],
+                                            None if span is None else (span[0][km], span[1][km]))
             km, mm, x_last = km[ok], mm[ok], x_last[ok]
             if first is None:
                 legs = [(m_xy[mm], x_last), (x_last, np.broadcast_to(s, x_last.shape))]

@@ -170,6 +170,8 @@ def make_dataset(preset: str | Preset, out: Path, seed: int = 0, rirs: str = "fu
     synthesis = _synthesis(p)
     if synthesis:
         dsm["rir_synthesis"] = synthesis
+    if p.background_rirs and rirs == "lazy":
+        dsm["rir_background"] = True
     complete = list(man.get("complete_scenes", []))
     counts = man.setdefault("counts", {"scenes": {}})
     if not man.get("sounds_complete"):

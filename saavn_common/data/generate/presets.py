@@ -39,6 +39,9 @@ class Preset:
     tail_db: float = -60.0            # trim each RIR where the energy still to come is below this (dB re total)
     max_rir_s: float = 0.0            # cap on RIR length in seconds (faded out over 10 ms); 0 = no cap
     rir_format: str = "f32"           # "f32": float32 wav; "ulaw": compact µ-law wav (saavn_common/data/rirfile.py)
+    # lazy trees: environments get a background synthesis process and play only where RIRs exist (never waiting,
+    # but which episode/attacker move happens then depends on timing); off = the old synchronous, exact behaviour
+    background_rirs: bool = False
 
     @property
     def reuse_scenes(self) -> bool:
@@ -66,16 +69,18 @@ PRESETS: dict[str, Preset] = {
         house_cells=((10, 14), (7, 10)), min_room_cells=5, max_room_cells=9, notch_prob=0.3, wall_height=2.7,
         ism_order=3, scene_splits=(9, 4, 5),
         episodes={"train_telephone": 1000, "val_telephone": 50, "test_telephone": 200,
-                  "train_multiple": 1000, "val_multiple": 50, "test_multiple_unheard": 200}),
+                  "train_multiple": 1000, "val_multiple": 50, "test_multiple_unheard": 200},
+        background_rirs=True),
     "mp3d-like": Preset(
         name="mp3d-like", dataset="mp3d", sample_rate=16000, grid_size=1.0, obs_size=128, num_scenes=12,
         house_cells=((16, 20), (12, 15)), min_room_cells=3, max_room_cells=7, notch_prob=0.4, wall_height=2.8,
         ism_order=2, scene_splits=(8, 2, 2),
         episodes={"train_telephone": 2000, "val_telephone": 50, "test_telephone": 500,
                   "train_multiple": 2000, "val_multiple": 50, "test_multiple_unheard": 500},
-        # the fast trade (docs/data.md, bench/rir_synthesis.py): same image sources in numpy, half the rays,
-        # RIRs trimmed at -45 dB and capped at 0.375 s (3 disk blocks as µ-law), stored as µ-law
-        ism="numpy", rt_rays=1000, tail_db=-45.0, max_rir_s=0.375, rir_format="ulaw"),
+        # the fast trade (docs/data.md, bench/rir_synthesis.py): the same image sources in numpy and the same
+        # ray-traced tail (2000 rays, room kept per scene), RIRs trimmed at -45 dB and capped at 0.375 s (3 disk
+        # blocks as µ-law), stored as µ-law
+        ism="numpy", rt_rays=2000, tail_db=-45.0, max_rir_s=0.375, rir_format="ulaw", background_rirs=True),
 }
 
 
