@@ -20,6 +20,7 @@ from saavn_common.bus.channels import RunBus
 from saavn_common.bus.recording import read_episodes, render_run
 from saavn_common.bus.session import BusConfig, free_port, open_session
 from saavn_common.rl.networks import module_arrays
+from saavn_common.rl.checkpoint import read_checkpoint
 from saavn_common.bus.wire import Control, EvalResult, Heartbeat, RunConfig, Weights, decode
 from saavn_common.config import to_dict
 from saavn_common.data import SoundSpacesData
@@ -188,6 +189,13 @@ def test_follows_versions_every_e_serves_on_demand_test_eval_metrics_and_stops(l
         (1, "val_telephone", "clean"), (1, "val_telephone", "learned"), (3, "val_telephone", "clean"),
         (3, "val_telephone", "learned"), (3, "test_telephone", "clean")}
     assert "**test_telephone**" in (out / "eval" / "table.md").read_text()
+    # the best validation checkpoint: the version with the highest clean SPL on val, loadable as a checkpoint
+    best = json.loads((out / "eval" / "best.json").read_text())
+    clean = {r["policy_version"]: r["metrics"]["spl"] for r in rows
+             if r["split"] == "val_telephone" and r["env"] == "clean"}
+    assert best["version"] == max(clean, key=lambda v: (clean[v], -v)) and best["split"] == "val_telephone"
+    ckpt = read_checkpoint(out / "checkpoints" / "best.pt", torch.device("cpu"))
+    assert ckpt["best"]["version"] == best["version"] and set(ckpt["agent"]) == set(learner.models.agent.state_dict())
 
 
 def test_once_without_a_learner_is_a_one_line_error(data_root, tmp_path):

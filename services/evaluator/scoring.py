@@ -4,6 +4,7 @@ sampled episodes recorded to MCAP, the table and plot redrawn."""
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -16,10 +17,12 @@ from saavn_common.atomic import atomic_write_text
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.recording import Recorder
 from saavn_common.bus.wire import EvalResult, Weights, WireError
+from saavn_common.config import to_dict
 from saavn_common.data import SoundSpacesData
 from saavn_common.device import resolve_device
 from saavn_common.env.vector import VectorEnv
 from saavn_common.errors import ConfigError
+from saavn_common.rl.checkpoint import write_checkpoint
 from saavn_common.rl.evaluation import evaluate
 
 from saavn_common.rl import eval_envs as envmod
@@ -73,6 +76,7 @@ class Scorer:
             self.models.attacker.eval()
         self.eval_dir = Path(opts.out) / "eval"
         self.store = ResultsStore(self.eval_dir)
+        self.best = self._read_best()
 
     def score(self, req: Request) -> list[ResultRow] | None:
         """Evaluate one version on every env of the request (results written as each env finishes); None when the
@@ -90,7 +94,8 @@ class Scorer:
         eval_envs = envmod.resolve(req.envs, cfg.env, self.spec.variant, cfg.num_attackers)
         log.info("evaluating v%d (%s, %d steps) on %s: %s, %d episodes each", w.version, req.reason, w.steps,
                  req.split, ", ".join(e.name for e in eval_envs), req.episodes)
-        rec = Recorder(Path(self.opts.out) / "recordings",
+        day = time.strftime("%Y-%m-%d", time.gmtime())  # one folder a day: a week-long run is not 20 000 files in one
+        rec = Recorder(Path(self.opts.out) / "recordings" / day,
                        f"evaluator-v{w.version:06d}-{req.split}-{int(time.time() * 1000)}") if self.opts.record else None
         rows: list[ResultRow] = []
         try:
@@ -103,8 +108,34 @@ class Scorer:
         finally:
             if rec is not None:
                 rec.close()
+        if req.reason == "scheduled" and req.split == self.split:
+            self._keep_best(w, rows)
         self.write_reports()
         return rows
+
+    # --- the best validation checkpoint (the paper selects the test checkpoint by validation SPL) ---------------------
+    def _read_best(self) -> dict | None:
+        try:
+            return json.loads((self.eval_dir / "best.json").read_text())
+        except (OSError, ValueError):
+            return None
+
+    def _keep_best(self, w: Weights, rows: list[ResultRow]) -> None:
+        """``checkpoints/best.pt`` (these nets, loadable by read_checkpoint) and ``eval/best.json`` when this
+        version's clean-env SPL on the validation split beats every earlier one."""
+        row = next((r for r in rows if r.env == "clean"), rows[0] if rows else None)
+        if row is None or (self.best is not None and row.metric("spl") <= float(self.best["spl"])):
+            return
+        best = {"version": w.version, "steps": w.steps, "epoch": w.epoch, "split": row.split, "env": row.env,
+                "spl": row.metric("spl"), "success": row.metric("success"), "episodes": row.episodes}
+        m = self.models
+        write_checkpoint(Path(self.opts.out) / "checkpoints" / "best.pt",
+                         {"agent": m.agent.state_dict(), "attacker": m.attacker.state_dict() if m.attacker else None,
+                          "config": to_dict(self.spec.cfg), "best": best})
+        atomic_write_text(self.eval_dir / "best.json", json.dumps(best, indent=1))
+        self.best = best
+        log.info("best validation checkpoint so far: v%d (%s SPL %.3f) -> checkpoints/best.pt", w.version, row.env,
+                 best["spl"])
 
     def _env(self, w: Weights, env: envmod.EvalEnv, req: Request, rec: Recorder | None) -> ResultRow:
         cfg = self.spec.cfg
