@@ -80,6 +80,8 @@ class UpOptions:
     (the throughput ceiling) keeps its core, and actors sample with the CPU it leaves (0 = equal priority)."""
     restart_budget: int = 5
     """restarts allowed per child after crashes (backoff 1 s, 2 s, 4 s ... 30 s) before the run fails."""
+    log_max_mb: int = 50
+    """a child's log rolls over at this size (logs/<child>.log.1 ... .3 kept), so a long run's logs stay bounded."""
     progress_every_s: float = 5.0
     """without a terminal: seconds between progress lines (a terminal gets one line rewritten in place)."""
 
@@ -131,7 +133,7 @@ class Cluster:
             raise UserError(f"{self.out} already holds a run; pass --resume to continue it or choose another --out")
         self.run_id = opts.run_id or run_id_for(self.out)
         self.data_root = Path(opts.data_root) if opts.data_root else Path("data") / opts.preset
-        self.sup = Supervisor(opts.restart_budget, on_change=self._write_manifest)
+        self.sup = Supervisor(opts.restart_budget, on_change=self._write_manifest, log_max_bytes=opts.log_max_mb << 20)
         self.session = self.bus = self.watch = None
 
     # -------------------------------------------------------------------------------------------- processes

@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,6 +59,8 @@ class Child:
     """monotonic time of the scheduled restart (0 = none scheduled)."""
     done: bool = field(default=False)
     """exited 0 where that means finished (the learner at --steps): not restarted."""
+    pump: threading.Thread | None = None
+    """copies the child's output into its rotating log."""
 
     @property
     def alive(self) -> bool:
@@ -74,12 +77,61 @@ def last_error_line(log_path: Path) -> str:
     return errs[-1] if errs else (lines[-1] if lines else "")
 
 
+class RotatingLog:
+    """A child's log, rolled by size: ``name.log`` then ``name.log.1`` ... ``name.log.<backups>`` (the oldest is
+    dropped), so a week-long run's logs stay bounded. Appends across restarts of the child."""
+
+    def __init__(self, path: Path, max_bytes: int = 50 << 20, backups: int = 3) -> None:
+        self.path, self.max_bytes, self.backups = Path(path), max_bytes, backups
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.fh = open(self.path, "ab")
+        self.size = self.fh.tell()
+        self._lock = threading.Lock()
+
+    def _rotate(self) -> None:
+        self.fh.close()
+        for i in range(self.backups - 1, 0, -1):
+            older = self.path.with_name(f"{self.path.name}.{i}")
+            if older.exists():
+                os.replace(older, self.path.with_name(f"{self.path.name}.{i + 1}"))
+        if self.backups:
+            os.replace(self.path, self.path.with_name(f"{self.path.name}.1"))
+        else:
+            self.path.unlink(missing_ok=True)
+        self.fh, self.size = open(self.path, "ab"), 0
+
+    def write(self, data: bytes) -> None:
+        with self._lock:
+            if self.size and self.size + len(data) > self.max_bytes:
+                self._rotate()
+            self.fh.write(data)
+            self.fh.flush()
+            self.size += len(data)
+
+    def pump(self, stream) -> threading.Thread:
+        """Copy a child's output (a pipe) into this log from a daemon thread until the child closes it."""
+        def run() -> None:
+            for line in iter(stream.readline, b""):
+                self.write(line)
+            stream.close()
+        t = threading.Thread(target=run, name=f"log-{self.path.name}", daemon=True)
+        t.start()
+        return t
+
+    def close(self) -> None:
+        with self._lock:
+            self.fh.close()
+
+
 class Supervisor:
     """Owns the children: ``spawn``, ``poll`` (restarts, fatal failures) and ``stop``."""
 
     def __init__(self, budget: int = 5, backoff_s: float = 1.0, on_change: Callable[[], None] | None = None,
-                 say: Callable[[str], None] | None = None) -> None:
+                 say: Callable[[str], None] | None = None, log_max_bytes: int = 50 << 20,
+                 log_backups: int = 3) -> None:
         self.children: dict[str, Child] = {}
+        self.logs: dict[str, RotatingLog] = {}
+        self.log_max_bytes, self.log_backups = log_max_bytes, log_backups
         self.budget, self.backoff_s = budget, backoff_s
         self.pgid: int | None = None
         self.on_change = on_change or (lambda: None)
@@ -97,14 +149,12 @@ class Supervisor:
         repo = Path(__file__).resolve().parent.parent
         if (repo / "services").is_dir():  # run from a checkout: make `python -m services.x` importable anywhere
             env["PYTHONPATH"] = os.pathsep.join(p for p in (str(repo), env.get("PYTHONPATH", "")) if p)
-        c.log_path.parent.mkdir(parents=True, exist_ok=True)
-        fh = open(c.log_path, "ab")
-        try:
-            c.proc = subprocess.Popen(cmd or c.cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                      env=env, process_group=self.pgid or 0,
-                                      preexec_fn=lambda: _prepare_child(c.nice))
-        finally:
-            fh.close()
+        if c.name not in self.logs:
+            self.logs[c.name] = RotatingLog(c.log_path, self.log_max_bytes, self.log_backups)
+        c.proc = subprocess.Popen(cmd or c.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.DEVNULL, env=env, process_group=self.pgid or 0,
+                                  preexec_fn=lambda: _prepare_child(c.nice))
+        c.pump = self.logs[c.name].pump(c.proc.stdout)
         if self.pgid is None:
             self.pgid = c.proc.pid
 
@@ -116,6 +166,8 @@ class Supervisor:
             if c.proc is None or c.done or c.alive:
                 continue
             rc = c.proc.returncode
+            if c.pump is not None:
+                c.pump.join(timeout=2.0)  # its last lines (the error line) are in the log before we read it
             if rc == 0 and c.name in finished_ok:
                 c.done = True
                 continue
@@ -157,3 +209,8 @@ class Supervisor:
                 os.killpg(self.pgid, signal.SIGKILL)  # grandchildren (e.g. data workers) of any service
             except (ProcessLookupError, PermissionError):
                 pass
+        for c in kids:
+            if c.pump is not None:
+                c.pump.join(timeout=2.0)
+        for lg in self.logs.values():
+            lg.close()
