@@ -3,6 +3,9 @@
 A plain zenoh session in router mode (no zenohd binary needed). It forwards all ``saavn/**`` traffic between its
 clients; it holds no state of its own, so restarting it only costs the clients a reconnect. ``--metrics-port``
 exposes how many sessions are attached (``saavn_router_transports``).
+
+With certificates (``--certs DIR`` / ``$SAAVN_CERTS``) it accepts only mutual-TLS links from holders of a
+certificate of the same CA and enforces the access-control list of ``acl.py`` on them (docs/security.md).
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ import argparse
 import logging
 import signal
 import sys
+import dataclasses
 import threading
 
 import zenoh
@@ -25,8 +29,7 @@ class Router:
 
     def __init__(self, cfg: BusConfig, metrics_port: int | None = None, metrics_addr: str = "0.0.0.0") -> None:
         if cfg.mode != "router":
-            cfg = BusConfig(mode="router", connect=cfg.connect, listen=cfg.listen, multicast=cfg.multicast,
-                            shared_memory=cfg.shared_memory)
+            cfg = dataclasses.replace(cfg, mode="router", role="router")
         if not cfg.listen:
             cfg.listen = [DEFAULT_LISTEN]
         self.cfg = cfg
@@ -61,14 +64,16 @@ class Router:
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    add_bus_args(p, listen_default=[DEFAULT_LISTEN])
+    add_bus_args(p, listen_default=[DEFAULT_LISTEN], role="router")
     p.add_argument("--metrics-port", type=int, default=None, help="serve Prometheus metrics on this port")
 
 
 def run(args: argparse.Namespace) -> int:
     router = Router(bus_config_from_args(args, mode="router"), metrics_port=args.metrics_port)
-    log.info("router %s listening on %s (multicast scouting %s)", router.session.zid(),
-             ", ".join(router.cfg.listen), "on" if router.cfg.multicast else "off")
+    cfg = router.cfg
+    log.info("router %s listening on %s (multicast scouting %s; %s)", router.session.zid(),
+             ", ".join(cfg.endpoints("listen")), "on" if cfg.multicast else "off",
+             ("mutual TLS, access control " + ("on" if cfg.acl else "OFF")) if cfg.secure else "plain TCP")
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
