@@ -43,8 +43,9 @@ ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 VIRTUA
     PYTHONPATH=/opt/saavn-app PATH=/opt/saavn-app/bin:/opt/saavn/bin:$PATH
 COPY --from=deps /opt/saavn /opt/saavn
 COPY --from=app /opt/saavn-app /opt/saavn-app
-# Non-root; /data and /runs owned by it, so named volumes mounted there start with that owner.
-RUN useradd --create-home --uid 1000 saavn && mkdir -p /data /runs && chown saavn:saavn /data /runs
+# Non-root; /data, /runs and /certs owned by it, so named volumes mounted there start with that owner.
+RUN useradd --create-home --uid 1000 saavn && mkdir -p /data /runs /certs && chown saavn:saavn /data /runs /certs \
+    && chmod 700 /certs
 USER saavn
 WORKDIR /home/saavn
 

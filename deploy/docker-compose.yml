@@ -4,6 +4,10 @@
 # Remote workers on other machines join with --connect tcp/<this host>:7447 (docs/deploy.md).
 # Settings come from the environment (or deploy/.env): SAAVN_RUN_ID, SAAVN_PRESET, SAAVN_VARIANT, SAAVN_STEPS, ...
 # Offline build (local base image + wheelhouse): SAAVN_BASE_IMAGE, SAAVN_WHEELHOUSE (docs/deploy.md).
+# Secure by default (docs/security.md): the one-shot `certs` service writes a throwaway CA and one certificate per
+# role into the `certs` volume; every bus link is mutual TLS and the router enforces the access-control list.
+# Plain TCP instead: add -f deploy/docker-compose.insecure.yml (each service logs one warning line).
+# Grafana: no anonymous access; the admin password comes from SAAVN_GRAFANA_ADMIN_PASSWORD (required).
 # Start-up order is by health, not luck: a client-mode zenoh session exits at once when the router is not there
 # yet, so the learner waits for a healthy router, workers and the evaluator for a healthy learner.
 
@@ -22,13 +26,29 @@ x-saavn: &saavn
   volumes:
     - data:/data
     - runs:/runs
+    - certs:/certs:ro
   environment:
     SAAVN_RUN_ID: ${SAAVN_RUN_ID:-compose}
+    # each service presents its role's certificate from here (router.crt, learner.crt, ...)
+    SAAVN_CERTS: /certs
 
 services:
+  # One-shot: the run's CA and per-role certificates (kept across `up`s; `down -v` drops them). The router's
+  # certificate names `router`, localhost and SAAVN_ROUTER_HOSTS (the names remote workers dial, comma list).
+  certs:
+    <<: *saavn
+    restart: "no"
+    volumes:
+      - certs:/certs
+    entrypoint: ["sh", "-c"]
+    command: ["test -f /certs/ca.crt || saavn certs --out /certs --hosts \"router,${SAAVN_ROUTER_HOSTS:-}\""]
+
   router:
     <<: *saavn
     restart: unless-stopped   # stateless and always needed: clients reconnect after a restart
+    depends_on:
+      certs:
+        condition: service_completed_successfully
     entrypoint: ["saavn"]
     command: ["router", "--listen", "tcp/0.0.0.0:7447", "--metrics-port", "9100"]
     healthcheck:
@@ -69,6 +89,8 @@ services:
       timeout: 5s
       retries: 100
     depends_on:
+      certs:
+        condition: service_completed_successfully
       router:
         condition: service_healthy
       data:
@@ -126,8 +148,9 @@ services:
     image: grafana/grafana:11.1.0
     restart: unless-stopped
     environment:
-      GF_AUTH_ANONYMOUS_ENABLED: "true"
-      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      GF_AUTH_ANONYMOUS_ENABLED: "false"
+      GF_SECURITY_ADMIN_USER: ${SAAVN_GRAFANA_ADMIN_USER:-admin}
+      GF_SECURITY_ADMIN_PASSWORD: ${SAAVN_GRAFANA_ADMIN_PASSWORD:?set SAAVN_GRAFANA_ADMIN_PASSWORD (Grafana admin password; e.g. in deploy/.env)}
       GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /var/lib/grafana/dashboards/saavn.json
     volumes:
       - ./grafana/provisioning:/etc/grafana/provisioning:ro
@@ -141,5 +164,6 @@ services:
 volumes:
   data:
   runs:
+  certs:
   prometheus:
   grafana:

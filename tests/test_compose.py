@@ -119,10 +119,11 @@ def test_compose_cluster(docker, tmp_path, capsys):
            "SAAVN_CKPT_EVERY": "2", "SAAVN_EVAL_EPISODES": "2", "SAAVN_EVAL_EVERY": "1",
            "SAAVN_ROUTER_PUBLISH": f"127.0.0.1:{ports['router']}",
            "SAAVN_PROMETHEUS_PUBLISH": f"127.0.0.1:{ports['prometheus']}",
-           "SAAVN_GRAFANA_PUBLISH": f"127.0.0.1:{ports['grafana']}"}
+           "SAAVN_GRAFANA_PUBLISH": f"127.0.0.1:{ports['grafana']}", "SAAVN_GRAFANA_ADMIN_PASSWORD": "compose-test"}
     p = cs.Project(d.docker, compose, "saavnct", cs.override_file(tmp_path / "images.yml"), env)
     p.compose("down", "-v", "--remove-orphans", timeout=300)   # leftovers of an interrupted run
-    services = ["router", "data", "learner", "sim_worker", "evaluator", "prometheus"]  # grafana: no image here
+    # grafana: no image here; `certs` first (the bus is mTLS + ACL, the router and services wait for it)
+    services = ["certs", "router", "data", "learner", "sim_worker", "evaluator", "prometheus"]
     try:
         # ---- 1. up with 2 workers: training advances, the evaluator writes results into the runs volume
         t = time.monotonic()

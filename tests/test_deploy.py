@@ -32,11 +32,15 @@ def dashboard_queries() -> list[tuple[str, str]]:
     return [(p["title"], t["expr"]) for p in board["panels"] if p["type"] != "row" for t in p["targets"]]
 
 
+COMPOSE_ENV = dict(os.environ, SAAVN_GRAFANA_ADMIN_PASSWORD="test-password")
+
+
 def test_compose_config_validates():
     tool = require_tool("docker-compose")
     for files in (["docker-compose.yml"], ["docker-compose.yml", "docker-compose.gpu.yml"]):
         args = [a for f in files for a in ("-f", f)]
-        res = subprocess.run([tool, *args, "config"], cwd=DEPLOY, capture_output=True, text=True, timeout=60)
+        res = subprocess.run([tool, *args, "config"], cwd=DEPLOY, capture_output=True, text=True, timeout=60,
+                             env=COMPOSE_ENV)
         assert res.returncode == 0, res.stderr
         cfg = yaml.safe_load(res.stdout)
         services = cfg["services"]
@@ -51,8 +55,38 @@ def test_compose_config_validates():
         assert services["router"]["restart"] == "unless-stopped"
         assert any(str(p.get("published", p) if isinstance(p, dict) else p).startswith("7447")
                    for p in services["router"]["ports"])
+        # secure by default: every bus service presents its role's certificate from the certs volume, made by
+        # the one-shot certs service before any of them starts
+        for name in ("router", "learner", "sim_worker", "evaluator"):
+            assert services[name]["environment"]["SAAVN_CERTS"] == "/certs", name
+            assert "SAAVN_INSECURE" not in services[name]["environment"], name
+        # (workers and the evaluator wait for a healthy learner, which waits for the certs)
+        for name in ("router", "learner"):
+            assert services[name]["depends_on"]["certs"]["condition"] == "service_completed_successfully", name
+        assert "saavn certs --out /certs" in " ".join(services["certs"]["command"])
+        grafana = services["grafana"]["environment"]
+        assert grafana["GF_AUTH_ANONYMOUS_ENABLED"] == "false"
+        assert grafana["GF_SECURITY_ADMIN_PASSWORD"] == "test-password"
     assert services["learner"]["build"]["dockerfile"] == "deploy/Dockerfile.cuda"
     assert "--device=cuda" in services["learner"]["command"]
+
+
+def test_compose_security_opt_outs_are_explicit():
+    tool = require_tool("docker-compose")
+    # no Grafana admin password: compose refuses with one message naming the variable
+    env = {k: v for k, v in COMPOSE_ENV.items() if k != "SAAVN_GRAFANA_ADMIN_PASSWORD"}
+    res = subprocess.run([tool, "-f", "docker-compose.yml", "config", "-q"], cwd=DEPLOY, capture_output=True,
+                         text=True, timeout=60, env=env)
+    assert res.returncode != 0 and "SAAVN_GRAFANA_ADMIN_PASSWORD" in res.stderr, res.stderr
+    # the documented insecure override: plain TCP for every bus service, nothing else changed
+    res = subprocess.run([tool, "-f", "docker-compose.yml", "-f", "docker-compose.insecure.yml", "config"],
+                         cwd=DEPLOY, capture_output=True, text=True, timeout=60, env=COMPOSE_ENV)
+    assert res.returncode == 0, res.stderr
+    services = yaml.safe_load(res.stdout)["services"]
+    for name in ("router", "learner", "sim_worker", "evaluator"):
+        envs = services[name]["environment"]
+        assert envs["SAAVN_INSECURE"] == "1" and envs["SAAVN_CERTS"] == "", name
+        assert envs["SAAVN_RUN_ID"] == "compose", name  # merged, not replaced
 
 
 def test_prometheus_config_and_dashboard_are_consistent():
