@@ -1,6 +1,7 @@
 """Bus-level speeds: wire codec, learner-side ingest through a real router, weight broadcast latency.
 
     .venv/bin/python bench/bus.py [--T 150] [--B 4] [--publishers 4] [--seconds 5] [--subscribers 4] [--no-shm]
+                                  [--tls]
 
 (1) encode / decode+validate MB/s and steps/s of one tiny-preset chunk (depth 64x64x1, spectrogram 65x26x2);
 (2) ingest: P publisher processes replay a pre-encoded chunk as fast as the bus takes it; this process receives
@@ -10,16 +11,21 @@
 (3) broadcast: the default-size agent + attacker weights (AgentNet + AttackerPolicy, hidden 512) published to
     S subscriber processes; latency = last subscriber's receive-and-decode time minus the publish time
     (same host clock), median of 10 (target <= 100 ms; loading into the model is the service's part).
-Prints the machine and medians.
+Prints the machine and medians. Plain TCP by default; ``--tls`` runs (2), (3) and (2b) twice in one run, over plain
+TCP and over mutual TLS with the router's access-control list (a fresh ``saavn certs`` set, each process with its
+role's certificate: publishers sim_worker, ingest receiver and broadcaster learner, weight subscribers evaluator),
+and prints the TLS/TCP ratios.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import queue
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -34,6 +40,19 @@ from machine_info import describe  # noqa: E402
 from saavn_common.bus.channels import RunBus  # noqa: E402
 from saavn_common.bus.session import BusConfig, free_port, open_session  # noqa: E402
 from saavn_common.bus.wire import ChunkSpec, TrajectoryChunk, Weights, decode, encode  # noqa: E402
+
+# the bus security of this run: ["--insecure"] or ["--certs", DIR]; passed to every process this bench starts
+SEC: list[str] = ["--insecure"]
+
+
+def bus_cfg(role: str, **kw) -> BusConfig:
+    certs = SEC[1] if SEC[0] == "--certs" else None
+    return BusConfig(role=role, certs=certs, insecure=certs is None, **kw)
+
+
+def tls_on() -> bool:
+    return SEC[0] == "--certs"
+
 
 OBS = {"depth": ((64, 64, 1), np.float32), "spectrogram": ((65, 26, 2), np.float32)}
 HEADS = {"pos": 4, "vol": 11, "cat": 102}
@@ -69,7 +88,7 @@ def bench_codec(spec: ChunkSpec, B: int, reps: int = 15) -> None:
 
 
 def publisher(endpoint: str, T: int, B: int, seconds: float, worker: str, shm: bool) -> None:
-    session = open_session(BusConfig(connect=[endpoint], shared_memory=shm))
+    session = open_session(bus_cfg("sim_worker", connect=[endpoint], shared_memory=shm))
     bus = RunBus(session, "bench")
     pub = bus.chunk_publisher(worker)
     data = encode(make_chunk(spec_for(T), B, worker))
@@ -82,7 +101,7 @@ def publisher(endpoint: str, T: int, B: int, seconds: float, worker: str, shm: b
 
 
 def subscriber(endpoint: str, shm: bool) -> None:
-    session = open_session(BusConfig(connect=[endpoint], shared_memory=shm))
+    session = open_session(bus_cfg("evaluator", connect=[endpoint], shared_memory=shm))
     bus = RunBus(session, "bench")
 
     def on_weights(_key: str, payload: bytes) -> None:
@@ -97,7 +116,7 @@ def subscriber(endpoint: str, shm: bool) -> None:
 
 
 def spawn(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, __file__, *args], cwd=ROOT, stdin=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, __file__, *args, *SEC], cwd=ROOT, stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True)
 
 
@@ -105,8 +124,8 @@ def bench_ingest(endpoint: str, spec: ChunkSpec, B: int, n_pub: int, seconds: fl
                  as_router: bool = False) -> float:
     """Print and return the env steps/s absorbed (decoded + validated) in the steady window."""
     # as_router: the receiving process is itself the router (one hop less for every chunk byte)
-    cfg = (BusConfig(mode="router", listen=[endpoint], shared_memory=shm) if as_router
-           else BusConfig(connect=[endpoint], shared_memory=shm))
+    cfg = (bus_cfg("router", mode="router", listen=[endpoint], shared_memory=shm) if as_router
+           else bus_cfg("learner", connect=[endpoint], shared_memory=shm))
     session = open_session(cfg)
     bus = RunBus(session, "bench")
     q: queue.Queue = queue.Queue(maxsize=256)
@@ -152,8 +171,8 @@ def bench_ingest(endpoint: str, spec: ChunkSpec, B: int, n_pub: int, seconds: fl
     window = times[-1] - times[k]
     rate = (len(times) - 1 - k) * spec.T * B / window if window > 0 else float("nan")
     mb = len(encode(make_chunk(spec, B))) / 1e6
-    print(f"(2) ingest{' (receiver is the router)' if as_router else ''}: {n_pub} publishers, chunk {mb:.2f} MB, "
-          f"shm {'on' if shm else 'off'}: "
+    print(f"(2{'b' if as_router else ''}) ingest{' (receiver is the router)' if as_router else ''} "
+          f"[{'mTLS+ACL' if tls_on() else 'TCP'}]: {n_pub} publishers, chunk {mb:.2f} MB, shm {'on' if shm else 'off'}: "
           f"{len(times)} chunks decoded+validated, {rate:.0f} steps/s absorbed ({rate / (spec.T * B) * mb:.0f} MB/s), "
           f"{dropped[0]} dropped at the queue (target >= 20000 steps/s)")
     return rate
@@ -169,9 +188,10 @@ def default_weights() -> dict[str, dict[str, np.ndarray]]:
             "attacker": module_arrays(AttackerPolicy(obs, cfg, HEADS, num_attackers=1))}
 
 
-def bench_broadcast(endpoint: str, n_sub: int, shm: bool, reps: int = 10) -> None:
+def bench_broadcast(endpoint: str, n_sub: int, shm: bool, reps: int = 10) -> float:
+    """Print and return the median publish -> all-decoded latency (s)."""
     tensors = default_weights()
-    session = open_session(BusConfig(connect=[endpoint], shared_memory=shm))
+    session = open_session(bus_cfg("learner", connect=[endpoint], shared_memory=shm))
     bus = RunBus(session, "bench")
     extra = [] if shm else ["--no-shm"]
     subs = [spawn(["--role", "subscriber", "--endpoint", endpoint, *extra]) for _ in range(n_sub)]
@@ -193,9 +213,10 @@ def bench_broadcast(endpoint: str, n_sub: int, shm: bool, reps: int = 10) -> Non
         s.wait(10)
     bus.close()
     session.close()
-    print(f"(3) broadcast: weights {size / 1e6:.1f} MB to {n_sub} subscribers, shm {'on' if shm else 'off'}: "
-          f"publish -> all decoded median {statistics.median(lat) * 1e3:.1f} ms, max {max(lat) * 1e3:.1f} ms "
-          f"(target <= 100 ms)")
+    print(f"(3) broadcast [{'mTLS+ACL' if tls_on() else 'TCP'}]: weights {size / 1e6:.1f} MB to {n_sub} subscribers, "
+          f"shm {'on' if shm else 'off'}: publish -> all decoded median {statistics.median(lat) * 1e3:.1f} ms, "
+          f"max {max(lat) * 1e3:.1f} ms (target <= 100 ms)")
+    return statistics.median(lat)
 
 
 def main() -> None:
@@ -209,7 +230,15 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--worker", default="p0")
     ap.add_argument("--no-shm", dest="shm", action="store_false")
+    ap.add_argument("--tls", action="store_true", help="also run (2), (3), (2b) over mTLS + ACL; print the ratios")
+    ap.add_argument("--repeat", type=int, default=1, help="run (2), (3), (2b) this many times per mode (medians)")
+    ap.add_argument("--certs", default=None, help=argparse.SUPPRESS)  # child processes: the run's security
+    ap.add_argument("--insecure", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    # the TCP baseline is insecure on purpose: keep its one warning line per process out of the results
+    logging.getLogger("saavn_common.bus.session").setLevel(logging.ERROR)
+    if args.certs:
+        SEC[:] = ["--certs", args.certs]
     if args.role == "publisher":
         return publisher(args.endpoint, args.T, args.B, args.seconds, args.worker, args.shm)
     if args.role == "subscriber":
@@ -217,19 +246,37 @@ def main() -> None:
     print(machine())
     spec = spec_for(args.T)
     bench_codec(spec, args.B)
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    router = subprocess.Popen([sys.executable, "-m", "saavn_common.bus.router", "--listen", endpoint,
+    results: dict[str, list[tuple[float, float, float]]] = {}
+    modes = [["--insecure"]]
+    if args.tls:
+        from saavn_common.bus.certs import make_certs
+        modes.append(["--certs", str(make_certs(Path(tempfile.mkdtemp(prefix="saavn-bench-certs-"))))])
+    for _ in range(args.repeat):  # interleaved, so that load drifting on a shared machine hits both alike
+        for mode in modes:
+            SEC[:] = mode
+            results.setdefault("mTLS+ACL" if tls_on() else "TCP", []).append(bench_links(spec, args))
+    if args.tls:
+        (ti, tb, tr), (si, sb, sr) = ([statistics.median(col) for col in zip(*results[k])] for k in ("TCP", "mTLS+ACL"))
+        print(f"medians of {args.repeat}: ingest TCP {ti:.0f} / mTLS {si:.0f} steps/s, broadcast TCP {tb * 1e3:.1f} / "
+              f"mTLS {sb * 1e3:.1f} ms, ingest into the router TCP {tr:.0f} / mTLS {sr:.0f} steps/s")
+        print(f"mTLS+ACL / TCP (same run): ingest {si / ti:.2f}x steps/s, broadcast {sb / tb:.2f}x latency, "
+              f"ingest into the router {sr / tr:.2f}x steps/s")
+
+
+def bench_links(spec: ChunkSpec, args: argparse.Namespace) -> tuple[float, float, float]:
+    """(2), (3), (2b) under the current SEC: (ingest steps/s, broadcast median latency s, router-ingest steps/s)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = subprocess.Popen([sys.executable, "-m", "saavn_common.bus.router", "--listen", endpoint, *SEC,
                                *([] if args.shm else ["--no-shm"])], cwd=ROOT, stderr=subprocess.DEVNULL)
     try:
         time.sleep(1.0)
-        bench_ingest(endpoint, spec, args.B, args.publishers, args.seconds, args.shm)
-        bench_broadcast(endpoint, args.subscribers, args.shm)
+        ingest = bench_ingest(endpoint, spec, args.B, args.publishers, args.seconds, args.shm)
+        broadcast = bench_broadcast(endpoint, args.subscribers, args.shm)
     finally:
         router.terminate()
         router.wait(10)
     own = f"tcp/127.0.0.1:{free_port()}"
-    bench_ingest(own, spec, args.B, args.publishers, args.seconds, args.shm, as_router=True)
+    return ingest, broadcast, bench_ingest(own, spec, args.B, args.publishers, args.seconds, args.shm, as_router=True)
 
 
 if __name__ == "__main__":
