@@ -28,7 +28,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse
 import json
-import platform
 import subprocess
 import sys
 import time
@@ -270,7 +269,8 @@ def ensure_preset(preset: str, out: Path) -> tuple[str, str]:
     return str(out), dataset
 
 
-def main() -> int:
+def parse_args() -> argparse.Namespace:
+    """The command line, with ``--preset`` / ``--synthetic-rir-s`` resolved into data root, dataset and split."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data-root")
     ap.add_argument("--dataset")
@@ -303,6 +303,45 @@ def main() -> int:
         args.data_root, args.dataset, args.split = "(in-memory)", "replica", "synthetic"
     if not args.data_root or not args.dataset:
         ap.error("give --data-root and --dataset, or --preset, or --synthetic-rir-s")
+    return args
+
+
+def ensure_rir_index(data_root: str, dataset: str) -> dict:
+    """Build the tree's RIR spectra index unless it exists; report its build time and size (or where it was)."""
+    from saavn_common.data import SoundSpacesData
+    from saavn_common.env import rir_index
+
+    if rir_index.index_dir(data_root, dataset).is_dir():
+        return {"prebuilt": str(rir_index.index_dir(data_root, dataset))}
+    t0 = time.perf_counter()
+    reps = rir_index.build(SoundSpacesData(data_root, dataset))
+    return {"build_s": time.perf_counter() - t0, "scenes": len(reps),
+            "disk_mb_per_scene": float(np.mean([r["disk_bytes"] for r in reps])) / 2**20}
+
+
+def rss_in_child(args: argparse.Namespace, path: str) -> dict:
+    """:func:`bench_rss` of ``path`` in a fresh process, so the number is the vector env's own footprint."""
+    child = subprocess.run([sys.executable, __file__, "--data-root", args.data_root, "--dataset",
+                            args.dataset, "--split", args.split, "--rss-steps", str(args.rss_steps),
+                            "--cache-mb", str(args.cache_mb), "--seed", str(args.seed), "--synthetic-rir-s",
+                            str(args.synthetic_rir_s), "--rss-only", "--rss-path", path],
+                           check=True, capture_output=True, text=True)
+    return json.loads(child.stdout.strip().splitlines()[-1])
+
+
+def print_report(res: dict) -> None:
+    """One ``key value`` line per result, nested dicts indented under their key."""
+    for k, v in res.items():
+        if isinstance(v, dict):
+            print(f"{k}:")
+            for kk, vv in v.items():
+                print(f"  {kk:<32}{vv:.3f}" if isinstance(vv, float) else f"  {kk:<32}{vv}")
+        else:
+            print(f"{k:<34}{v:.3f}" if isinstance(v, float) else f"{k:<34}{v}")
+
+
+def main() -> int:
+    args = parse_args()
     pinned = pin_one_core()
     if args.rss_only:
         print(json.dumps(bench_rss(args.data_root, args.dataset, args.split, args.rss_steps, args.seed,
@@ -312,16 +351,7 @@ def main() -> int:
 
     idx_report = None
     if args.rir_index and args.synthetic_rir_s <= 0:
-        from saavn_common.data import SoundSpacesData
-        from saavn_common.env import rir_index
-
-        if not rir_index.index_dir(args.data_root, args.dataset).is_dir():
-            t0 = time.perf_counter()
-            reps = rir_index.build(SoundSpacesData(args.data_root, args.dataset))
-            idx_report = {"build_s": time.perf_counter() - t0, "scenes": len(reps),
-                          "disk_mb_per_scene": float(np.mean([r["disk_bytes"] for r in reps])) / 2**20}
-        else:
-            idx_report = {"prebuilt": str(rir_index.index_dir(args.data_root, args.dataset))}
+        idx_report = ensure_rir_index(args.data_root, args.dataset)
     has_index = idx_report is not None
     paths = ("baseline", "batched") if args.baseline else ()
     paths += ("batched+index",) if has_index else (() if args.baseline else ("batched",))
@@ -332,24 +362,13 @@ def main() -> int:
                            args.cache_mb, args.synthetic_rir_s, paths, args.num_envs, args.block))
     if args.precision > 0 and args.synthetic_rir_s <= 0:
         res["precision_f32_vs_f64"] = precision_check(args.data_root, args.dataset, args.precision, args.seed)
-    if not args.no_rss:  # fresh process, so the number is the vector env's own footprint
+    if not args.no_rss:
         for p in paths:
-            child = subprocess.run([sys.executable, __file__, "--data-root", args.data_root, "--dataset",
-                                    args.dataset, "--split", args.split, "--rss-steps", str(args.rss_steps),
-                                    "--cache-mb", str(args.cache_mb), "--seed", str(args.seed), "--synthetic-rir-s",
-                                    str(args.synthetic_rir_s), "--rss-only", "--rss-path", p],
-                                   check=True, capture_output=True, text=True)
-            res[f"rss_16_envs_{p}"] = json.loads(child.stdout.strip().splitlines()[-1])
+            res[f"rss_16_envs_{p}"] = rss_in_child(args, p)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
-        for k, v in res.items():
-            if isinstance(v, dict):
-                print(f"{k}:")
-                for kk, vv in v.items():
-                    print(f"  {kk:<32}{vv:.3f}" if isinstance(vv, float) else f"  {kk:<32}{vv}")
-            else:
-                print(f"{k:<34}{v:.3f}" if isinstance(v, float) else f"{k:<34}{v}")
+        print_report(res)
     return 0
 
 
