@@ -57,6 +57,37 @@ def load() -> str:
 
 # --------------------------------------------------------------------------------------------- (1) + (2)
 
+def run_watching_learner(cluster) -> tuple[int, float, list[tuple[float, int]]]:
+    """Run ``cluster`` to the end while sampling the learner's heartbeats (what `saavn up` shows) every 0.25 s:
+    (exit code, wall seconds, [(time, trained steps)] in time order)."""
+    seen: list[tuple[float, int]] = []
+    done = threading.Event()
+
+    def sample() -> None:
+        while not done.wait(0.25):
+            with cluster._lock:
+                for t, s in cluster.samples:
+                    if not seen or t > seen[-1][0]:
+                        seen.append((t, s))
+
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    t0 = time.monotonic()
+    rc = cluster.run()
+    done.set()
+    th.join()
+    return rc, time.monotonic() - t0, seen
+
+
+def update_boundaries(seen: list[tuple[float, int]]) -> list[tuple[float, int]]:
+    """The first heartbeat showing each new, non-zero trained-step count (one per learner update)."""
+    changes: list[tuple[float, int]] = []
+    for t, s in seen:
+        if not changes or s != changes[-1][1]:
+            changes.append((t, s))
+    return [c for c in changes if c[1] > 0]
+
+
 def bench_cluster(args: argparse.Namespace) -> None:
     import torch
 
@@ -78,30 +109,8 @@ def bench_cluster(args: argparse.Namespace) -> None:
     opts = UpOptions(out=out, preset=args.preset, variant=args.variant, workers=args.workers, steps=args.steps,
                      data_root=Path(args.data_root), num_envs=args.num_envs, eval_every=10 ** 6, eval_episodes=1,
                      final_eval=False, device="cpu", progress_every_s=10.0, actor_nice=args.actor_nice)
-    cluster = Cluster(opts)
-    seen: list[tuple[float, int]] = []
-    done = threading.Event()
-
-    def sample() -> None:  # the learner's heartbeats (what `saavn up` shows) -> (time, trained steps)
-        while not done.wait(0.25):
-            with cluster._lock:
-                for t, s in cluster.samples:
-                    if not seen or t > seen[-1][0]:
-                        seen.append((t, s))
-
-    th = threading.Thread(target=sample, daemon=True)
-    th.start()
-    t0 = time.monotonic()
-    rc = cluster.run()
-    done.set()
-    th.join()
-    wall = time.monotonic() - t0
-    # update boundaries: the first heartbeat showing each new step count
-    changes: list[tuple[float, int]] = []
-    for t, s in seen:
-        if not changes or s != changes[-1][1]:
-            changes.append((t, s))
-    changes = [c for c in changes if c[1] > 0]
+    rc, wall, seen = run_watching_learner(Cluster(opts))
+    changes = update_boundaries(seen)
     print(f"(1) embedded cluster: preset {args.preset} ({nets}), {args.variant}, "
           f"{args.workers} workers x {cfg.num_envs} envs, T={T}, batch {T * B} steps/update, exit code {rc}, "
           f"wall {wall:.0f} s, run dir {out}")
