@@ -57,74 +57,104 @@ def _type_name(tp: Any) -> str:
 
 def _coerce(value: Any, tp: Any, key: str) -> Any:
     """Check/convert one value against a field type; raise ConfigError naming ``key``."""
-    origin = get_origin(tp)
     if tp is Any:
         return value
     if dataclasses.is_dataclass(tp):
-        if isinstance(value, tp):
-            return value
-        if not isinstance(value, dict):
-            raise ConfigError(f"config key '{key}': expected a table/mapping, got {type(value).__name__}")
-        return from_dict(tp, value, prefix=key + ".")
-    if origin is Literal:
-        choices = get_args(tp)
-        if value not in choices:
-            raise ConfigError(f"config key '{key}': {value!r} is not one of {', '.join(map(repr, choices))}")
-        return value
-    if origin in (typing.Union, types.UnionType):
-        args = get_args(tp)
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _coerce(value, arg, key)
-            except ConfigError as exc:
-                errors.append(str(exc))
-        raise ConfigError(errors[0] if len(errors) == 1 else f"config key '{key}': {value!r} matches none of {tp}")
-    if origin in (list, tuple):
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"config key '{key}': expected a list, got {type(value).__name__}")
-        args = get_args(tp)
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            if len(args) != len(value):
-                raise ConfigError(f"config key '{key}': expected {len(args)} items, got {len(value)}")
-            return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
-        item = args[0] if args else Any
-        out = [_coerce(v, item, f"{key}[{i}]") for i, v in enumerate(value)]
-        return tuple(out) if origin is tuple else out
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise ConfigError(f"config key '{key}': expected a mapping, got {type(value).__name__}")
-        return dict(value)
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        raise ConfigError(f"config key '{key}': expected true/false, got {value!r}")
-    if tp is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-        raise ConfigError(f"config key '{key}': expected an integer, got {value!r}")
-    if tp is float:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
-        if isinstance(value, str):  # YAML 1.1 leaves "1e-4" a string
-            try:
-                return float(value)
-            except ValueError:
-                pass
-        raise ConfigError(f"config key '{key}': expected a number, got {value!r}")
-    if tp is str:
-        if isinstance(value, str):
-            return value
-        raise ConfigError(f"config key '{key}': expected a string, got {value!r}")
+        return _coerce_dataclass(value, tp, key)
+    kind = _BY_ORIGIN.get(get_origin(tp)) or (_BY_TYPE.get(tp) if isinstance(tp, type) else None)
+    if kind is not None:
+        return kind(value, tp, key)
     if isinstance(tp, type) and not isinstance(value, tp):
         raise ConfigError(f"config key '{key}': expected {_type_name(tp)}, got {value!r}")
     return value
+
+
+# --- one coercer per kind of field type: (value, type, key) -> the value, or ConfigError naming the key ----------
+def _coerce_dataclass(value: Any, tp: Any, key: str) -> Any:
+    if isinstance(value, tp):
+        return value
+    if not isinstance(value, dict):
+        raise ConfigError(f"config key '{key}': expected a table/mapping, got {type(value).__name__}")
+    return from_dict(tp, value, prefix=key + ".")
+
+
+def _coerce_literal(value: Any, tp: Any, key: str) -> Any:
+    choices = get_args(tp)
+    if value not in choices:
+        raise ConfigError(f"config key '{key}': {value!r} is not one of {', '.join(map(repr, choices))}")
+    return value
+
+
+def _coerce_union(value: Any, tp: Any, key: str) -> Any:
+    """The first member type that accepts the value (None only where the union allows it)."""
+    args = get_args(tp)
+    if value is None and type(None) in args:
+        return None
+    errors = []
+    for arg in args:
+        if arg is type(None):
+            continue
+        try:
+            return _coerce(value, arg, key)
+        except ConfigError as exc:
+            errors.append(str(exc))
+    raise ConfigError(errors[0] if len(errors) == 1 else f"config key '{key}': {value!r} matches none of {tp}")
+
+
+def _coerce_sequence(value: Any, tp: Any, key: str) -> Any:
+    """``list[X]`` / ``tuple[X, ...]`` item by item, ``tuple[X, Y]`` position by position."""
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"config key '{key}': expected a list, got {type(value).__name__}")
+    origin, args = get_origin(tp), get_args(tp)
+    if origin is tuple and args and args[-1] is not Ellipsis:
+        if len(args) != len(value):
+            raise ConfigError(f"config key '{key}': expected {len(args)} items, got {len(value)}")
+        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    item = args[0] if args else Any
+    out = [_coerce(v, item, f"{key}[{i}]") for i, v in enumerate(value)]
+    return tuple(out) if origin is tuple else out
+
+
+def _coerce_mapping(value: Any, tp: Any, key: str) -> Any:
+    if not isinstance(value, dict):
+        raise ConfigError(f"config key '{key}': expected a mapping, got {type(value).__name__}")
+    return dict(value)
+
+
+def _coerce_bool(value: Any, tp: Any, key: str) -> Any:
+    if isinstance(value, bool):
+        return value
+    raise ConfigError(f"config key '{key}': expected true/false, got {value!r}")
+
+
+def _coerce_int(value: Any, tp: Any, key: str) -> Any:
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    raise ConfigError(f"config key '{key}': expected an integer, got {value!r}")
+
+
+def _coerce_float(value: Any, tp: Any, key: str) -> Any:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    if isinstance(value, str):  # YAML 1.1 leaves "1e-4" a string
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    raise ConfigError(f"config key '{key}': expected a number, got {value!r}")
+
+
+def _coerce_str(value: Any, tp: Any, key: str) -> Any:
+    if isinstance(value, str):
+        return value
+    raise ConfigError(f"config key '{key}': expected a string, got {value!r}")
+
+
+_BY_ORIGIN = {Literal: _coerce_literal, typing.Union: _coerce_union, types.UnionType: _coerce_union,
+              list: _coerce_sequence, tuple: _coerce_sequence, dict: _coerce_mapping}
+_BY_TYPE = {bool: _coerce_bool, int: _coerce_int, float: _coerce_float, str: _coerce_str}
 
 
 def _check_ranges(obj: Any, prefix: str) -> None:
