@@ -65,8 +65,11 @@ def run_watching_learner(cluster) -> tuple[int, float, list[tuple[float, int]]]:
 
     def sample() -> None:
         while not done.wait(0.25):
-            with cluster._lock:
-                for t, s in cluster.samples:
+            watch = cluster.watch  # the cluster's BusWatch, made once the bus is up
+            if watch is None:
+                continue
+            with watch._lock:
+                for t, s in watch.samples:
                     if not seen or t > seen[-1][0]:
                         seen.append((t, s))
 
