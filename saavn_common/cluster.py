@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .atomic import atomic_write_text
+from .bus.security import child_bus_args, operator_bus_config, prepare_run_certs
 from .bus.session import free_port
 from .cluster_watch import BusWatch
 from .errors import UserError
@@ -80,6 +81,9 @@ class UpOptions:
     (the throughput ceiling) keeps its core, and actors sample with the CPU it leaves (0 = equal priority)."""
     restart_budget: int = 5
     """restarts allowed per child after crashes (backoff 1 s, 2 s, 4 s ... 30 s) before the run fails."""
+    insecure: bool = False
+    """plain TCP without certificates or access control (default: the run's own throwaway CA in RUN_DIR/certs,
+    mutual TLS on every link, the router's deny-by-default ACL)."""
     log_max_mb: int = 50
     """a child's log rolls over at this size (logs/<child>.log.1 ... .3 kept), so a long run's logs stay bounded."""
     progress_every_s: float = 5.0
@@ -146,7 +150,9 @@ class Cluster:
         o = self.opts
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        bus = ("--connect", self.endpoint)
+        self.certs = None if o.insecure else prepare_run_certs(self.out)  # reused on --resume
+        secure = child_bus_args(self.certs, o.insecure)
+        bus = ("--connect", self.endpoint, *secure)
         common = dict(run_id=self.run_id, data_root=self.data_root)
         sets = list(o.overrides)
         if not any(s.split("=", 1)[0].strip() == "dist.chunks_per_update" for s in sets):
@@ -157,7 +163,7 @@ class Cluster:
             return self.sup.add(Child(name, make(port), self.out / "logs" / f"{name}.log", metrics_port=port, nice=nice))
 
         child("router", lambda port: [sys.executable, "-m", "saavn_common.bus.router", "--listen", self.endpoint,
-                                      "--metrics-port", str(port)])
+                                      *secure, "--metrics-port", str(port)])
         learner = LearnerOptions(**common, out=self.out, variant=o.variant, steps=o.steps, preset=o.preset, seed=o.seed,
                                  device=o.device, set=sets, config=o.config_file, num_envs=o.num_envs, resume=o.resume)
         lc = child("learner", lambda port: dataclasses.replace(learner, metrics_port=port).command(*bus))
@@ -186,6 +192,7 @@ class Cluster:
 
     def _write_manifest(self) -> None:
         info = {"run_id": self.run_id, "endpoint": self.endpoint, "data_root": str(self.data_root),
+                "certs": str(self.certs) if self.certs else None,
                 "children": [{"name": c.name, "pid": c.proc.pid if c.proc else None, "log": str(c.log_path),
                               "metrics_port": c.metrics_port, "cmd": c.cmd, "restarts": c.restarts}
                              for c in self.sup.children.values()]}
@@ -193,7 +200,7 @@ class Cluster:
 
     def _start(self) -> None:
         from .bus.channels import RunBus
-        from .bus.session import BusConfig, open_session
+        from .bus.session import open_session
 
         self.sup.spawn(self.sup["router"])
         self._wait_router(self.sup["router"])
@@ -201,7 +208,7 @@ class Cluster:
             if c.name != "router":
                 self.sup.spawn(c)
         self._write_manifest()
-        self.session = open_session(BusConfig(mode="client", connect=[self.endpoint], shared_memory=False))
+        self.session = open_session(operator_bus_config(self.endpoint, self.certs, self.opts.insecure))
         self.bus = RunBus(self.session, self.run_id)
         self.watch = BusWatch(self.bus, self.opts.workers, self.opts.steps)
         print(f"saavn up: run {self.run_id}, {self.opts.workers} worker(s), router {self.endpoint}, "

@@ -14,7 +14,8 @@ def _up(args: argparse.Namespace) -> int:
                      config_file=args.config, overrides=list(args.set), num_envs=args.num_envs,
                      eval_every=args.eval_every, eval_episodes=args.eval_episodes, final_eval=not args.no_final_eval,
                      device=args.device, seed=args.seed, run_id=args.run_id, resume=args.resume,
-                     actor_nice=args.actor_nice, restart_budget=args.restart_budget, make_data=args.make_data)
+                     actor_nice=args.actor_nice, restart_budget=args.restart_budget, make_data=args.make_data,
+                     insecure=args.insecure)
     return Cluster(opts).run()
 
 
@@ -47,4 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="generate the data preset at --data-root when it is missing or incomplete")
     p.add_argument("--restart-budget", type=int, default=5,
                    help="restarts per child after a crash (backoff 1 s ... 30 s) before the run fails (default 5)")
+    p.add_argument("--insecure", action="store_true",
+                   help="plain TCP, no certificates or access control (default: mutual TLS with the run's own "
+                        "throwaway CA in RUN_DIR/certs and the router's deny-by-default access list)")
     p.set_defaults(func=_up)

@@ -69,7 +69,10 @@ def test_saavn_up_trains_broadcasts_and_evaluates(small_tree, tmp_path):
             assert proc.poll() is None and time.monotonic() < deadline, "".join(out_lines)
             time.sleep(0.2)
         info = json.loads((run / "cluster.json").read_text())
-        session = open_session(BusConfig(connect=[info["endpoint"]], shared_memory=False))
+        # the run's own CA (saavn up made RUN_DIR/certs): a client of another CA could not even open a session
+        assert info["certs"] == str(run / "certs") and (run / "certs" / "operator.key").stat().st_mode & 0o077 == 0
+        session = open_session(BusConfig(connect=[info["endpoint"]], shared_memory=False, role="operator",
+                                         certs=info["certs"]))
         bus = RunBus(session, info["run_id"])
         bus.subscribe_heartbeats(lambda k, p: beats.append(wire.decode(p, wire.Heartbeat)))
         bus.subscribe_eval(lambda k, p: evals.append(wire.decode(p, wire.EvalResult)))
