@@ -20,6 +20,7 @@ from saavn_common.data.generate import acoustics, render
 from saavn_common.data.generate.floorplan import generate_floorplan
 from saavn_common.data.generate.make import make_dataset
 from saavn_common.data.generate.presets import PRESETS, Y_OFFSET
+from saavn_common.data.generate.writer import rir_bytes
 
 
 def _du(path: Path) -> int:
@@ -44,17 +45,21 @@ def estimate(name: str) -> None:
     p = PRESETS[name]
     plan = generate_floorplan("bench", p, np.random.default_rng([0, 0, 1]), Y_OFFSET[p.dataset])
     n = len(plan.nodes)
+    params = {"sample_rate": p.sample_rate, "ism_order": p.ism_order, "late_seed": 0, "ism": p.ism,
+              "rt_rays": p.rt_rays, "tail_db": p.tail_db, "max_rir_s": p.max_rir_s}
+    acoustics.batch_from_params(plan, 0, params)   # a worker keeps the scene's ray-tracing room (fast path)
     t = time.perf_counter()
-    batch = acoustics.simulate_source(plan, n // 2, p.sample_rate, p.ism_order, late_seed=0)
+    batch = acoustics.batch_from_params(plan, n // 2, params)
     t_src = time.perf_counter() - t
-    per_file = np.mean([44 + r.nbytes for r in batch.values()])
+    per_file = np.mean([-(-len(rir_bytes(r, p.sample_rate, p.rir_format)) // 4096) * 4096 for r in batch.values()])
     t = time.perf_counter()
     render.render_all(plan, range(n), (0, 90, 180, 270), p.obs_size)
     t_obs = time.perf_counter() - t
     workers = min(2, os.cpu_count() or 1)
     print(f"{name}: {n} nodes, {len(plan.rooms)} rooms, {len(plan.polygon)} walls; one source {t_src:.1f} s "
           f"-> full RIRs ~{t_src * n / workers / 60:.0f} min/scene on {workers} cores, "
-          f"~{per_file * 4 * n * n / 1e9:.1f} GB/scene ({per_file / 1e3:.0f} kB/file); renders {t_obs:.1f} s/scene; "
+          f"~{per_file * 4 * n * n / 1e9:.1f} GB/scene ({per_file / 1e3:.0f} kB/file on 4 kB blocks, {p.rir_format}); "
+          f"renders {t_obs:.1f} s/scene; "
           f"lazy: one first-use source batch ~{t_src:.1f} s")
 
 
