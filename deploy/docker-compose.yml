@@ -50,7 +50,7 @@ services:
       certs:
         condition: service_completed_successfully
     entrypoint: ["saavn"]
-    command: ["router", "--listen", "tcp/0.0.0.0:7447", "--metrics-port", "9100"]
+    command: ["router", "--listen", "tcp/0.0.0.0:7447", "--metrics-port", "9100", "--metrics-addr", "0.0.0.0"]
     healthcheck:
       test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 2).close()"]
       interval: 3s
@@ -140,6 +140,7 @@ services:
               "--storage.tsdb.retention.time=30d"]
     volumes:
       - ./prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro
+      - ./prometheus/alerts.yml:/etc/prometheus/alerts.yml:ro
       - prometheus:/prometheus
     ports:
       - "${SAAVN_PROMETHEUS_PUBLISH:-9090}:9090"

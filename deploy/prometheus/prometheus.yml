@@ -3,6 +3,9 @@ global:
   scrape_interval: 5s
   evaluation_interval: 5s
 
+# learner stalled, no workers, NaN loss, eval regression, disk nearly full (unit-tested: tests/test_alert_rules.py)
+rule_files: ["alerts.yml"]
+
 scrape_configs:
   - job_name: router
     static_configs:

@@ -27,7 +27,7 @@ log = logging.getLogger("saavn.router")
 class Router:
     """A router-mode session; ``close()`` (or the context manager) ends it."""
 
-    def __init__(self, cfg: BusConfig, metrics_port: int | None = None, metrics_addr: str = "0.0.0.0") -> None:
+    def __init__(self, cfg: BusConfig, metrics_port: int | None = None, metrics_addr: str = "127.0.0.1") -> None:
         if cfg.mode != "router":
             cfg = dataclasses.replace(cfg, mode="router", role="router")
         if not cfg.listen:
@@ -65,11 +65,16 @@ class Router:
 
 def add_args(p: argparse.ArgumentParser) -> None:
     add_bus_args(p, listen_default=[DEFAULT_LISTEN], role="router")
-    p.add_argument("--metrics-port", type=int, default=None, help="serve Prometheus metrics on this port")
+    p.add_argument("--metrics-port", type=int, default=None,
+                   help="Prometheus port (default: no metrics server; 0 = any free port)")
+    p.add_argument("--metrics-addr", default="127.0.0.1",
+                   help="address the metrics server binds (loopback unless told otherwise; 0.0.0.0 to be scraped "
+                        "by another host)")
 
 
 def run(args: argparse.Namespace) -> int:
-    router = Router(bus_config_from_args(args, mode="router"), metrics_port=args.metrics_port)
+    router = Router(bus_config_from_args(args, mode="router"), metrics_port=args.metrics_port,
+                    metrics_addr=args.metrics_addr)
     cfg = router.cfg
     log.info("router %s listening on %s (multicast scouting %s; %s)", router.session.zid(),
              ", ".join(cfg.endpoints("listen")), "on" if cfg.multicast else "off",

@@ -58,7 +58,7 @@ class ServiceMetrics:
     def histogram(self, name: str, doc: str, buckets: tuple[float, ...], labels: Iterable[str] = ()) -> Histogram:
         return Histogram(name, doc, list(labels), buckets=buckets, registry=self.registry)
 
-    def serve(self, port: int, addr: str = "0.0.0.0") -> int:
+    def serve(self, port: int, addr: str = "127.0.0.1") -> int:
         """Start the /metrics HTTP server (port 0 picks a free one); returns the bound port."""
         try:
             self._server, _ = start_http_server(port, addr=addr, registry=self.registry)
