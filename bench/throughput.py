@@ -144,7 +144,7 @@ def bench_ingest(args: argparse.Namespace) -> None:
     bus = _bench_module("bus")
     spec = bus.spec_for(150)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = subprocess.Popen([sys.executable, "-m", "saavn_common.bus.router", "--listen", endpoint], cwd=ROOT,
+    router = subprocess.Popen([sys.executable, "-m", "saavn_common.bus.router", "--listen", endpoint, "--insecure"], cwd=ROOT,
                               stderr=subprocess.DEVNULL)
     try:
         time.sleep(1.0)
@@ -180,7 +180,7 @@ def loader(endpoint: str) -> None:
     torch.set_num_threads(1)
     agent, attacker = default_nets()
     tmpl = {"agent": template(agent), "attacker": template(attacker)}
-    session = open_session(BusConfig(connect=[endpoint]))
+    session = open_session(BusConfig(connect=[endpoint], insecure=True))
     bus = RunBus(session, "bench")
     lock = threading.Lock()
 
@@ -205,14 +205,14 @@ def bench_broadcast(args: argparse.Namespace) -> None:
     from saavn_common.bus.wire import Weights, encode
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = subprocess.Popen([sys.executable, "-m", "saavn_common.bus.router", "--listen", endpoint], cwd=ROOT,
+    router = subprocess.Popen([sys.executable, "-m", "saavn_common.bus.router", "--listen", endpoint, "--insecure"], cwd=ROOT,
                               stderr=subprocess.DEVNULL)
     subs: list[subprocess.Popen] = []
     try:
         time.sleep(1.0)
         agent, attacker = default_nets()
         tensors = {"agent": module_arrays(agent), "attacker": module_arrays(attacker)}
-        session = open_session(BusConfig(connect=[endpoint]))
+        session = open_session(BusConfig(connect=[endpoint], insecure=True))
         bus = RunBus(session, "bench")
         subs = [subprocess.Popen([sys.executable, __file__, "--role", "loader", "--endpoint", endpoint], cwd=ROOT,
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)

@@ -37,11 +37,9 @@ Mode = Literal["client", "peer", "router"]
 CERTS_ENV = "SAAVN_CERTS"
 INSECURE_ENV = "SAAVN_INSECURE"
 ACL_ENV = "SAAVN_BUS_ACL"
-# TRANSITIONAL (issue 11): `saavn up` does not hand its children certificates yet. Until it does, a process with
-# neither certificates nor --insecure whose endpoints are all loopback runs plain TCP with one warning line
-# instead of refusing; anything reachable from the network still refuses. Set to False once saavn up passes
-# --certs (security.prepare_run_certs).
-LOOPBACK_FALLBACK = True
+# True would let a process with neither certificates nor --insecure, whose endpoints are all loopback, run plain TCP
+# with a warning (the transition before saavn up provisioned certificates); off: secure by default everywhere.
+LOOPBACK_FALLBACK = False
 _HOW_CERTS = f"make certificates with `saavn certs --out DIR` and pass --certs DIR (or set {CERTS_ENV}=DIR)"
 _HOW = f"{_HOW_CERTS}, or pass --insecure (or {INSECURE_ENV}=1) for plain TCP without access control"
 
