@@ -13,22 +13,27 @@ from typing import IO, Iterator
 
 
 @contextlib.contextmanager
-def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
-    """Open a temp file next to ``path``; on clean exit it replaces ``path`` atomically."""
+def atomic_open(path: str | os.PathLike, mode: str = "wb", perms: int | None = None, fsync: bool = True
+                ) -> Iterator[IO]:
+    """Open a temp file next to ``path``; on clean exit it replaces ``path`` atomically. ``perms``: the new file's
+    mode (e.g. 0o600 for a key: it is never readable by others, not even briefly); ``fsync=False`` for bulk files
+    whose durability another, fsynced marker file carries."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         # mkstemp creates 0600; keep the replaced file's mode, else the usual 0644 (others read eval/, data/)
-        try:
-            perms = path.stat().st_mode & 0o777
-        except FileNotFoundError:
-            perms = 0o644
+        if perms is None:
+            try:
+                perms = path.stat().st_mode & 0o777
+            except FileNotFoundError:
+                perms = 0o644
         os.fchmod(fd, perms)
         with os.fdopen(fd, mode) as fh:
             yield fh
             fh.flush()
-            os.fsync(fh.fileno())
+            if fsync:
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -36,8 +41,8 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
         raise
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    with atomic_open(path, "wb") as fh:
+def atomic_write_bytes(path: str | os.PathLike, data: bytes, perms: int | None = None, fsync: bool = True) -> None:
+    with atomic_open(path, "wb", perms, fsync) as fh:
         fh.write(data)
 
 

@@ -17,11 +17,11 @@ from __future__ import annotations
 import datetime as dt
 import ipaddress
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
 
+from ..atomic import atomic_write_bytes
 from ..errors import ConfigError, UserError
 from .keys import is_valid_id
 
@@ -57,25 +57,6 @@ def role_files(directory: str | os.PathLike, role: str) -> RoleFiles:
     return files
 
 
-def _write_private(path: Path, data: bytes, mode: int) -> None:
-    """Temp file (created 0600 by mkstemp) in the same directory, fsync, chmod, rename: never a half-written or
-    briefly world-readable key."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-            os.fchmod(fh.fileno(), mode)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 def _san(hosts: Iterable[str]):
     from cryptography import x509
     names, seen = [], set()
@@ -93,6 +74,57 @@ def _san(hosts: Iterable[str]):
     return x509.SubjectAlternativeName(names)
 
 
+def _key_usage(**on: bool):
+    from cryptography import x509
+    names = ("digital_signature", "content_commitment", "key_encipherment", "data_encipherment", "key_agreement",
+             "key_cert_sign", "crl_sign", "encipher_only", "decipher_only")
+    return x509.KeyUsage(**{n: on.get(n, False) for n in names})
+
+
+def _ca(now: dt.datetime, until: dt.datetime):
+    """A throwaway self-signed CA (EC P-256) → (key, certificate)."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    key = ec.generate_private_key(ec.SECP256R1())
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "saavn run CA"),
+                      x509.NameAttribute(NameOID.ORGANIZATION_NAME, "saavn")])
+    cert = (x509.CertificateBuilder().subject_name(name).issuer_name(name).public_key(key.public_key())
+            .serial_number(x509.random_serial_number()).not_valid_before(now).not_valid_after(until)
+            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+            .add_extension(_key_usage(key_cert_sign=True, crl_sign=True), critical=True)
+            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
+            .sign(key, hashes.SHA256()))
+    return key, cert
+
+
+def _leaf(common_name: str, ca_key, ca, san, now: dt.datetime, until: dt.datetime):
+    """One identity signed by the CA (CN = its role) → (key, certificate). Every leaf names the hosts: a router is
+    what clients verify, but any role may listen (peer setups)."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    key = ec.generate_private_key(ec.SECP256R1())
+    ski = ca.extensions.get_extension_for_class(x509.SubjectKeyIdentifier).value
+    cert = (x509.CertificateBuilder()
+            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name),
+                                     x509.NameAttribute(NameOID.ORGANIZATION_NAME, "saavn")]))
+            .issuer_name(ca.subject).public_key(key.public_key()).serial_number(x509.random_serial_number())
+            .not_valid_before(now).not_valid_after(until)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(_key_usage(digital_signature=True), critical=True)
+            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+                           critical=False)
+            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(ski), critical=False)
+            .add_extension(san, critical=False)
+            .sign(ca_key, hashes.SHA256()))
+    return key, cert
+
+
 def make_certs(out: str | os.PathLike, hosts: Sequence[str] = (), days: int = 365,
                overwrite: bool = False, extra_common_names: Sequence[str] = ()) -> Path:
     """Write ``ca.crt`` and ``<role>.crt``/``<role>.key`` for every role into ``out``; returns ``out``.
@@ -103,10 +135,7 @@ def make_certs(out: str | os.PathLike, hosts: Sequence[str] = (), days: int = 36
     Refuses (UserError) to replace an existing set unless ``overwrite``: certificates already handed to remote
     workers would silently stop working.
     """
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
-    from cryptography.hazmat.primitives.asymmetric import ec
-    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+    from cryptography.hazmat.primitives import serialization
 
     if days < 1:
         raise UserError("--days must be >= 1")
@@ -126,40 +155,15 @@ def make_certs(out: str | os.PathLike, hosts: Sequence[str] = (), days: int = 36
 
     now = dt.datetime.now(dt.timezone.utc) - dt.timedelta(minutes=5)  # tolerate a little clock skew
     until = now + dt.timedelta(days=days)
-    ca_key = ec.generate_private_key(ec.SECP256R1())
-    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "saavn run CA"),
-                         x509.NameAttribute(NameOID.ORGANIZATION_NAME, "saavn")])
-    ca_ski = x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key())
-    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
-          .serial_number(x509.random_serial_number()).not_valid_before(now).not_valid_after(until)
-          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-          .add_extension(x509.KeyUsage(digital_signature=False, content_commitment=False, key_encipherment=False,
-                                       data_encipherment=False, key_agreement=False, key_cert_sign=True,
-                                       crl_sign=True, encipher_only=False, decipher_only=False), critical=True)
-          .add_extension(ca_ski, critical=False)
-          .sign(ca_key, hashes.SHA256()))
+    ca_key, ca = _ca(now, until)
     pem = serialization.Encoding.PEM
     try:
         for role in (*ROLES, *extra_common_names):
-            key = ec.generate_private_key(ec.SECP256R1())
-            b = (x509.CertificateBuilder()
-                 .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, role),
-                                          x509.NameAttribute(NameOID.ORGANIZATION_NAME, "saavn")]))
-                 .issuer_name(ca_name).public_key(key.public_key()).serial_number(x509.random_serial_number())
-                 .not_valid_before(now).not_valid_after(until)
-                 .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                 .add_extension(x509.KeyUsage(digital_signature=True, content_commitment=False, key_encipherment=False,
-                                              data_encipherment=False, key_agreement=False, key_cert_sign=False,
-                                              crl_sign=False, encipher_only=False, decipher_only=False), critical=True)
-                 .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
-                                                       ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
-                 .add_extension(x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(ca_ski), critical=False))
-            # every leaf names the hosts: a router is what clients verify, but any role may listen (peer setups)
-            cert = b.add_extension(san, critical=False).sign(ca_key, hashes.SHA256())
-            _write_private(d / f"{role}.key", key.private_bytes(pem, serialization.PrivateFormat.PKCS8,
-                                                               serialization.NoEncryption()), 0o600)
-            _write_private(d / f"{role}.crt", cert.public_bytes(pem), 0o644)
-        _write_private(d / CA_FILE, ca.public_bytes(pem), 0o644)  # last: its presence marks a complete set
+            key, cert = _leaf(role, ca_key, ca, san, now, until)
+            atomic_write_bytes(d / f"{role}.key", key.private_bytes(pem, serialization.PrivateFormat.PKCS8,
+                                                                 serialization.NoEncryption()), perms=0o600)
+            atomic_write_bytes(d / f"{role}.crt", cert.public_bytes(pem), perms=0o644)
+        atomic_write_bytes(d / CA_FILE, ca.public_bytes(pem), perms=0o644)  # last: its presence marks a complete set
     except OSError as exc:
         raise UserError(f"cannot write certificates into {d}: {exc.strerror}") from None
     return d
