@@ -210,3 +210,21 @@ def test_once_without_a_learner_is_a_one_line_error(data_root, tmp_path):
         session.close()
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines()[-1].startswith("error: run nobody:")
+
+
+def test_a_broken_sound_file_is_one_line_and_exit_2_not_a_traceback(learner, data_root, tmp_path):
+    """A 10-byte wav in the sound bank: the evaluator that meets it mid-evaluation names the file and exits 2."""
+    import shutil
+
+    bad = tmp_path / "data"
+    shutil.copytree(data_root, bad, copy_function=os.symlink)  # a symlink farm of the shared tree
+    for wav in (bad / "sounds").rglob("*.wav"):
+        wav.unlink()
+        wav.write_bytes(b"RIFF\x00\x00\x00\x00WA")  # 10 bytes
+    learner.publish(1)
+    proc = subprocess.run(evaluator_cmd(learner, bad, tmp_path / "run", "--envs", "clean", "--record", "0"),
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: ") and ".wav" in last, last

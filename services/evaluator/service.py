@@ -49,6 +49,7 @@ class Evaluator(Service):
         self.final_version: int | None = None  # the learner's last version, once its heartbeat says done
         self._final_t = 0.0
         self.last_version: int | None = None
+        self.failure: UserError | None = None  # a user mistake met by the evaluation thread (e.g. a bad sound file)
 
     # --- start-up ----------------------------------------------------------------------------------------------------
     def start(self, heartbeat_s: float = 1.0) -> None:
@@ -86,6 +87,8 @@ class Evaluator(Service):
         self.stop.wait()
         self._wake.set()
         worker.join(timeout=30)
+        if self.failure is not None:
+            raise self.failure  # one `error:` line and exit 2 from service_main, not a thread's traceback
         return 0
 
     # --- bus callbacks (zenoh threads: stash and return) ------------------------------------------------------------
@@ -160,6 +163,9 @@ class Evaluator(Service):
                 self.run_request(req)
         except Interrupted:
             log.info("evaluation interrupted (stopping)")
+        except UserError as exc:
+            self.failure = exc
+            self.stop.set()
         except Exception:
             log.exception("evaluation thread failed")
             self.stop.set()
