@@ -87,16 +87,8 @@ def run(root: Path, mode: str, split: str, envs: int, seconds: float, seed: int)
         _, _, done, info = env.step(rng.integers(1, 4, size=envs))
         b = time.perf_counter()
         times.append(b - a)
-        for k, s in enumerate(env.sims):
-            if done[k]:
-                continue
-            applied = info["attacker_applied"][k]
-            for i, att in enumerate(s.attackers):
-                if applied[i][0] == 1:
-                    moves += 1
-                    nxt = s.scene.neighbor_in_direction(before[k][i], (270 - att.theta) % 360)
-                    if nxt is not None and att.node == before[k][i]:
-                        held += 1
+        m, h = _held_moves(env, before, done, info)
+        moves, held = moves + m, held + h
         w_steps += envs
         if b - w_start >= 10.0:
             cpu = time.process_time()
@@ -130,6 +122,20 @@ def run(root: Path, mode: str, split: str, envs: int, seconds: float, seed: int)
            "batches_on_disk": batches, "batches_total": sum(lazy.num_nodes(n) for n in data.scene_names)}
     data.close_rir_pool()
     return out
+
+
+def _held_moves(env, before, done, info) -> tuple[int, int]:
+    """(attacker forward moves with a neighbour ahead, of them held back for missing RIRs) in one step."""
+    moves = held = 0
+    for k, s in enumerate(env.sims):
+        if done[k]:
+            continue
+        for i, att in enumerate(s.attackers):
+            if info["attacker_applied"][k][i][0] == 1 and \
+                    s.scene.neighbor_in_direction(before[k][i], (270 - att.theta) % 360) is not None:
+                moves += 1
+                held += att.node == before[k][i]
+    return moves, held
 
 
 class _NoPool:

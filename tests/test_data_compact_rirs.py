@@ -17,7 +17,8 @@ from saavn_common.data.generate.lazy import LazyRirSynthesizer
 from saavn_common.data.generate.make import make_dataset
 from saavn_common.data.generate.presets import Y_OFFSET
 from saavn_common.data.generate.writer import rir_bytes, rir_path
-from saavn_common.data.loader import _read_wav_samples, wav_frames
+from saavn_common.data.loader import _read_wav_samples
+from saavn_common.data.rirfile import wav_frames
 from saavn_common.env.audio import convolve_truncated, spectrogram
 
 from fast_preset import FAST_SMALL

@@ -62,33 +62,7 @@ def check_tree(root: str | Path, dataset: str, rir_sample: int = 64, seed: int =
         scene_nodes[name] = nodes
         node_counts.append(len(nodes))
         edge_counts.append(graph.number_of_edges())
-        pts_path = mdir / "points.txt"
-        try:
-            pts = read_points(pts_path, dataset)
-        except DataError as exc:
-            rep.problems.append(str(exc))
-            pts = {}
-        keys: Counter[str] = Counter()
-        for n in sorted(nodes):
-            p = graph.nodes[n].get("point")
-            if p is None:
-                rep.add(mdir / "graph.pkl", f"node {n} has no 'point' attribute")
-                continue
-            p = np.asarray(p, dtype=np.float64).reshape(-1)
-            keys[layout.position_key(p)] += 1
-            if pts and n not in pts:
-                rep.add(pts_path, f"graph node {n} has no row")
-            elif pts and np.abs(pts[n] - p).max() > 1e-3:
-                rep.add(pts_path, f"row {n} {np.round(pts[n], 3).tolist()} (sim frame) differs from graph point "
-                                  f"{np.round(p, 3).tolist()}")
-        for k, c in keys.items():
-            if c > 1:
-                rep.add(mdir / "graph.pkl", f"{c} nodes share position key {k}")
-        for u, v in graph.edges:
-            d = float(np.linalg.norm(np.asarray(graph.nodes[u]["point"]) - np.asarray(graph.nodes[v]["point"])))
-            if abs(d - data.grid_size) > 0.05 * data.grid_size:
-                rep.add(mdir / "graph.pkl", f"edge {u}-{v} has length {d:.3f} m, grid is {data.grid_size} m")
-                break
+        _check_graph(rep, data, mdir, graph, nodes)
         _check_observations(rep, data, name, nodes)
         rir_files += _check_rirs(rep, data, name, sorted(nodes), rir_sample, rng)
     rep.summary["nodes_mean"] = round(float(np.mean(node_counts)), 1) if node_counts else 0
@@ -98,6 +72,37 @@ def check_tree(root: str | Path, dataset: str, rir_sample: int = 64, seed: int =
     _check_sounds(rep, data)
     _check_episodes(rep, data, scene_nodes)
     return rep
+
+
+def _check_graph(rep: CheckReport, data: SoundSpacesData, mdir: Path, graph, nodes: set[int]) -> None:
+    """points.txt against the graph's points, unique position keys, edge lengths of one grid step."""
+    pts_path = mdir / "points.txt"
+    try:
+        pts = read_points(pts_path, data.dataset)
+    except DataError as exc:
+        rep.problems.append(str(exc))
+        pts = {}
+    keys: Counter[str] = Counter()
+    for n in sorted(nodes):
+        p = graph.nodes[n].get("point")
+        if p is None:
+            rep.add(mdir / "graph.pkl", f"node {n} has no 'point' attribute")
+            continue
+        p = np.asarray(p, dtype=np.float64).reshape(-1)
+        keys[layout.position_key(p)] += 1
+        if pts and n not in pts:
+            rep.add(pts_path, f"graph node {n} has no row")
+        elif pts and np.abs(pts[n] - p).max() > 1e-3:
+            rep.add(pts_path, f"row {n} {np.round(pts[n], 3).tolist()} (sim frame) differs from graph point "
+                              f"{np.round(p, 3).tolist()}")
+    for k, c in keys.items():
+        if c > 1:
+            rep.add(mdir / "graph.pkl", f"{c} nodes share position key {k}")
+    for u, v in graph.edges:
+        d = float(np.linalg.norm(np.asarray(graph.nodes[u]["point"]) - np.asarray(graph.nodes[v]["point"])))
+        if abs(d - data.grid_size) > 0.05 * data.grid_size:
+            rep.add(mdir / "graph.pkl", f"edge {u}-{v} has length {d:.3f} m, grid is {data.grid_size} m")
+            break
 
 
 def _check_observations(rep: CheckReport, data: SoundSpacesData, scene: str, nodes: set[int]) -> None:

@@ -13,7 +13,6 @@ import json
 import logging
 import math
 import os
-import struct
 import threading
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -27,7 +26,9 @@ from scipy.signal import resample_poly
 
 from ..cache import ByteLRU
 from ..errors import DataError
-from . import layout, rirfile
+from . import layout
+from .background import BackgroundRirs
+from .rirfile import read_wav_samples as _read_wav_samples  # (also what env/rir_index.py imports)
 from .safe_pickle import safe_load
 
 log = logging.getLogger(__name__)
@@ -239,70 +240,6 @@ def _read_wav(path: Path) -> tuple[int, np.ndarray]:
     return int(sr), x
 
 
-# (format tag, bits per sample) → little-endian sample dtype of the wav layouts read without scipy
-_WAV_DTYPES = {(1, 16): "<i2", (1, 32): "<i4", (3, 32): "<f4", (3, 64): "<f8"}
-
-
-def _read_wav_samples(path: Path | str) -> tuple[int, np.ndarray]:
-    """(rate, samples) exactly as ``scipy.io.wavfile.read`` returns them ((T, C), or (T,) for mono).
-
-    A plain PCM-16/32 or float-32/64 RIFF file is parsed here from one read of the whole file — RIR misses are on
-    the step's path and scipy's chunk-by-chunk reading costs several times more; anything else (other formats,
-    odd or truncated chunks) goes to scipy, which reads it or raises as before. The compact µ-law RIRs of generated
-    trees (:mod:`saavn_common.data.rirfile`) come back decoded, float32, at their stored peak.
-    """
-    with open(path, "rb") as fh:
-        buf = fh.read()
-    fmt = None
-    peak = None
-    if len(buf) >= 12 and buf[:4] == b"RIFF" and buf[8:12] == b"WAVE":
-        pos = 12
-        while pos + 8 <= len(buf):
-            cid, size = struct.unpack_from("<4sI", buf, pos)
-            body = pos + 8
-            if cid == b"fmt " and size >= 16 and body + size <= len(buf):
-                tag, channels, rate, _, align, bits = struct.unpack_from("<HHIIHH", buf, body)
-                if tag == 0xFFFE and size >= 26:  # WAVE_FORMAT_EXTENSIBLE: the sub-format GUID starts with the tag
-                    tag = struct.unpack_from("<H", buf, body + 24)[0]
-                fmt = (tag, channels, rate, align, bits)
-            elif cid == rirfile.SCALE_CHUNK and size == 4 and body + 4 <= len(buf):
-                peak = struct.unpack_from("<f", buf, body)[0]
-            elif cid == b"data" and fmt and fmt[0] == rirfile.ULAW_TAG and fmt[4] == 8 and fmt[1] >= 1:
-                if body + size > len(buf) or size % fmt[1]:
-                    break
-                codes = np.frombuffer(buf, np.uint8, count=size, offset=body).reshape(-1, fmt[1])
-                x = rirfile.ulaw_decode(codes, rirfile.ULAW_PEAK / 32768.0 if peak is None else peak)
-                return int(fmt[2]), (x if fmt[1] > 1 else x[:, 0])
-            elif cid == b"data":
-                dtype = _WAV_DTYPES.get((fmt[0], fmt[4])) if fmt else None
-                if (dtype is None or fmt[1] < 1 or fmt[3] != fmt[1] * fmt[4] // 8 or body + size > len(buf)
-                        or size % fmt[3]):
-                    break
-                x = np.frombuffer(buf, dtype=dtype, count=size // np.dtype(dtype).itemsize, offset=body)
-                return int(fmt[2]), (x.reshape(-1, fmt[1]) if fmt[1] > 1 else x)
-            pos = body + size + (size & 1)
-    return wavfile.read(path)
-
-
-def wav_frames(path: Path | str) -> int:
-    """Sample frames in a wav file from its header alone (data size / block align), any encoding saavn writes."""
-    with open(path, "rb") as fh:
-        head = fh.read(512)
-    pos, align = 12, 0
-    if head[:4] != b"RIFF" or head[8:12] != b"WAVE":
-        raise ValueError(f"{path}: not a RIFF/WAVE file")
-    while pos + 8 <= len(head):
-        cid, size = struct.unpack_from("<4sI", head, pos)
-        if cid == b"fmt " and pos + 8 + 16 <= len(head):
-            align = struct.unpack_from("<H", head, pos + 8 + 12)[0]
-        elif cid == b"data":
-            if not align:
-                break
-            return size // align
-        pos += 8 + size + (size & 1)
-    raise ValueError(f"{path}: no fmt/data chunk in the first 512 bytes")
-
-
 def _read_json_gz(path: Path) -> Any:
     try:
         with gzip.open(path, "rt") as fh:
@@ -311,7 +248,7 @@ def _read_json_gz(path: Path) -> Any:
         raise DataError(f"{path}: not a readable gzipped JSON file ({exc})") from None
 
 
-class SoundSpacesData:
+class SoundSpacesData(BackgroundRirs):
     """A data root in the SoundSpaces 1.0 layout for one dataset (``replica`` or ``mp3d``)."""
 
     def __init__(self, root: str | Path, dataset: str, rir_cache_bytes: int = 512 << 20,
@@ -455,41 +392,6 @@ class SoundSpacesData:
         if np.issubdtype(x.dtype, np.integer):
             x = x.astype(np.float32) / float(np.iinfo(x.dtype).max)
         return x.astype(np.float32, copy=False)
-
-    # --- lazy trees: background synthesis -----------------------------------------------------------------
-    def rir_source_ready(self, scene: str, source: int, request: bool = True) -> bool:
-        """Whether every RIR from ``source`` is on disk (always true off a lazy tree); never blocks. On a miss,
-        ``request`` asks the background pool (:meth:`start_rir_pool`) for that source next."""
-        if not self.lazy_rirs:
-            return True
-        key = (scene, int(source))
-        if key in self._ready:
-            return True
-        if self._synthesizer().batch_done(scene, int(source)):
-            self._ready.add(key)
-            return True
-        if request and self._pool is not None:
-            self._pool.request(scene, int(source))
-        return False
-
-    def start_rir_pool(self, warm: list[tuple[str, int]] = ()) -> None:
-        """Start (once) the background process that fills this lazy tree, working through ``warm`` between
-        requests; later calls add their warm-up order. A no-op unless :attr:`background_rirs`."""
-        if not self.background_rirs:
-            return
-        from .generate.lazy import SynthesisPool
-
-        with self._lock:
-            if self._pool is None:
-                self._pool = SynthesisPool(self.root, self.dataset, warm)
-            elif warm:
-                self._pool.warm(list(warm))
-
-    def close_rir_pool(self) -> None:
-        with self._lock:
-            if self._pool is not None:
-                self._pool.close()
-                self._pool = None
 
     def _synthesizer(self):
         with self._lock:

@@ -106,47 +106,9 @@ class EpisodeStats:
     extra: dict = field(default_factory=dict)
 
 
-class NavSim:
-    """One environment: agent pose, attackers, episode bookkeeping and observation rendering."""
+class _LazyPlay:
+    """NavSim's part for lazy trees: play only where the RIRs exist (a complete tree never gets here)."""
 
-    def __init__(self, source: EnvSource, cfg: EnvConfig, renderer: AudioRenderer, seed: int = 0,
-                 env_index: int = 0, num_envs: int = 1) -> None:
-        self.source = source
-        self.cfg = cfg
-        self.renderer = renderer
-        self.seed(seed)
-        self.env_index = env_index
-        self.num_envs = num_envs
-        self._next_seq = env_index
-        self.heads = AttackerHeads(cfg.attacker, source.sounds)
-        self.num_attackers = cfg.num_attackers
-        self.attackers: list[AttackerState] = []
-        self.applied = np.zeros((self.num_attackers, 3), np.int64)
-        self.episode = None
-        self.scene = None
-
-    # --- episodes -----------------------------------------------------------------------------------------------
-    def seed(self, seed: int) -> None:
-        # separate streams, so that adding an attacker or depth noise never changes which episodes are played
-        ep, att, noise = np.random.SeedSequence(seed).spawn(3)
-        self.rng = np.random.default_rng(ep)
-        self.attacker_rng = np.random.default_rng(att)
-        self.noise_rng = np.random.default_rng(noise)
-        self._next_seq = getattr(self, "env_index", 0)
-
-    def _pick_episode(self):
-        eps = self.source.episodes
-        if self.cfg.episode_order == "sequential":
-            # exact order even on a lazy tree (evaluation): a goal whose RIRs are missing is synthesised in-process
-            self.episode_seq = self._next_seq  # position in the (cycled) split: env i plays i, i+K, i+2K, ...
-            self._next_seq += self.num_envs
-            return eps[self.episode_seq % len(eps)]
-        self.episode_seq = int(self.rng.integers(len(eps)))
-        if self.source.ready is not None and not self._goal_ready(self.episode_seq):
-            self.episode_seq = self._ready_episode(self.episode_seq)
-        return eps[self.episode_seq]
-
-    # --- lazy trees: play only where the RIRs exist (a complete tree never gets here) ----------------------------
     def _goal_ready(self, i: int, request: bool = True) -> bool:
         ready_eps = self.source.ready_episodes
         if i in ready_eps:
@@ -185,6 +147,47 @@ class NavSim:
         self.goal = scene.node_at(ep.goal_position)
         self.sound = self.source.sounds.index(ep.sound)
         return scene
+
+
+class NavSim(_LazyPlay):
+    """One environment: agent pose, attackers, episode bookkeeping and observation rendering."""
+
+    def __init__(self, source: EnvSource, cfg: EnvConfig, renderer: AudioRenderer, seed: int = 0,
+                 env_index: int = 0, num_envs: int = 1) -> None:
+        self.source = source
+        self.cfg = cfg
+        self.renderer = renderer
+        self.seed(seed)
+        self.env_index = env_index
+        self.num_envs = num_envs
+        self._next_seq = env_index
+        self.heads = AttackerHeads(cfg.attacker, source.sounds)
+        self.num_attackers = cfg.num_attackers
+        self.attackers: list[AttackerState] = []
+        self.applied = np.zeros((self.num_attackers, 3), np.int64)
+        self.episode = None
+        self.scene = None
+
+    # --- episodes -----------------------------------------------------------------------------------------------
+    def seed(self, seed: int) -> None:
+        # separate streams, so that adding an attacker or depth noise never changes which episodes are played
+        ep, att, noise = np.random.SeedSequence(seed).spawn(3)
+        self.rng = np.random.default_rng(ep)
+        self.attacker_rng = np.random.default_rng(att)
+        self.noise_rng = np.random.default_rng(noise)
+        self._next_seq = getattr(self, "env_index", 0)
+
+    def _pick_episode(self):
+        eps = self.source.episodes
+        if self.cfg.episode_order == "sequential":
+            # exact order even on a lazy tree (evaluation): a goal whose RIRs are missing is synthesised in-process
+            self.episode_seq = self._next_seq  # position in the (cycled) split: env i plays i, i+K, i+2K, ...
+            self._next_seq += self.num_envs
+            return eps[self.episode_seq % len(eps)]
+        self.episode_seq = int(self.rng.integers(len(eps)))
+        if self.source.ready is not None and not self._goal_ready(self.episode_seq):
+            self.episode_seq = self._ready_episode(self.episode_seq)
+        return eps[self.episode_seq]
 
     def reset(self, episode=None) -> None:
         ep = episode if episode is not None else self._pick_episode()

@@ -118,6 +118,24 @@ def _beam_on_wall(walls: Walls, img: np.ndarray, wi: np.ndarray, wj: np.ndarray)
     return lo - 1e-9, hi + 1e-9
 
 
+def _order2(walls: Walls, w1: np.ndarray, img1: np.ndarray) -> tuple:
+    """Order-2 candidates (wall j after wall i): (last walls, (first walls, first images), images, (lo, hi) spans)."""
+    ii, jj = np.meshgrid(np.arange(len(w1)), np.arange(walls.count), indexing="ij")
+    ii, jj = ii.ravel(), jj.ravel()
+    wi, wj = w1[ii], jj
+    # the first image lies in front of j and the two walls face each other
+    keep = (wi != wj) & (walls.side(img1[ii], wj) > _EPS)
+    keep &= np.maximum(walls.side(walls.a[wi], wj), walls.side(walls.b[wi], wj)) > _EPS
+    keep &= np.maximum(walls.side(walls.a[wj], wi), walls.side(walls.b[wj], wi)) > _EPS
+    ii, wi, wj = ii[keep], wi[keep], wj[keep]
+    # beam test: the second reflection point lies where the cone from the first image through wall i meets
+    # wall j; pairs whose cone misses wall j have no path at all, and for the rest only that part of j counts
+    lo, hi = _beam_on_wall(walls, img1[ii], wi, wj)
+    keep = hi >= lo
+    ii, wi, wj, lo, hi = ii[keep], wi[keep], wj[keep], lo[keep], hi[keep]
+    return wj, (wi, img1[ii]), walls.reflect(img1[ii], wj), (lo, hi)
+
+
 def plan_paths(plan: FloorPlan, source_xy: np.ndarray, mics_xy: np.ndarray, max_order: int):
     """Every unobstructed 2D specular path of at most ``max_order`` wall reflections from the source to each ear.
 
@@ -144,21 +162,7 @@ def plan_paths(plan: FloorPlan, source_xy: np.ndarray, mics_xy: np.ndarray, max_
     img1 = walls.reflect(np.broadcast_to(s, (len(w1), 2)), w1)          # (K1, 2)
     seqs = [(w1, None, img1, None)]
     if max_order >= 2:
-        # order 2: wall j after wall i, where the first image lies in front of j and the two walls face each other
-        ii, jj = np.meshgrid(np.arange(len(w1)), np.arange(W), indexing="ij")
-        ii, jj = ii.ravel(), jj.ravel()
-        wi, wj = w1[ii], jj
-        keep = (wi != wj) & (walls.side(img1[ii], wj) > _EPS)
-        keep &= np.maximum(walls.side(walls.a[wi], wj), walls.side(walls.b[wi], wj)) > _EPS
-        keep &= np.maximum(walls.side(walls.a[wj], wi), walls.side(walls.b[wj], wi)) > _EPS
-        ii, wi, wj = ii[keep], wi[keep], wj[keep]
-        # beam test: the second reflection point lies where the cone from the first image through wall i meets
-        # wall j; pairs whose cone misses wall j have no path at all, and for the rest only that part of j counts
-        lo, hi = _beam_on_wall(walls, img1[ii], wi, wj)
-        keep = hi >= lo
-        ii, wi, wj, lo, hi = ii[keep], wi[keep], wj[keep], lo[keep], hi[keep]
-        img2 = walls.reflect(img1[ii], wj)
-        seqs.append((wj, (wi, img1[ii]), img2, (lo, hi)))
+        seqs.append(_order2(walls, w1, img1))
 
     for last_wall, first, img, span in seqs:
         K = len(last_wall)

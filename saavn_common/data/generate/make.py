@@ -144,10 +144,7 @@ def make_dataset(preset: str | Preset, out: Path, seed: int = 0, rirs: str = "fu
     old = _check_out(out, p, seed, rirs)
     out.mkdir(parents=True, exist_ok=True)
     workers = workers or max(1, min(2, os.cpu_count() or 1))
-    ds = p.dataset
-    scenes = p.scene_names()
-
-    # sounds
+    ds, scenes = p.dataset, p.scene_names()
     bank = soundbank.bank_names()
     names = sorted(n for n, _ in bank)
     unheard = soundbank.unheard_split(names, seed)
@@ -161,23 +158,11 @@ def make_dataset(preset: str | Preset, out: Path, seed: int = 0, rirs: str = "fu
     })
     assign = scene_assignment(p)
     dsm = man.setdefault("datasets", {}).setdefault(ds, {})
-    dsm.update({"scenes": scenes, "sample_rate": p.sample_rate, "grid_size": p.grid_size, "rirs": rirs,
-                "obs_size": p.obs_size, "episode_version": "v1", "ism_order": p.ism_order,
-
-                "scene_splits": assign,
-                "scene_reuse": ("tiny reuses scenes across splits (disjoint start/goal pairs)" if p.reuse_scenes
-                                else "val/test scenes unseen")})
-    synthesis = _synthesis(p)
-    if synthesis:
-        dsm["rir_synthesis"] = synthesis
-    if p.background_rirs and rirs == "lazy":
-        dsm["rir_background"] = True
+    _dataset_entry(dsm, p, scenes, rirs, assign)
     complete = list(man.get("complete_scenes", []))
     counts = man.setdefault("counts", {"scenes": {}})
     if not man.get("sounds_complete"):
-        for name, fam in tqdm(bank, desc="sounds", disable=not progress, file=sys.stderr, leave=False):
-            x = np.round(soundbank.synthesize(name, fam, seed) * 32767).astype(np.int16)
-            atomic_write_bytes(out / "sounds" / "1s_all" / f"{name}.wav", wav_bytes(x, soundbank.SR))
+        _write_sounds(out, bank, seed, progress)
         man["sounds_complete"] = True
         counts["sounds"] = len(bank)
         _write_manifest(out, man)
@@ -205,6 +190,26 @@ def make_dataset(preset: str | Preset, out: Path, seed: int = 0, rirs: str = "fu
     man["status"] = "complete"
     _write_manifest(out, man)
     return man
+
+
+def _write_sounds(out: Path, bank: list, seed: int, progress: bool) -> None:
+    for name, fam in tqdm(bank, desc="sounds", disable=not progress, file=sys.stderr, leave=False):
+        x = np.round(soundbank.synthesize(name, fam, seed) * 32767).astype(np.int16)
+        atomic_write_bytes(out / "sounds" / "1s_all" / f"{name}.wav", wav_bytes(x, soundbank.SR))
+
+
+def _dataset_entry(dsm: dict, p: Preset, scenes: list[str], rirs: str, assign: dict) -> None:
+    """The manifest's ``datasets.<ds>`` block (updated in place, so a resume keeps e.g. ``rirs_complete``)."""
+    dsm.update({"scenes": scenes, "sample_rate": p.sample_rate, "grid_size": p.grid_size, "rirs": rirs,
+                "obs_size": p.obs_size, "episode_version": "v1", "ism_order": p.ism_order,
+                "scene_splits": assign,
+                "scene_reuse": ("tiny reuses scenes across splits (disjoint start/goal pairs)" if p.reuse_scenes
+                                else "val/test scenes unseen")})
+    synthesis = _synthesis(p)
+    if synthesis:
+        dsm["rir_synthesis"] = synthesis
+    if p.background_rirs and rirs == "lazy":
+        dsm["rir_background"] = True
 
 
 def _make_scene(p: Preset, out: Path, seed: int, si: int, scene: str, assign: dict, split_sounds: dict, rirs: str,

@@ -44,11 +44,9 @@ def render_node(plan: FloorPlan, node: int, theta: int, size: int) -> dict[str, 
     return render_all(plan, [node], [theta], size)[(node, theta)]
 
 
-def render_all(plan: FloorPlan, nodes, thetas, size: int) -> dict[tuple[int, int], dict[str, np.ndarray]]:
-    cam_h = min(CAMERA_HEIGHT, plan.wall_height - 0.1)
-    H = plan.wall_height
+def _column_rays(plan: FloorPlan, nodes, thetas, size: int) -> tuple[list, np.ndarray, np.ndarray]:
+    """(keys, origins, directions) of every image column of every (node, theta) view (90 degree HFOV)."""
     u = 2.0 * (np.arange(size) + 0.5) / size - 1.0          # column: left -> right
-    v = 1.0 - 2.0 * (np.arange(size) + 0.5) / size          # row: top -> bottom
     keys, origins, dirs = [], [], []
     for n in nodes:
         for th in thetas:
@@ -59,8 +57,14 @@ def render_all(plan: FloorPlan, nodes, thetas, size: int) -> dict[tuple[int, int
             keys.append((int(n), int(th)))
             origins.append(np.repeat(plan.nodes[n][None], size, axis=0))
             dirs.append(d)
-    origins = np.concatenate(origins)
-    dirs = np.concatenate(dirs)
+    return keys, np.concatenate(origins), np.concatenate(dirs)
+
+
+def render_all(plan: FloorPlan, nodes, thetas, size: int) -> dict[tuple[int, int], dict[str, np.ndarray]]:
+    cam_h = min(CAMERA_HEIGHT, plan.wall_height - 0.1)
+    H = plan.wall_height
+    v = 1.0 - 2.0 * (np.arange(size) + 0.5) / size          # row: top -> bottom
+    keys, origins, dirs = _column_rays(plan, nodes, thetas, size)
     norm = np.linalg.norm(dirs, axis=1)
     unit = dirs / norm[:, None]
     hdist, wall_room = _march(plan, origins, unit, MAX_DEPTH * np.sqrt(2.0) + 0.5)
