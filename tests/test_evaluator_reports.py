@@ -116,10 +116,11 @@ def test_env_names_map_to_the_paper_attacker_settings():
     assert heads["PVC_random"] == ("random", "random", "random")
     assert heads["learned"] == ("learned", "learned", "learned") and by["learned"].uses_attacker_net
     assert all(e.cfg.episode_order == "sequential" for e in by.values())
-    # the variant's fixed values carry over to the fixed heads; 'learned' needs learned heads
-    p = parse_variant("saavn:P,V=0.3,C=person6")
+    # the fixed values are the protocol's (V = 0.1, C = person6), not the variant's; 'learned' needs learned heads
+    p = parse_variant("saavn:P,V=0.3,C=birds")
     fix = envmod.env_config("P_fix", base, p, 2)
-    assert fix.num_attackers == 2 and fix.attacker.vol_fix == 0.3 and fix.attacker.cat_fix == "person6"
+    assert fix.num_attackers == 2 and fix.attacker.vol_fix == 0.1 and fix.attacker.cat_fix == "person6"
+    assert envmod.env_config("learned", base, p, 1).attacker.vol_fix == 0.3  # legacy 'learned': as trained
     assert envmod.env_config("learned", base, parse_variant("avn"), 1) is None
     assert [e.name for e in envmod.resolve(["clean", "learned"], base, parse_variant("avn"), 1)] == ["clean"]
 

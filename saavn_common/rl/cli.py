@@ -1,4 +1,5 @@
-"""`saavn train-gym` (PPO core on a gymnasium benchmark) and `saavn train --local` (single-process SAAVN)."""
+"""`saavn train-gym` (PPO core on a gymnasium benchmark), `saavn train --local` (single-process SAAVN) and
+`saavn eval` (a checkpoint in the evaluation protocol's environments)."""
 
 from __future__ import annotations
 
@@ -87,6 +88,29 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval(args: argparse.Namespace) -> int:
+    import sys
+
+    from . import eval_output
+    from .eval_envs import parse_env_names
+    from .eval_tool import Request, run
+
+    envs = parse_env_names(args.envs) if args.envs is not None else None  # a bad name: one line before any loading
+    if args.threads:
+        import torch
+        torch.set_num_threads(args.threads)
+    report = run(Request(checkpoint=Path(args.checkpoint), data_root=Path(args.data_root), split=args.split,
+                         envs=envs, attacker_from=Path(args.attacker_from) if args.attacker_from else None,
+                         episodes=args.episodes, seeds=args.seeds, seed=args.seed, num_envs=args.num_envs,
+                         num_attackers=args.num_attackers, dataset=args.dataset, device=args.device,
+                         deterministic=args.deterministic, random_baseline=args.random_baseline))
+    if args.out:
+        paths = eval_output.write(report, Path(args.out))
+        print(f"wrote {', '.join(str(p) for p in paths)}", file=sys.stderr)
+    print(eval_output.json_text(report) if args.json else eval_output.markdown(report), end="")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     t = sub.add_parser("train", help="train a variant in one process (--local)")
     t.add_argument("--local", action="store_true", help="vector env + networks + update in this process")
@@ -117,3 +141,31 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=None, help="directory for a JSON result with the learning curve")
     p.add_argument("--stop-at-target", action="store_true")
     p.set_defaults(func=_train_gym)
+
+    from .eval_envs import PROTOCOL_ENVS
+
+    e = sub.add_parser("eval", help="score a checkpoint in the paper's evaluation environments (docs/evaluation.md)",
+                       description="One table (Markdown; --out: eval.md, eval.csv, eval.json) of SPL, SSPL, SR, "
+                                   "R_mean, DTG, NDTG, mean ± s.e. over seeds, in run-independent environments.")
+    e.add_argument("--checkpoint", required=True, help="RUN_DIR/checkpoint.pt or RUN_DIR/checkpoints/best.pt")
+    e.add_argument("--attacker-from", default=None, metavar="CKPT",
+                   help="checkpoint whose learned attacker plays the *_learned envs (default: --checkpoint's own)")
+    e.add_argument("--data-root", default="data/tiny", help="SoundSpaces tree")
+    e.add_argument("--dataset", default=None, help="dataset folder (default: the checkpoint's run config)")
+    e.add_argument("--split", default=None, help="episode split (default: the run config's eval_split)")
+    e.add_argument("--envs", default=None,
+                   help=f"comma list of clean, X_fix, X_random, X_learned (X ⊆ PVC), learned, each optionally "
+                        f"[V=0.5,C=name,P=0..3,pool=heard|unheard,motion=sliding] (default: {','.join(PROTOCOL_ENVS)};"
+                        " *_learned skipped when no attacker is available)")
+    e.add_argument("--episodes", type=int, default=100, help="episodes per env and seed (the first N of the split)")
+    e.add_argument("--seeds", type=int, default=5, help="seeds per env (the paper: 5)")
+    e.add_argument("--seed", type=int, default=1, help="first seed (seeds SEED .. SEED+K-1)")
+    e.add_argument("--num-envs", type=int, default=4, help="parallel environments")
+    e.add_argument("--num-attackers", type=int, default=1, help="attackers in the fix/random envs")
+    e.add_argument("--deterministic", action="store_true", help="greedy agent actions (default: sampled)")
+    e.add_argument("--random-baseline", action="store_true", help="also score the random policy (perfect stopping)")
+    e.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda")
+    e.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    e.add_argument("--json", action="store_true", help="print the JSON report instead of the Markdown table")
+    e.add_argument("--out", default=None, help="directory for eval.md, eval.csv and eval.json")
+    e.set_defaults(func=_eval)

@@ -1,28 +1,74 @@
-"""Evaluation environments by name, in the paper's notation (Sec. 4 'Metrics and symbols', Table 2).
+"""Evaluation environments by name, in the paper's notation (Sec. 4 'Metrics and symbols', Table 2), with
+run-independent fixed values (the evaluation protocol, docs/evaluation.md).
 
-``clean``        no attacker
-``X_fix``        X ⊆ {P, V, C}: the heads in X play their fixed policy (P: a constant motion after a random start;
-                 V, C: the constant volume / category of the run's attacker config); unnamed heads are fixed too
-``X_random``     the heads in X play uniformly at random; unnamed heads are fixed (notation (3): ``X`` = ``X, Y_fix``)
-``learned``      the current version's learned attacker heads (the run's variant; its other heads as in training)
+``clean``         no attacker
+``X_fix``         X ⊆ {P, V, C}: the heads in X play their fixed policy; unnamed heads are fixed too (notation (3))
+``X_random``      the heads in X play uniformly at random; unnamed heads are fixed
+``X_learned``     the heads in X come from a learned attacker network (a run's own, or ``saavn eval
+                  --attacker-from``); unnamed heads are fixed. Needs an attacker that learned every head in X
+``learned``       legacy: the run's own attacker in its own training setting (its variant and fixed values)
 
-So ``P_fix`` = ``PVC_fix`` (everything fixed), ``P_random`` moves at random with the fixed volume/category, and
-``PVC_random`` is the fully random attacker of the paper's (PVC)_random column.
+Fixed policies (:class:`Protocol`, the same for every trained variant): P = a random start node and heading in each
+episode, then the constant motion ``pos_fix_action`` (0 = stay); V = the constant volume 0.1; C = the constant
+category person6 (the bank's first 'person' voice where it has no person6). A name may end in ``[k=v,...]`` to change
+the protocol for that env only: ``V=0.5``, ``C=birds``, ``P=0..3``, ``pool=all|heard|unheard``,
+``motion=skipping|sliding`` — e.g. ``P_learned[V=0.9]`` (the attack-strength sweep) or ``C_random[pool=unheard]``.
+
+By (2)–(3) every head is fixed in ``P_fix``, ``V_fix``, ``C_fix`` and ``PVC_fix``, so the four names give the same
+environment (the paper does not state other constants for its four fixed columns); ``P_random`` moves at random with
+the fixed volume/category, and ``PVC_random`` is the fully random attacker of the paper's (PVC)_random column.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 from dataclasses import dataclass
+from typing import Literal
 
-from ..env.config import EnvConfig
+from ..env.config import HEADS, AttackerConfig, EnvConfig
 from ..errors import ConfigError
 from .variants import HEAD_LETTERS, Variant
 
 DEFAULT_ENVS = ("clean", "P_fix", "P_random", "V_random", "C_random", "PVC_random", "learned")
+"""the evaluator service's default --envs (one run following its own attacker)."""
+PROTOCOL_ENVS = ("clean",) + tuple(f"{h}_{m}" for h in ("P", "V", "C", "PVC") for m in ("fix", "random", "learned"))
+"""the paper's Table 2 columns plus clean: ``saavn eval``'s default --envs."""
 LEARNED = "learned"
-_NAME = re.compile(r"([PVC]{1,3})_(fix|random)")
+_NAME = re.compile(r"([PVC]{1,3})_(fix|random|learned)(?:\[([^\]]*)\])?")
+_MOTIONS = {"stay": 0, "forward": 1, "left": 2, "right": 3}
+_HELP = ("known: clean, learned, X_fix, X_random, X_learned with X a subset of P, V, C (e.g. PVC_random), "
+         "optionally followed by [V=0.5,C=name,P=0..3,pool=all|heard|unheard,motion=skipping|sliding]")
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """The fixed and random policies of the evaluation attacker: the same for every trained variant."""
+
+    vol_fix: float = 0.1
+    """volume alpha of a fixed volume head (the paper's V = 0.1)"""
+    cat_fix: str = "person6"
+    """sound of a fixed category head (the paper's C = person6); a bank without it: its first 'person' voice"""
+    pos_fix_action: int = 0
+    """constant motion of a fixed position head after its random start (0 stay, 1 forward, 2 left, 3 right)"""
+    vol_motion: Literal["skipping", "sliding"] = "skipping"
+    """how a random / learned volume head moves between levels"""
+    cat_pool: Literal["all", "heard", "unheard"] = "all"
+    """categories a random / learned category head may emit (the bank's manifest names the unheard ones)"""
+
+    def describe(self, modes: dict[str, str]) -> str:
+        """'P fix (stay after a random start), V=0.1, C learned' for the heads' modes."""
+        motion = {v: k for k, v in _MOTIONS.items()}[self.pos_fix_action]
+        fixed = {"pos": f"P fix ({motion} after a random start)", "vol": f"V={self.vol_fix:g}",
+                 "cat": f"C={self.cat_fix or 'first person voice'}"}
+        parts = [fixed[h] if modes[h] == "fix" else f"{'PVC'[i]} {modes[h]}" for i, h in enumerate(HEADS)]
+        extra = [f"volume {self.vol_motion}"] if self.vol_motion != "skipping" else []
+        extra += [f"category pool {self.cat_pool}"] if self.cat_pool != "all" else []
+        return ", ".join(parts + extra)
+
+
+PROTOCOL = Protocol()
 
 
 @dataclass(frozen=True)
@@ -30,21 +76,75 @@ class EvalEnv:
     name: str
     cfg: EnvConfig
     uses_attacker_net: bool = False
-    """the learned heads come from the attacker network (only the 'learned' env)."""
+    """the learned heads come from the attacker network ('learned' and the X_learned envs)."""
+    description: str = ""
+    """the attacker in words, e.g. 'P learned, V=0.1, C=person6'."""
+
+
+def split_env_list(text: str) -> list[str]:
+    """'clean,P_fix[V=0.5,C=birds],learned' → items, commas inside [...] kept."""
+    items, depth, cur = [], 0, ""
+    for ch in text:
+        depth += (ch == "[") - (ch == "]")
+        if ch == "," and depth <= 0:
+            items.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    return items + [cur]
+
+
+def _overrides(name: str, spec: str | None, protocol: Protocol) -> Protocol:
+    if not spec:
+        return protocol
+    kw: dict[str, object] = {}
+    for item in filter(None, (s.strip() for s in spec.split(","))):
+        key, sep, value = (s.strip() for s in item.partition("="))
+        k = key.lower()
+        if not sep or not value:
+            raise ConfigError(f"--envs: {name!r}: '{item}' must look like key=value ({_HELP})")
+        if k == "v":
+            try:
+                kw["vol_fix"] = float(value)
+            except ValueError:
+                raise ConfigError(f"--envs: {name!r}: V={value} is not a volume in [0, 1]") from None
+            if not 0.0 <= kw["vol_fix"] <= 1.0:  # type: ignore[operator]
+                raise ConfigError(f"--envs: {name!r}: V={value} is outside [0, 1]")
+        elif k == "c":
+            kw["cat_fix"] = value
+        elif k == "p":
+            pos = _MOTIONS.get(value.lower(), value)
+            if str(pos) not in ("0", "1", "2", "3"):
+                raise ConfigError(f"--envs: {name!r}: P={value} is not a motion 0..3 or stay/forward/left/right")
+            kw["pos_fix_action"] = int(pos)
+        elif k == "pool" and value in ("all", "heard", "unheard"):
+            kw["cat_pool"] = value
+        elif k == "motion" and value in ("skipping", "sliding"):
+            kw["vol_motion"] = value
+        else:
+            raise ConfigError(f"--envs: {name!r}: unknown setting '{item}' ({_HELP})")
+    return dataclasses.replace(protocol, **kw)  # type: ignore[arg-type]
+
+
+def _match(name: str):
+    m = _NAME.fullmatch(name)
+    if m is None or len(set(m.group(1))) != len(m.group(1)):
+        return None
+    return m
 
 
 def parse_env_names(text: str | list[str] | tuple[str, ...]) -> list[str]:
     """'clean,P_random,learned' → the validated list (order kept, duplicates dropped)."""
-    items = text.split(",") if isinstance(text, str) else list(text)
+    items = split_env_list(text) if isinstance(text, str) else list(text)
     names: list[str] = []
     for raw in (i.strip() for i in items):
         if not raw:
             continue
         if raw not in ("clean", LEARNED):
-            m = _NAME.fullmatch(raw)
-            if m is None or len(set(m.group(1))) != len(m.group(1)):
-                raise ConfigError(f"--envs: unknown evaluation env {raw!r} (known: clean, learned, X_fix, X_random "
-                                  "with X a subset of P, V, C, e.g. P_random, PVC_random)")
+            m = _match(raw)
+            if m is None:
+                raise ConfigError(f"--envs: unknown evaluation env {raw!r} ({_HELP})")
+            _overrides(raw, m.group(3), PROTOCOL)  # a bad [..] is a one-line error here, not mid-evaluation
         if raw not in names:
             names.append(raw)
     if not names:
@@ -52,37 +152,81 @@ def parse_env_names(text: str | list[str] | tuple[str, ...]) -> list[str]:
     return names
 
 
-def env_config(name: str, base: EnvConfig, variant: Variant, num_attackers: int) -> EnvConfig | None:
-    """The EnvConfig of one named evaluation env, or None when it does not apply ('learned' for a variant
-    without learned heads). ``base`` is the run's env config: rewards, sensors and the attacker's fixed values."""
+def learned_letters(name: str) -> tuple[str, ...]:
+    """The heads an ``X_learned`` env takes from the attacker network (() for any other name)."""
+    m = _match(name)
+    if m is None or m.group(2) != "learned":
+        return ()
+    return tuple(h for h in HEADS if any(HEAD_LETTERS[c] == h for c in m.group(1)))
+
+
+def resolve_cat_fix(protocol: Protocol, sounds) -> Protocol:
+    """The protocol's fixed category for this sound bank: person6 where the bank has it, else its first 'person'
+    voice ('' = the attacker's own rule); an explicit [C=name] that the bank lacks stays (a one-line error later)."""
+    if sounds is None or protocol.cat_fix in sounds.names or protocol.cat_fix != PROTOCOL.cat_fix:
+        return protocol
+    person = [p for p in getattr(sounds, "person", []) if p in sounds.names]
+    return dataclasses.replace(protocol, cat_fix=person[0] if person else "")
+
+
+def protocol_env(name: str, base: EnvConfig, num_attackers: int, protocol: Protocol = PROTOCOL, sounds=None
+                 ) -> tuple[EnvConfig, str]:
+    """(EnvConfig, description) of a protocol env name (clean, X_fix, X_random, X_learned); ``base`` gives only the
+    rewards, sensors and episode limits of the run, never its attacker."""
     base = dataclasses.replace(base, episode_order="sequential")
-    n = max(1, num_attackers)
     if name == "clean":
-        return dataclasses.replace(base, num_attackers=0)
-    if name == LEARNED:
-        if not variant.learned_heads:
-            return None
-        return variant.env_config(base, n)
-    m = _NAME.fullmatch(name)
+        return dataclasses.replace(base, num_attackers=0, attacker=AttackerConfig()), "no attacker"
+    m = _match(name)
     if m is None:
-        raise ConfigError(f"unknown evaluation env {name!r}")
-    letters, mode = m.groups()
-    heads = {h: "fix" for h in HEAD_LETTERS.values()}
+        raise ConfigError(f"unknown evaluation env {name!r} ({_HELP})")
+    letters, mode, spec = m.groups()
+    p = resolve_cat_fix(_overrides(name, spec, protocol), sounds)
+    modes = {h: "fix" for h in HEADS}
     for c in letters:
-        heads[HEAD_LETTERS[c]] = mode
-    # the fixed values (vol_fix, cat_fix) follow the variant where it names them (SAAVN:P,V=0.1,C=person6)
-    attacker = variant.attacker_config(base.attacker) if variant.heads else base.attacker
-    attacker = dataclasses.replace(attacker, **heads)
-    return dataclasses.replace(base, num_attackers=n, attacker=attacker)
+        modes[HEAD_LETTERS[c]] = mode
+    attacker = AttackerConfig(pos=modes["pos"], vol=modes["vol"], cat=modes["cat"],  # type: ignore[arg-type]
+                              vol_motion=p.vol_motion, pos_fix_action=p.pos_fix_action, vol_fix=p.vol_fix,
+                              # only a fixed category names a sound (a bank without it fails only where it is used)
+                              cat_fix=p.cat_fix if modes["cat"] == "fix" else "", cat_pool=p.cat_pool)
+    return dataclasses.replace(base, num_attackers=max(1, num_attackers), attacker=attacker), p.describe(modes)
 
 
-def resolve(names: list[str], base: EnvConfig, variant: Variant, num_attackers: int) -> list[EvalEnv]:
+def env_config(name: str, base: EnvConfig, variant: Variant | None, num_attackers: int,
+               protocol: Protocol = PROTOCOL, sounds=None) -> EnvConfig | None:
+    """The EnvConfig of one named evaluation env, or None when it does not apply to ``variant`` (the variant whose
+    attacker network plays the learned heads): 'learned' / 'X_learned' for a variant that did not learn them."""
+    if name == LEARNED:
+        if variant is None or not variant.learned_heads:
+            return None
+        return variant.env_config(dataclasses.replace(base, episode_order="sequential"), max(1, num_attackers))
+    need = learned_letters(name)
+    if need and (variant is None or not set(need) <= set(variant.learned_heads)):
+        return None
+    return protocol_env(name, base, num_attackers, protocol, sounds)[0]
+
+
+def describe(name: str, base: EnvConfig, variant: Variant | None, num_attackers: int,
+             protocol: Protocol = PROTOCOL, sounds=None) -> str:
+    if name == LEARNED:
+        return f"the run's own attacker as trained ({variant.name if variant else '?'})"
+    return protocol_env(name, base, num_attackers, protocol, sounds)[1]
+
+
+def resolve(names: list[str], base: EnvConfig, variant: Variant | None, num_attackers: int,
+            protocol: Protocol = PROTOCOL, sounds=None) -> list[EvalEnv]:
+    """The applicable envs of ``names`` (see :func:`env_config`), in order."""
     out = []
     for name in names:
-        cfg = env_config(name, base, variant, num_attackers)
+        cfg = env_config(name, base, variant, num_attackers, protocol, sounds)
         if cfg is not None:
-            out.append(EvalEnv(name, cfg, uses_attacker_net=name == LEARNED))
+            out.append(EvalEnv(name, cfg, uses_attacker_net=name == LEARNED or bool(learned_letters(name)),
+                               description=describe(name, base, variant, num_attackers, protocol, sounds)))
     return out
+
+
+def env_key(env: EvalEnv) -> str:
+    """Identical for two envs that are the same environment (e.g. P_fix and PVC_fix): evaluate once, report both."""
+    return json.dumps([dataclasses.asdict(env.cfg), env.uses_attacker_net], sort_keys=True)
 
 
 def column_label(name: str, variant: Variant | None = None) -> str:
@@ -91,3 +235,4 @@ def column_label(name: str, variant: Variant | None = None) -> str:
         inv = {v: k for k, v in HEAD_LETTERS.items()}
         return "learned " + "".join(inv[h] for h in variant.learned_heads)
     return name
+

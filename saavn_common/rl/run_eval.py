@@ -6,7 +6,6 @@ loader serves both and runs trained either way are scored by the very same episo
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,7 +13,7 @@ from pathlib import Path
 import torch
 
 from .. import config as cfgmod
-from ..env.config import AttackerConfig, EnvConfig
+from ..env.config import EnvConfig
 from ..errors import UserError
 from .actor import build_models
 from .checkpoint import read_checkpoint
@@ -56,12 +55,16 @@ def load_run(run_dir: Path, data, device: torch.device) -> RunModels:
 
 
 def eval_env(name: str, base: EnvConfig, num_attackers: int) -> EnvConfig:
-    """``clean`` (no attacker) or ``PVC_random`` (``num_attackers`` attackers, every head random)."""
-    if name == "clean":
-        return dataclasses.replace(base, num_attackers=0)
-    if name == "PVC_random":
-        return dataclasses.replace(base, num_attackers=num_attackers, attacker=AttackerConfig())
-    raise UserError(f"unknown evaluation environment {name!r} (known: {', '.join(EVAL_ENVS)})")
+    """A protocol env without a learned attacker (``clean``, ``PVC_random``, any ``X_fix`` / ``X_random``; see
+    :mod:`.eval_envs`): the same environment for every run, whatever its variant."""
+    from . import eval_envs
+
+    if name == eval_envs.LEARNED or eval_envs.learned_letters(name):
+        raise UserError(f"evaluation environment {name!r} needs a learned attacker: use `saavn eval`")
+    try:
+        return eval_envs.protocol_env(name, base, num_attackers)[0]
+    except UserError as exc:
+        raise UserError(f"unknown evaluation environment {name!r} ({exc})") from None
 
 
 def evaluate_run(run_dir: Path, data, split: str, episodes: int = 100, envs: tuple[str, ...] = EVAL_ENVS,
