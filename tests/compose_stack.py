@@ -179,7 +179,7 @@ def build_prometheus_image(docker: str, deb: Path, work: Path) -> None:
 
 def override_file(path: Path) -> Path:
     """The only change to deploy/docker-compose.yml: which images run (the locally built ones)."""
-    services = {s: {"image": IMAGE} for s in ("router", "data", "learner", "sim_worker", "evaluator")}
+    services = {s: {"image": IMAGE} for s in ("certs", "router", "data", "learner", "sim_worker", "evaluator")}
     services["prometheus"] = {"image": PROM_IMAGE}
     path.write_text(json.dumps({"services": services}, indent=1))  # JSON is YAML
     return path

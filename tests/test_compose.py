@@ -142,7 +142,15 @@ def test_compose_cluster(docker, tmp_path, capsys):
         # the published router port answers on loopback: a remote worker would join through it
         from saavn_common.bus.channels import RunBus
         from saavn_common.bus.session import BusConfig, open_session
-        session = open_session(BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{ports['router']}"]))
+        # as an operator of this deployment: its CA lives in the certs volume (the suite's own CA is refused)
+        mine = tmp_path / "compose-certs"
+        mine.mkdir(mode=0o700)
+        for name in ("ca.crt", "operator.crt", "operator.key"):
+            data = p.compose("exec", "-T", "learner", "cat", f"/certs/{name}").stdout
+            (mine / name).write_text(data)
+        (mine / "operator.key").chmod(0o600)
+        session = open_session(BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{ports['router']}"],
+                                         role="operator", certs=str(mine)))
         try:
             assert RunBus(session, RUN_ID).fetch_config(10.0) is not None, "no run config through the router port"
         finally:
