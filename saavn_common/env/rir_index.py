@@ -65,24 +65,25 @@ def _align(n: int, a: int = 4096) -> int:
 
 
 def max_rir_len(rir_dir: Path, sample_rate: int) -> int:
-    """Upper bound on the scene's RIR lengths (≤ sr) from file sizes and one file's frame size (no full reads)."""
-    from ..data.loader import _read_wav_samples
+    """Upper bound on the scene's RIR lengths (≤ sr): the frames of its largest file, from the header alone (any
+    encoding the loader reads: float32, int16, the compact µ-law form)."""
+    from ..data.rirfile import wav_frames
 
-    biggest, frame_bytes = 0, 4  # int16 stereo: the smallest frame, so an unknown format over-estimates
+    biggest, path = 0, None
     if rir_dir.is_dir():
         for az in rir_dir.iterdir():
             if not az.is_dir():
                 continue
             for e in os.scandir(az):
-                if e.name.endswith(".wav"):
-                    biggest = max(biggest, e.stat().st_size)
-                    if frame_bytes == 4 and biggest > 44:
-                        try:
-                            _, x = _read_wav_samples(e.path)
-                            frame_bytes = max(4, x.dtype.itemsize * 2)
-                        except (ValueError, OSError, EOFError):
-                            pass
-    return sample_rate if biggest == 0 else min(sample_rate, biggest // frame_bytes)
+                if e.name.endswith(".wav") and e.stat().st_size > biggest:
+                    biggest, path = e.stat().st_size, e.path
+    if path is None:
+        return sample_rate
+    try:
+        return min(sample_rate, wav_frames(path))
+    except (ValueError, OSError, EOFError):
+        return min(sample_rate, biggest // 2)  # µ-law stereo is the smallest frame: an over-estimate, never short
+
 
 
 class SceneSpectra:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -53,6 +54,8 @@ class Scorer:
         self.opts, self.spec, self.bus, self.metrics, self.id, self.stop = opts, spec, bus, metrics, instance_id, stop
         cfg = spec.cfg
         dataset = opts.dataset or cfg.dataset
+        # scores must not depend on how far a lazy tree's background synthesis got: exact, synchronous RIRs here
+        os.environ.setdefault("SAAVN_RIR_BACKGROUND", "0")
         self.data = SoundSpacesData(opts.data_root, dataset)
         splits = self.data.splits()
         self.split = opts.split or spec.default_split(splits)
