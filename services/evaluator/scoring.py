@@ -62,7 +62,8 @@ class Scorer:
         if self.split not in splits:
             raise ConfigError(f"--split {self.split!r} is not in {opts.data_root} ({dataset}); has: {', '.join(splits)}")
         self.env_names = envmod.parse_env_names(opts.envs)
-        self.eval_envs = envmod.resolve(self.env_names, cfg.env, spec.variant, cfg.num_attackers)
+        self.eval_envs = envmod.resolve(self.env_names, cfg.env, spec.variant, cfg.num_attackers,
+                                        sounds=self.data.sounds)
         skipped = sorted(set(self.env_names) - {e.name for e in self.eval_envs})
         if skipped:
             log.info("variant %s learns no attacker heads: skipping env(s) %s", cfg.variant, ", ".join(skipped))
@@ -94,7 +95,7 @@ class Scorer:
             log.error("evaluation split %r is not in the data; has %s", req.split, ", ".join(self.data.splits()))
             return None
         cfg = self.spec.cfg
-        eval_envs = envmod.resolve(req.envs, cfg.env, self.spec.variant, cfg.num_attackers)
+        eval_envs = envmod.resolve(req.envs, cfg.env, self.spec.variant, cfg.num_attackers, sounds=self.data.sounds)
         log.info("evaluating v%d (%s, %d steps) on %s: %s, %d episodes each", w.version, req.reason, w.steps,
                  req.split, ", ".join(e.name for e in eval_envs), req.episodes)
         day = time.strftime("%Y-%m-%d", time.gmtime())  # one folder a day: a week-long run is not 20 000 files in one
