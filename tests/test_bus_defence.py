@@ -53,3 +53,19 @@ def test_garbage_after_valid_weights_does_not_displace_them():
     rejected = {(s.labels["kind"], s.labels["reason"]): s.value
                 for s in ev.metrics.messages_rejected.collect()[0].samples if s.name.endswith("_total")}
     assert rejected == {("weights", "malformed"): 2.0, ("weights", "run_id"): 1.0}
+
+
+def test_a_flooding_source_cannot_crowd_a_worker_out_of_the_chunk_queue():
+    from saavn_common.fairqueue import FairQueue
+
+    q: FairQueue[str] = FairQueue(maxsize=8)
+    for i in range(10_000):  # a flooder puts 10 000 items, a worker 10 chunks in between
+        q.put("flood", f"junk{i}")
+        if i % 1000 == 0:
+            q.put("w1", f"chunk{i // 1000}")
+    got = [q.get(0.1) for _ in range(8)]
+    # half the queue stays the worker's, its newest chunks in order, served in turn with the flooder's
+    assert [g for g in got if g.startswith("chunk")] == ["chunk6", "chunk7", "chunk8", "chunk9"]
+    assert got[1::2] == ["chunk6", "chunk7", "chunk8", "chunk9"] or got[0::2] == ["chunk6", "chunk7", "chunk8",
+                                                                                   "chunk9"]
+    assert q.qsize() == 0 and q.get(0.01) is None

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import logging
-import queue
 import random
 import threading
 import time
@@ -32,6 +31,7 @@ from saavn_common.bus.telemetry import LearnerMetrics
 from saavn_common.config import to_dict
 from saavn_common.device import resolve_device
 from saavn_common.errors import UserError
+from saavn_common.fairqueue import FairQueue
 from saavn_common.ratelimit import RateLimitedLog
 from saavn_common.rl.actor import build_models
 from saavn_common.rl.checkpoint import (keep_checkpoint, read_checkpoint, restore_training, rng_state, training_state,
@@ -51,13 +51,14 @@ log = logging.getLogger("saavn.learner")
 
 class ChunkIngest:
     """Chunks from the bus to the update thread: ``on_payload`` (the zenoh callback) only enqueues into a bounded
-    queue (a full queue drops and counts, never blocks); ``next_chunk(version)`` decodes, validates against the
+    queue shared fairly between the publishing keys (a full queue drops and counts, never blocks; a peer flooding
+    its key loses its own payloads, not another worker's); ``next_chunk(version)`` decodes, validates against the
     run's ChunkSpec and applies the policy-lag rule on the consumer side."""
 
     def __init__(self, spec: wire.ChunkSpec, run_id: str, metrics: LearnerMetrics, maxsize: int, max_lag: int,
                  stale: str, correct: Callable[[wire.TrajectoryChunk], wire.TrajectoryChunk] | None = None) -> None:
         self.spec, self.run_id, self.m = spec, run_id, metrics
-        self.q: queue.Queue[bytes] = queue.Queue(maxsize=maxsize)
+        self.q: FairQueue[bytes] = FairQueue(maxsize)
         self.max_lag, self.stale, self.correct = max_lag, stale, correct
         self.rejected: dict[str, int] = {}
         self.stale_counts = {"dropped": 0, "corrected": 0, "other_epoch": 0, "duplicate": 0}
@@ -66,11 +67,9 @@ class ChunkIngest:
         self.warn = RateLimitedLog(log)  # a flood of garbage: one line per reason per minute (all counted)
         metrics.queue_depth.set_function(self.q.qsize)
 
-    def on_payload(self, _key: str, payload: bytes) -> None:
+    def on_payload(self, key: str, payload: bytes) -> None:
         self.m.chunks_received.inc()
-        try:
-            self.q.put_nowait(payload)
-        except queue.Full:
+        if not self.q.put(key.rsplit("/", 1)[-1], payload):
             self.dropped += 1
             self.m.queue_dropped.inc()
 
@@ -109,11 +108,8 @@ class ChunkIngest:
         return c, lag
 
     def next_chunk(self, version: int, timeout_s: float, epoch: int = 0) -> tuple[wire.TrajectoryChunk, int] | None:
-        try:
-            payload = self.q.get(timeout=timeout_s)
-        except queue.Empty:
-            return None
-        return self.accept(payload, version, epoch)
+        payload = self.q.get(timeout_s)
+        return None if payload is None else self.accept(payload, version, epoch)
 
 
 class WorkerRoster:
