@@ -126,6 +126,12 @@ class DistConfig:
     (0 = none): a week-long run can go back to an earlier policy."""
     keep_max: int = 10
     """most kept checkpoints under checkpoints/ (the oldest is removed first)."""
+    weights_dtype: Literal["float32", "float16"] = "float32"
+    """dtype of the float32 parameters in the weights broadcast. float16 halves the bytes (31.8 -> 15.9 MB for the
+    paper-size nets; bench/bus.py) at ~3 significant digits; entries beyond float16's range stay float32. Workers
+    sample with the widened weights they loaded and log those behaviour log-probs, so PPO's ratio stays exact;
+    the learner keeps training its float32 weights. float32 (default): the workers load the learner's weights
+    bit for bit."""
     heartbeat_s: float = 1.0
     """seconds between heartbeats of every service."""
     worker_timeout_s: float = 10.0

@@ -11,6 +11,7 @@ from torch import nn
 
 from saavn_common.rl.networks import load_arrays, module_arrays, template
 from saavn_common.bus.wire import Weights, WireError, decode, encode
+from saavn_common.errors import ConfigError
 
 
 def net(hidden: int = 8) -> nn.Module:
@@ -45,3 +46,40 @@ def test_mismatched_architecture_is_refused():
                template={"agent": template(net(8))})
     assert ei.value.reason == "shape"
     assert isinstance(np.asarray(module_arrays(net())["0.weight"]), np.ndarray)
+
+
+def test_float16_on_the_wire_round_trips_within_half_precision():
+    src, dst = net(32), net(32)
+    with torch.no_grad():
+        src[0].weight[0, 0] = 1e6  # beyond float16: that entry stays float32
+    arrays = module_arrays(src, "float16")
+    assert arrays["0.weight"].dtype == np.float32 and arrays["0.bias"].dtype == np.float16
+    assert arrays["2.num_batches_tracked"].dtype == np.int64  # only float32 entries narrow
+    data = encode(Weights(run_id="r", version=1, tensors={"agent": arrays}))
+    assert len(data) < len(encode(Weights(run_id="r", version=1, tensors={"agent": module_arrays(src)})))
+    msg = decode(data, Weights, template={"agent": template(dst)})  # a float32 template accepts float16
+    load_arrays(dst, msg.tensors["agent"])
+    for (k, a), b in zip(src.state_dict().items(), dst.state_dict().values()):
+        assert a.dtype == b.dtype, k
+        if a.is_floating_point():  # float16 keeps 11 significant bits: relative error <= 2**-11
+            assert torch.allclose(a, b, rtol=2 ** -11, atol=6e-8), k
+        else:
+            assert torch.equal(a, b), k
+    with pytest.raises(ConfigError):
+        module_arrays(src, "bfloat16")
+
+
+def test_decoded_weights_are_read_only_views_never_written():
+    src, dst = net(), net()
+    payload = bytearray(encode(Weights(run_id="r", version=2, tensors={"agent": module_arrays(src)})))
+    before = bytes(payload)
+    msg = decode(payload, Weights, template={"agent": template(src)})
+    arr = msg.tensors["agent"]["0.weight"]
+    assert not arr.flags.writeable and not arr.flags.owndata  # a view into the payload, not a copy
+    with pytest.raises(ValueError):
+        arr[0, 0] = 1.0
+    load_arrays(dst, msg.tensors["agent"])
+    assert bytes(payload) == before
+    for a, b in zip(src.state_dict().values(), dst.state_dict().values()):
+        assert torch.equal(a, b)
+

@@ -212,3 +212,55 @@ def test_weights_carry_the_learner_epoch_and_order_by_epoch_then_version():
     assert (back.epoch, back.version) == (7, 3)
     assert back.newer(6, 80)          # a resumed learner's lower version of a newer epoch replaces v80
     assert back.newer(7, 2) and not back.newer(7, 3) and not back.newer(8, 0)
+
+
+def _plain_bins(x):
+    if isinstance(x, dict):
+        return {k: _plain_bins(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_plain_bins(v) for v in x]
+    return bytes(x) if isinstance(x, memoryview) else x
+
+
+def test_zerocopy_packing_is_msgpacks_and_reads_back_as_views():
+    from saavn_common.bus import zerocopy
+
+    big = np.arange(50_000, dtype=np.float32)
+    objs = [None, True, False, 0, 127, 128, 65536, 2 ** 64 - 1, -1, -33, -2 ** 63, 1.5, float("inf"), "", "é" * 40,
+            "x" * 300, "y" * 70_000, b"", b"z" * 300, b"q" * 70_000, list(range(20)), [[[]]], {"a": {"b": [1, 2]}},
+            {f"k{i}": i for i in range(70_000)}, {"arr": {"data": memoryview(big).cast("B"), "shape": [50_000]}},
+            make_chunk(make_spec()).to_wire()]
+    for obj in objs:
+        packed = msgpack.packb(obj, use_bin_type=True)
+        assert zerocopy.packb(obj) == packed, type(obj)
+        assert _plain_bins(zerocopy.unpack_views(packed)) == msgpack.unpackb(packed, raw=False), repr(obj)[:40]
+    view = zerocopy.unpack_views(zerocopy.packb({"d": memoryview(big).cast("B")}))["d"]
+    assert isinstance(view, memoryview) and view.readonly
+    for bad in (b"", b"\xc1", b"\x92\x01", b"\x01\x02", b"\xd4\x01\x02", b"\x81\x01\x02", b"\xa2\xff\xfe",
+                b"\xdd\xff\xff\xff\xff", b"\x91" * 40 + b"\xc0", b"\xc6\x00\x00\x10\x00ab"):
+        with pytest.raises(WireError) as ei:
+            zerocopy.unpack_views(bad)
+        assert ei.value.reason == "malformed", bad
+
+
+def test_weights_decode_rejects_random_bytes_and_non_finite_values():
+    w = Weights(run_id="r", version=1, tensors={"agent": {"w": np.ones(3000, np.float16)}})
+    good = encode(w)
+    rnd = random.Random(1)
+    for _ in range(300):
+        b = bytearray(good)
+        for _ in range(rnd.randint(1, 8)):
+            b[rnd.randrange(len(b))] = rnd.getrandbits(8)
+        try:
+            decode(bytes(b[: rnd.randint(1, len(b))] if rnd.random() < 0.3 else b), Weights)
+        except WireError as exc:
+            assert exc.reason in wire.REASONS
+    for dtype in (np.float16, np.float32, np.float64):
+        for value in (np.inf, -np.inf, np.nan):
+            bad = Weights(run_id="r", version=1, tensors={"agent": {"w": np.ones(3000, dtype)}})
+            bad.tensors["agent"]["w"][5] = value
+            with pytest.raises(WireError) as ei:
+                decode(encode(bad), Weights)
+            assert ei.value.reason == "non_finite"
+    w.tensors["agent"]["w"][5] = 65504.0  # float16's largest finite value is fine
+    assert decode(encode(w), Weights).tensors["agent"]["w"][5] == 65504.0

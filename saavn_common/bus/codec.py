@@ -1,7 +1,8 @@
 """The wire's primitives: typed numpy array buffers, checked scalars and the closed set of rejection reasons.
 
 Arrays travel as ``{"dtype": <name>, "shape": [..], "data": <bin>}`` with little-endian data and a dtype whitelist;
-decoding wraps the received bytes with ``np.frombuffer`` (no copy beyond msgpack's own; the arrays are read-only).
+decoding wraps the received bytes (or, for weights, a read-only view into the payload: ``zerocopy.py``) with
+``np.frombuffer``: no copy beyond msgpack's own, and the arrays are read-only.
 Also the chunk schema: the array names and layouts of a trajectory chunk and the per-run :class:`ChunkSpec` its
 shapes are checked against. The messages built from these live in ``wire.py``.
 """
@@ -101,7 +102,7 @@ def decode_array(obj: Any, where: str) -> np.ndarray:
     if (not isinstance(shape, list) or len(shape) > MAX_NDIM
             or not all(type(d) is int and 0 <= d < (1 << 40) for d in shape)):
         raise WireError("shape", f"{where}: bad shape {str(shape)[:64]}")
-    if not isinstance(data, bytes):
+    if not isinstance(data, (bytes, memoryview)):  # memoryview: zerocopy.unpack_views (read-only)
         raise WireError("bad_field", f"{where}: data must be binary")
     dt = DTYPES[name]
     count = math.prod(shape)
@@ -185,7 +186,13 @@ def same_keys(got: Mapping[str, Any], want: Mapping[str, Any], where: str) -> No
 
 
 def finite(arr: np.ndarray, where: str) -> None:
-    if arr.dtype.kind == "f" and arr.size and not np.isfinite(arr).all():
+    if arr.dtype.kind != "f" or not arr.size:
+        return
+    if arr.dtype.itemsize == 2:  # float16: numpy's half min/max are scalar loops; all-ones exponent = inf/NaN
+        bad = bool(((arr.view(np.uint16) & 0x7C00) == 0x7C00).any())
+    else:  # min/max propagate NaN and show +-inf: two allocation-free SIMD passes instead of an isfinite mask
+        bad = not (math.isfinite(arr.min()) and math.isfinite(arr.max()))
+    if bad:
         raise WireError("non_finite", f"{where}: contains NaN or inf")
 
 

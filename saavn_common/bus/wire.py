@@ -29,6 +29,7 @@ from .codec import (DTYPES, LIMITS, REASONS, WireError, arrays_map, check_float,
                     plain_map, same_keys)
 from .codec import AGENT_ARRAYS, ATTACKER_ARRAYS, CHUNK_ARRAYS, ChunkSpec  # noqa: F401
 from .codec import expect as expect_shape
+from .zerocopy import packb, unpack_views
 
 SCHEMA_VERSION = 3  # 3: chunks in the Batch layout, typed heartbeat/control/weights fields
 
@@ -178,7 +179,11 @@ class Weights(Message):
     """Versioned parameters: network name ("agent", "attacker") -> state dict as named numpy arrays.
 
     ``epoch`` counts the learner's starts (persisted in its checkpoint): a learner resumed from an older checkpoint
-    publishes lower versions of a newer epoch, and receivers order weights by (epoch, version), see :meth:`newer`."""
+    publishes lower versions of a newer epoch, and receivers order weights by (epoch, version), see :meth:`newer`.
+
+    Decoded arrays are read-only views into the received payload (``zerocopy.unpack_views``): ``load_arrays``
+    copies them into the parameters, the one copy between the payload and the model. A learner may narrow float32
+    entries to float16 on the wire (``dist.weights_dtype``); a template that wants float32 accepts them."""
 
     TYPE: ClassVar[str] = "weights"
     run_id: str
@@ -219,11 +224,18 @@ class Weights(Message):
             for net, names in ctx.template.items():
                 same_keys(w.tensors[net], names, f"tensors[{net}]")
                 for name, (shape, dtype) in names.items():
-                    expect_shape(w.tensors[net][name], f"tensors[{net}][{name}]", tuple(shape), np.dtype(dtype))
+                    arr, want = w.tensors[net][name], np.dtype(dtype)
+                    if want == NARROWS.get(arr.dtype):  # float16 on the wire for a float32 parameter
+                        want = arr.dtype
+                    expect_shape(arr, f"tensors[{net}][{name}]", tuple(shape), want)
         return w
 
     def nbytes(self) -> int:
         return sum(a.nbytes for sd in self.tensors.values() for a in sd.values())
+
+
+NARROWS = {DTYPES["float16"]: DTYPES["float32"]}
+"""wire dtype -> the parameter dtype it may stand for in weights (``dist.weights_dtype = "float16"``)."""
 
 
 def _one_of(value: Any, where: str, allowed: tuple[str, ...]) -> str:
@@ -394,17 +406,21 @@ def encode(msg: Message) -> bytes:
     body = msg.to_wire()
     body["v"] = SCHEMA_VERSION
     body["type"] = msg.TYPE
-    data = msgpack.packb(body, use_bin_type=True)
+    data = packb(body)  # msgpack.packb's bytes, each array copied once (zerocopy.py)
     if len(data) > LIMITS[msg.TYPE]:
         raise WireError("too_large", f"{msg.TYPE} of {len(data)} bytes > limit {LIMITS[msg.TYPE]}")
     return data
 
 
-def _as_bytes(data: Any) -> bytes:
+def _as_bytes(data: Any, copy: bool = True) -> bytes | memoryview:
+    """The payload as bytes; ``copy=False`` passes bytearray/memoryview through (views are taken read-only)."""
     if isinstance(data, bytes):
         return data
     if isinstance(data, (bytearray, memoryview)):
-        return bytes(data)
+        if copy:
+            return bytes(data)
+        mv = memoryview(data)
+        return mv if mv.format == "B" and mv.ndim == 1 else (mv.cast("B") if mv.c_contiguous else bytes(mv))
     to_bytes: Callable[[], bytes] | None = getattr(data, "to_bytes", None)  # zenoh.ZBytes, without importing zenoh
     if callable(to_bytes):
         return to_bytes()
@@ -414,14 +430,18 @@ def _as_bytes(data: Any) -> bytes:
 def decode(data: Any, expect: type[M] | None = None, *, spec: ChunkSpec | None = None, run_id: str | None = None,
            template: Mapping[str, Mapping[str, tuple[tuple[int, ...], Any]]] | None = None) -> M:
     """Bytes -> message. ``expect`` pins the type; ``spec`` validates chunks, ``template`` weights; ``run_id``
-    rejects messages of other runs. Raises WireError (never anything else) on bad input."""
-    data = _as_bytes(data)
+    rejects messages of other runs. Raises WireError (never anything else) on bad input. With ``expect=Weights``
+    the arrays are read-only views into ``data`` (no copy of the ~32 MB; they keep ``data`` alive)."""
+    views = expect is Weights
+    data = _as_bytes(data, copy=not views)
     limit = spec.max_bytes() if (spec is not None and expect in (None, TrajectoryChunk)) else (
         LIMITS[expect.TYPE] if expect is not None else max(LIMITS.values()))
     if len(data) > limit:
         raise WireError("too_large", f"{len(data)} bytes > limit {limit}")
     try:
-        obj = msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True)
+        obj = unpack_views(data) if views else msgpack.unpackb(data, raw=False, strict_map_key=True, use_list=True)
+    except WireError:
+        raise
     except Exception as exc:  # msgpack raises several types (ValueError, FormatError, StackError, ...)
         raise WireError("malformed", f"not a msgpack message ({type(exc).__name__})") from None
     if not isinstance(obj, dict):

@@ -331,13 +331,23 @@ def obs_spec_of(arrays: Mapping[str, np.ndarray], batch_dims: int = 1) -> dict[s
 
 # --------------------------------------------------------------------------------------------- on the wire
 
-def module_arrays(module: nn.Module) -> dict[str, np.ndarray]:
-    """A module's state dict as contiguous CPU numpy arrays (bfloat16, absent from numpy, travels as float32)."""
+def module_arrays(module: nn.Module, wire_dtype: str = "float32") -> dict[str, np.ndarray]:
+    """A module's state dict as contiguous CPU numpy arrays (bfloat16, absent from numpy, travels as float32).
+
+    On CPU the arrays are views of the live parameters (no copy): encode them before the next update.
+    ``wire_dtype="float16"`` (``dist.weights_dtype``) narrows every float32 entry whose values fit float16 (finite,
+    |x| <= 65504; an entry that does not stays float32), halving the broadcast; receivers widen on load."""
+    if wire_dtype not in ("float32", "float16"):
+        raise ConfigError(f"weights wire dtype {wire_dtype!r} must be float32 or float16")
     out: dict[str, np.ndarray] = {}
     for name, t in module.state_dict().items():
         t = t.detach()
         if t.dtype == torch.bfloat16:
             t = t.float()
+        if wire_dtype == "float16" and t.dtype == torch.float32 and t.numel():
+            half = t.to(torch.float16)  # torch's conversion: ~10x numpy's astype on this machine
+            if bool(torch.isfinite(half).all()) or not bool(torch.isfinite(t).all()):
+                t = half  # keep float32 only where narrowing itself would overflow to inf
         out[name] = t.cpu().contiguous().numpy()
     return out
 
@@ -356,8 +366,9 @@ def load_arrays(module: nn.Module, arrays: Mapping[str, np.ndarray]) -> None:
         raise WireError("missing_field" if missing else "bad_field",
                         f"weights do not fit the model: missing {missing[:5]}, unexpected {extra[:5]}")
     with torch.no_grad(), warnings.catch_warnings():
-        # np.frombuffer views are read-only; torch warns on wrapping them, but copy_ only reads the source,
-        # so wrapping without a writable copy is safe and saves one copy of every tensor.
+        # np.frombuffer views (into the payload) are read-only; torch warns on wrapping them, but copy_ only reads
+        # the source, so wrapping without a writable copy is safe: one copy payload -> parameter, with any dtype
+        # widening (float16 on the wire) done inside that copy.
         warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
         for name, dst in state.items():
             src = arrays[name]
@@ -365,4 +376,4 @@ def load_arrays(module: nn.Module, arrays: Mapping[str, np.ndarray]) -> None:
                 raise WireError("shape", f"weights[{name}]: shape {tuple(src.shape)} != model {tuple(dst.shape)}")
             if src.dtype not in DTYPES.values():
                 raise WireError("dtype", f"weights[{name}]: dtype {src.dtype} not allowed")
-            dst.copy_(torch.as_tensor(np.asarray(src)).to(dst.dtype), non_blocking=False)
+            dst.copy_(torch.as_tensor(np.asarray(src)), non_blocking=False)

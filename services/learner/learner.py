@@ -265,9 +265,10 @@ class Learner(Service):
             self.ckpt_requested.set()
 
     def _publish(self) -> None:
-        tensors = {"agent": module_arrays(self.agent)}
+        dtype = self.cfg.dist.weights_dtype  # module_arrays are views of the live parameters: encoded right here
+        tensors = {"agent": module_arrays(self.agent, dtype)}
         if self.attacker is not None:
-            tensors["attacker"] = module_arrays(self.attacker)
+            tensors["attacker"] = module_arrays(self.attacker, dtype)
         self._last_publish = time.monotonic()
         data = self.bus.publish_weights(wire.Weights(run_id=self.bus.run_id, version=self.version, epoch=self.epoch,
                                                      tensors=tensors, steps=self.step, update=self.update))
