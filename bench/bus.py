@@ -1,7 +1,7 @@
 """Bus-level speeds: wire codec, learner-side ingest through a real router, weight broadcast latency.
 
     .venv/bin/python bench/bus.py [--T 150] [--B 4] [--publishers 4] [--seconds 5] [--subscribers 4] [--no-shm]
-                                  [--tls]
+                                  [--tls] [--broadcast-only] [--reps 10]
 
 (1) encode / decode+validate MB/s and steps/s of one tiny-preset chunk (depth 64x64x1, spectrogram 65x26x2);
 (2) ingest: P publisher processes replay a pre-encoded chunk as fast as the bus takes it; this process receives
@@ -9,8 +9,9 @@
     consumer thread (what the learner does before batching) -> env steps/s absorbed (target >= 20 000);
 (2b) the same with the receiving process as the router (how the learner can embed it);
 (3) broadcast: the default-size agent + attacker weights (AgentNet + AttackerPolicy, hidden 512) published to
-    S subscriber processes; latency = last subscriber's receive-and-decode time minus the publish time
-    (same host clock), median of 10 (target <= 100 ms; loading into the model is the service's part).
+    S subscriber processes that decode and load them into their nets like a sim worker; the shipped path beside
+    the old one and each lever alone, interleaved (bench/broadcast.py); median of --reps (target <= 100 ms).
+    ``--broadcast-only`` skips (1), (2), (2b).
 Prints the machine and medians. Plain TCP by default; ``--tls`` runs (2), (3) and (2b) twice in one run, over plain
 TCP and over mutual TLS with the router's access-control list (a fresh ``saavn certs`` set, each process with its
 role's certificate: publishers sim_worker, ingest receiver and broadcaster learner, weight subscribers evaluator),
@@ -36,10 +37,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/: machine_info
 from machine_info import describe  # noqa: E402
+import broadcast  # noqa: E402
 
 from saavn_common.bus.channels import RunBus  # noqa: E402
 from saavn_common.bus.session import BusConfig, free_port, open_session  # noqa: E402
-from saavn_common.bus.wire import ChunkSpec, TrajectoryChunk, Weights, decode, encode  # noqa: E402
+from saavn_common.bus.wire import ChunkSpec, TrajectoryChunk, decode, encode  # noqa: E402
 
 # the bus security of this run: ["--insecure"] or ["--certs", DIR]; passed to every process this bench starts
 SEC: list[str] = ["--insecure"]
@@ -102,17 +104,10 @@ def publisher(endpoint: str, T: int, B: int, seconds: float, worker: str, shm: b
 
 def subscriber(endpoint: str, shm: bool) -> None:
     session = open_session(bus_cfg("evaluator", connect=[endpoint], shared_memory=shm))
-    bus = RunBus(session, "bench")
-
-    def on_weights(_key: str, payload: bytes) -> None:
-        w = decode(payload, Weights)
-        print(f"RECV {w.version} {time.time():.6f}", flush=True)
-
-    bus.subscribe_weights(on_weights)
-    print("READY", flush=True)
-    sys.stdin.readline()  # parent closes stdin to stop us
-    bus.close()
-    session.close()
+    try:
+        broadcast.subscriber(session, OBS, HEADS)
+    finally:
+        session.close()
 
 
 def spawn(args: list[str]) -> subprocess.Popen:
@@ -178,45 +173,18 @@ def bench_ingest(endpoint: str, spec: ChunkSpec, B: int, n_pub: int, seconds: fl
     return rate
 
 
-def default_weights() -> dict[str, dict[str, np.ndarray]]:
-    from saavn_common.rl.networks import module_arrays
-    from saavn_common.rl.config import ModelConfig
-    from saavn_common.rl.networks import AgentNet, AttackerPolicy
-    obs = {k: (s, d) for k, (s, d) in OBS.items()}
-    cfg = ModelConfig()
-    return {"agent": module_arrays(AgentNet(obs, cfg)),
-            "attacker": module_arrays(AttackerPolicy(obs, cfg, HEADS, num_attackers=1))}
-
-
-def bench_broadcast(endpoint: str, n_sub: int, shm: bool, reps: int = 10) -> float:
-    """Print and return the median publish -> all-decoded latency (s)."""
-    tensors = default_weights()
+def bench_broadcast(endpoint: str, n_sub: int, shm: bool, reps: int) -> float:
+    """Print the per-mode table; return the shipped path's median publish -> all loaded (s)."""
     session = open_session(bus_cfg("learner", connect=[endpoint], shared_memory=shm))
-    bus = RunBus(session, "bench")
     extra = [] if shm else ["--no-shm"]
-    subs = [spawn(["--role", "subscriber", "--endpoint", endpoint, *extra]) for _ in range(n_sub)]
-    for s in subs:
-        assert s.stdout.readline().strip() == "READY"
-    time.sleep(1.0)
-    lat, size = [], 0
-    for v in range(reps + 1):
-        data = encode(Weights(run_id="bench", version=v, tensors=tensors))
-        size = len(data)
-        t0 = time.time()
-        bus.publish_weights(data)
-        recv = [float(s.stdout.readline().split()[2]) for s in subs]
-        if v > 0:  # the first publish pays connection warm-up
-            lat.append(max(recv) - t0)
-        time.sleep(0.2)
-    for s in subs:
-        s.stdin.close()
-        s.wait(10)
-    bus.close()
-    session.close()
-    print(f"(3) broadcast [{'mTLS+ACL' if tls_on() else 'TCP'}]: weights {size / 1e6:.1f} MB to {n_sub} subscribers, "
-          f"shm {'on' if shm else 'off'}: publish -> all decoded median {statistics.median(lat) * 1e3:.1f} ms, "
-          f"max {max(lat) * 1e3:.1f} ms (target <= 100 ms)")
-    return statistics.median(lat)
+    try:
+        out = broadcast.bench_broadcast(session, lambda: spawn(["--role", "subscriber", "--endpoint", endpoint,
+                                                                *extra]),
+                                        n_sub, reps, OBS, HEADS,
+                                        f"{'mTLS+ACL' if tls_on() else 'TCP'}, shm {'on' if shm else 'off'}")
+    finally:
+        session.close()
+    return out["views"]
 
 
 def main() -> None:
@@ -232,6 +200,8 @@ def main() -> None:
     ap.add_argument("--no-shm", dest="shm", action="store_false")
     ap.add_argument("--tls", action="store_true", help="also run (2), (3), (2b) over mTLS + ACL; print the ratios")
     ap.add_argument("--repeat", type=int, default=1, help="run (2), (3), (2b) this many times per mode (medians)")
+    ap.add_argument("--reps", type=int, default=10, help="(3): broadcasts per path")
+    ap.add_argument("--broadcast-only", action="store_true", help="run (3) only")
     ap.add_argument("--certs", default=None, help=argparse.SUPPRESS)  # child processes: the run's security
     ap.add_argument("--insecure", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -245,7 +215,8 @@ def main() -> None:
         return subscriber(args.endpoint, args.shm)
     print(machine())
     spec = spec_for(args.T)
-    bench_codec(spec, args.B)
+    if not args.broadcast_only:
+        bench_codec(spec, args.B)
     results: dict[str, list[tuple[float, float, float]]] = {}
     modes = [["--insecure"]]
     if args.tls:
@@ -270,13 +241,16 @@ def bench_links(spec: ChunkSpec, args: argparse.Namespace) -> tuple[float, float
                                *([] if args.shm else ["--no-shm"])], cwd=ROOT, stderr=subprocess.DEVNULL)
     try:
         time.sleep(1.0)
-        ingest = bench_ingest(endpoint, spec, args.B, args.publishers, args.seconds, args.shm)
-        broadcast = bench_broadcast(endpoint, args.subscribers, args.shm)
+        ingest = (float("nan") if args.broadcast_only else
+                  bench_ingest(endpoint, spec, args.B, args.publishers, args.seconds, args.shm))
+        bcast = bench_broadcast(endpoint, args.subscribers, args.shm, args.reps)
     finally:
         router.terminate()
         router.wait(10)
+    if args.broadcast_only:
+        return ingest, bcast, float("nan")
     own = f"tcp/127.0.0.1:{free_port()}"
-    return ingest, broadcast, bench_ingest(own, spec, args.B, args.publishers, args.seconds, args.shm, as_router=True)
+    return ingest, bcast, bench_ingest(own, spec, args.B, args.publishers, args.seconds, args.shm, as_router=True)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 import warnings
 
 import numpy as np
@@ -83,3 +84,54 @@ def test_decoded_weights_are_read_only_views_never_written():
     for a, b in zip(src.state_dict().values(), dst.state_dict().values()):
         assert torch.equal(a, b)
 
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(60)
+def test_weights_over_shared_memory_and_the_fallback_to_the_link():
+    """Large weights go through the SHM pool to a same-host subscriber; one whose session has SHM off (as a
+    remote peer) gets the same bytes over the link; a publisher without a usable pool sends plain bytes."""
+    import threading
+
+    import zenoh
+
+    from saavn_common.bus import keys
+    from saavn_common.bus.channels import RunBus
+    from saavn_common.bus.session import BusConfig, free_port, open_session
+    from saavn_common.bus.shm import ShmStager
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sessions = [open_session(BusConfig(mode="router", listen=[ep]))]
+    try:
+        pub = open_session(BusConfig(role="learner", connect=[ep]))
+        subs = {shm: open_session(BusConfig(role="sim_worker", connect=[ep], shared_memory=shm))
+                for shm in (True, False)}
+        sessions += [pub, *subs.values()]
+        got: dict[bool, list[tuple[bytes, bool]]] = {True: [], False: []}
+        done = threading.Event()
+
+        def on(shm: bool):
+            def cb(sample: zenoh.Sample) -> None:
+                got[shm].append((sample.payload.to_bytes(), sample.payload.as_shm() is not None))
+                if all(len(v) == 2 for v in got.values()):
+                    done.set()
+            return cb
+        for shm, s in subs.items():
+            s.declare_subscriber(keys.weights("r"), on(shm))
+        bus = RunBus(pub, "r")
+        time.sleep(1.0)
+        rng = np.random.default_rng(0)
+        big = {"agent": {"w": rng.standard_normal(1 << 20).astype(np.float32)}}  # 4 MB: staged
+        data = bus.publish_weights(Weights(run_id="r", version=1, tensors=big))
+        staged = bus.__dict__["_weights_shm"]  # its pool must outlive the put, which returns before delivery
+        bus.__dict__["_weights_shm"] = ShmStager(enabled=False)  # as where /dev/shm has no room
+        data2 = bus.publish_weights(Weights(run_id="r", version=2, tensors=big))
+        assert done.wait(20) and staged.reason_off is None
+        assert [p for p, _ in got[True]] == [data, data2] == [p for p, _ in got[False]]
+        assert [s for _, s in got[True]] == [True, False]  # SHM where both sides have it, then plain bytes
+        assert not any(s for _, s in got[False])
+        w = decode(got[False][0][0], Weights)
+        assert np.array_equal(w.tensors["agent"]["w"], big["agent"]["w"])
+    finally:
+        for s in reversed(sessions):
+            s.close()

@@ -20,6 +20,7 @@ from typing import Callable
 import zenoh
 
 from . import keys
+from .shm import ShmStager
 from .wire import Control, EvalResult, Heartbeat, RunConfig, TrajectoryChunk, Weights, encode
 
 log = logging.getLogger(__name__)
@@ -62,12 +63,16 @@ class RunBus:
         return self._keep(self.session.declare_subscriber(keys.chunks_all(self.run_id), _raw(callback)))
 
     # ---------------------------------------------------------------- weights
-    def publish_weights(self, weights: Weights | bytes) -> bytes:
-        """Broadcast a version and remember it for the ``weights/latest`` queryable."""
+    def publish_weights(self, weights: Weights | bytes, shm: bool = True) -> bytes:
+        """Broadcast a version and remember it for the ``weights/latest`` queryable. ``shm``: stage the message
+        in a shared-memory pool (shm.py) that same-host subscribers map; off, or where that cannot work, the
+        bytes go over the link as before."""
         data = weights if isinstance(weights, bytes) else encode(weights)
         with self._lock:
             self._latest_weights = data
-        self.session.put(keys.weights(self.run_id), data, priority=zenoh.Priority.DATA_HIGH,
+            stager = self.__dict__.setdefault("_weights_shm", ShmStager())  # created on the first broadcast
+        payload = stager.stage(data) if shm else data
+        self.session.put(keys.weights(self.run_id), payload, priority=zenoh.Priority.DATA_HIGH,
                          congestion_control=zenoh.CongestionControl.BLOCK)
         return data
 

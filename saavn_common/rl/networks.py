@@ -331,6 +331,9 @@ def obs_spec_of(arrays: Mapping[str, np.ndarray], batch_dims: int = 1) -> dict[s
 
 # --------------------------------------------------------------------------------------------- on the wire
 
+F16_MAX = 65504.0  # largest finite float16
+
+
 def module_arrays(module: nn.Module, wire_dtype: str = "float32") -> dict[str, np.ndarray]:
     """A module's state dict as contiguous CPU numpy arrays (bfloat16, absent from numpy, travels as float32).
 
@@ -345,9 +348,9 @@ def module_arrays(module: nn.Module, wire_dtype: str = "float32") -> dict[str, n
         if t.dtype == torch.bfloat16:
             t = t.float()
         if wire_dtype == "float16" and t.dtype == torch.float32 and t.numel():
-            half = t.to(torch.float16)  # torch's conversion: ~10x numpy's astype on this machine
-            if bool(torch.isfinite(half).all()) or not bool(torch.isfinite(t).all()):
-                t = half  # keep float32 only where narrowing itself would overflow to inf
+            lo, hi = torch.aminmax(t)  # one pass; NaN or a value beyond +-65504 keeps the entry float32
+            if bool(lo >= -F16_MAX) and bool(hi <= F16_MAX):
+                t = t.to(torch.float16)  # torch's conversion: ~10x numpy's astype on this machine
         out[name] = t.cpu().contiguous().numpy()
     return out
 
