@@ -226,7 +226,10 @@ def main() -> None:
         for mode in modes:
             SEC[:] = mode
             results.setdefault("mTLS+ACL" if tls_on() else "TCP", []).append(bench_links(spec, args))
-    if args.tls:
+    if args.tls and args.broadcast_only:
+        tb, sb = (statistics.median(r[1] for r in results[k]) for k in ("TCP", "mTLS+ACL"))
+        print(f"broadcast, shipped path, all loaded: TCP {tb * 1e3:.1f} / mTLS {sb * 1e3:.1f} ms = {sb / tb:.2f}x")
+    elif args.tls:
         (ti, tb, tr), (si, sb, sr) = ([statistics.median(col) for col in zip(*results[k])] for k in ("TCP", "mTLS+ACL"))
         print(f"medians of {args.repeat}: ingest TCP {ti:.0f} / mTLS {si:.0f} steps/s, broadcast TCP {tb * 1e3:.1f} / "
               f"mTLS {sb * 1e3:.1f} ms, ingest into the router TCP {tr:.0f} / mTLS {sr:.0f} steps/s")
