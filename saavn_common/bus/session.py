@@ -90,6 +90,9 @@ class BusConfig:
     listen: list[str] = field(default_factory=list)
     multicast: bool = False
     connect_timeout_s: float = 10.0
+    chunk_rate_hz: float = 200.0
+    """router: most trajectory-chunk messages per second one session may put (a worker sends a few per second);
+    0 = unlimited."""
     shared_memory: bool = True
     """zenoh's shared-memory transport: large payloads between processes of one host (or of network namespaces
     sharing /dev/shm) skip the socket. Off forces every byte over the link (namespace tests, link benchmarks)."""
@@ -191,6 +194,12 @@ class BusConfig:
             if self.mode == "router" and self.acl:
                 from .acl import access_control
                 cfg.insert_json5("access_control", json.dumps(access_control()))
+        if self.mode == "router" and self.chunk_rate_hz > 0:
+            # Per session (zenoh builds one interceptor per transport): a peer that floods the chunk keys is cut
+            # to this rate in the router, in Rust, before any Python callback of the learner sees the messages.
+            cfg.insert_json5("downsampling", json.dumps([{
+                "flows": ["ingress"], "messages": ["put"],
+                "rules": [{"key_expr": "saavn/*/chunks/*", "freq": float(self.chunk_rate_hz)}]}]))
         return cfg
 
 
