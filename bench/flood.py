@@ -66,25 +66,17 @@ def _rejected(port: int) -> float:
                if ln.startswith("saavn_learner_chunks_rejected_total{"))
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data-root", type=Path, default=ROOT / "data/tiny")
-    ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--role", default=None, help=argparse.SUPPRESS)
-    ap.add_argument("--endpoint", default=None, help=argparse.SUPPRESS)
-    args = ap.parse_args()
-    if args.role == "flooder":
-        flooder(args.endpoint, "flood", args.seconds)
-        return 0
+def measure(data_root: Path, seconds: float, work: Path | None = None) -> dict:
+    """Normal and flooded update rates, the flood's size, the learner's rejections and log growth."""
     from saavn_common.bus.certs import make_certs
     from saavn_common.bus.session import free_port
 
-    work = Path(tempfile.mkdtemp(prefix="saavn-flood-"))
+    work = work or Path(tempfile.mkdtemp(prefix="saavn-flood-"))
     env = dict(os.environ, SAAVN_CERTS=str(make_certs(work / "certs")), PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
     env.pop("SAAVN_INSECURE", None)
     port, mport = free_port(), free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    common = ["--connect", ep, "--run-id", "flood", "--data-root", str(args.data_root)]
+    common = ["--connect", ep, "--run-id", "flood", "--data-root", str(data_root)]
     log = work / "learner.log"
     procs = []
 
@@ -101,22 +93,24 @@ def main() -> int:
             learner += ["--set", s]
         start(learner, out=open(log, "w"))
         start([sys.executable, "-m", "services.sim_worker", *common, "--id", "w0"])
+        end = time.monotonic() + 240
         while len(_versions(log)) < 3:
+            if time.monotonic() > end or procs[1].poll() is not None:
+                raise RuntimeError("the learner did not start training:\n" + log.read_text()[-2000:])
             time.sleep(1.0)
         t0 = time.time()
-        time.sleep(args.seconds)
+        time.sleep(seconds)
         t1 = time.time()
         size0, rej0 = log.stat().st_size, _rejected(mport)
-        fl = start([sys.executable, __file__, "--role", "flooder", "--endpoint", ep, "--seconds", str(args.seconds)],
+        fl = start([sys.executable, __file__, "--role", "flooder", "--endpoint", ep, "--seconds", str(seconds)],
                    out=subprocess.PIPE, nice=10)
-        out = fl.communicate(timeout=args.seconds + 60)[0].decode()
+        out = fl.communicate(timeout=seconds + 60)[0].decode()
         t2 = time.time()
-        sent = int(re.search(r"SENT (\d+)", out).group(1)) if "SENT" in out else 0
-        normal, flooded = _rate(log, t0, t1), _rate(log, t1 + 1, t2)
-        print(describe())
-        print(f"updates/s normal {normal:.2f}, under a flood of {sent:,} garbage messages in {args.seconds:.0f} s "
-              f"{flooded:.2f} (ratio {flooded / max(normal, 1e-9):.2f}); learner rejected "
-              f"{_rejected(mport) - rej0:,.0f}, its log grew {log.stat().st_size - size0:,} bytes")
+        text = log.read_text(errors="replace")[size0:]
+        return {"normal": _rate(log, t0, t1), "flooded": _rate(log, t1 + 1, t2),
+                "sent": int(re.search(r"SENT (\d+)", out).group(1)) if "SENT" in out else 0,
+                "rejected": _rejected(mport) - rej0, "log_growth": log.stat().st_size - size0,
+                "warning_lines": sum(" WARNING " in ln for ln in text.splitlines())}
     finally:
         for p in reversed(procs):
             p.terminate()
@@ -125,6 +119,23 @@ def main() -> int:
                 p.wait(20)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data-root", type=Path, default=ROOT / "data/tiny")
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--role", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--endpoint", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.role == "flooder":
+        flooder(args.endpoint, "flood", args.seconds)
+        return 0
+    r = measure(args.data_root, args.seconds)
+    print(describe())
+    print(f"updates/s normal {r['normal']:.2f}, under a flood of {r['sent']:,} garbage messages in {args.seconds:.0f} s "
+          f"{r['flooded']:.2f} (ratio {r['flooded'] / max(r['normal'], 1e-9):.2f}); learner rejected "
+          f"{r['rejected']:,.0f}, its log grew {r['log_growth']:,} bytes ({r['warning_lines']} warning lines)")
     return 0
 
 

@@ -156,3 +156,17 @@ def _rss_mb(pid: int) -> float:
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024
     return 0.0
+
+
+@pytest.mark.timeout(400)
+def test_a_garbage_flood_from_an_authenticated_peer_leaves_training_going(small_tree, tmp_path):  # noqa: F811
+    """bench/flood.py as a test: a sim_worker-certificate holder floods the chunk keys; the router's per-session
+    limit and the fair chunk queue keep the learner training, the log gets a bounded number of warning lines."""
+    sys.path.insert(0, str(ROOT))
+    from bench.flood import measure
+
+    r = measure(small_tree, 12.0, tmp_path)
+    print("flood:", r)
+    assert r["sent"] > 100_000, r                       # it was a flood
+    assert r["flooded"] >= 0.6 * r["normal"] > 0, r     # bench/flood.py: 0.87 on a quiet VM; CI shares its cores
+    assert r["warning_lines"] <= 10, r                  # one line per reason per minute, not one per message
