@@ -3,7 +3,6 @@ queryables, weight broadcasts, control messages) over loopback, on a small gener
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import subprocess
@@ -24,35 +23,23 @@ from saavn_common.rl.checkpoint import read_checkpoint
 from saavn_common.bus.wire import Control, EvalResult, Heartbeat, RunConfig, Weights, decode
 from saavn_common.config import to_dict
 from saavn_common.data import SoundSpacesData
-from saavn_common.data.generate.make import make_dataset
-from saavn_common.data.generate.presets import get_preset
 from saavn_common.env.vector import VectorEnv
 from saavn_common.rl.actor import build_models
 from saavn_common.run_config import build_cluster_config
 from saavn_common.rl.variants import parse_variant
 from saavn_common.rl.eval_envs import DEFAULT_ENVS
+from shared_trees import tiny_four_episode_tree
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"
 # one small house, 4 episodes per split, RIRs synthesised on first use (seconds to generate instead of minutes)
-PRESET = get_preset("tiny").with_(num_scenes=1, episodes={k: 4 for k in get_preset("tiny").episodes})
 
 pytestmark = pytest.mark.integration
 
 
 @pytest.fixture(scope="session")
 def data_root(tmp_path_factory) -> Path:
-    """Generated once per test run and shared by the xdist workers (file lock); lazy RIRs fill in as used."""
-    base = tmp_path_factory.getbasetemp()
-    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
-    root = shared / "evaluator-data" / "tiny1"
-    root.parent.mkdir(parents=True, exist_ok=True)
-    with open(root.parent / ".lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        man = root / "manifest.json"
-        if not (man.is_file() and json.loads(man.read_text()).get("status") == "complete"):
-            make_dataset(PRESET, root, seed=0, rirs="lazy", progress=False, workers=1)
-    return root
+    return tiny_four_episode_tree(tmp_path_factory)
 
 
 class Learner:

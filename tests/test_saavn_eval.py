@@ -5,9 +5,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import fcntl
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -15,10 +13,7 @@ import pytest
 import torch
 
 from saavn_common.cli import main
-from saavn_common.config import to_dict
 from saavn_common.data import SoundSpacesData
-from saavn_common.data.generate.make import make_dataset
-from saavn_common.data.generate.presets import get_preset
 from saavn_common.rl.checkpoint import read_checkpoint, write_checkpoint
 from saavn_common.rl.config import ModelConfig, PPOConfig
 from saavn_common.rl import eval_envs as envmod
@@ -29,23 +24,14 @@ from saavn_common.rl.train_local import LocalTrainer
 from saavn_common.run_config import TrainConfig
 
 import rl_helpers  # noqa: F401  (one torch thread per xdist worker)
+from shared_trees import tiny_four_episode_tree
 
-PRESET = get_preset("tiny").with_(num_scenes=1, episodes={k: 4 for k in get_preset("tiny").episodes})
 SPLIT = "test_telephone"
 
 
 @pytest.fixture(scope="module")
 def data_root(tmp_path_factory) -> Path:
-    base = tmp_path_factory.getbasetemp()
-    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
-    root = shared / "saavn-eval-data" / "tiny1"
-    root.parent.mkdir(parents=True, exist_ok=True)
-    with open(root.parent / ".lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        man = root / "manifest.json"
-        if not (man.is_file() and json.loads(man.read_text()).get("status") == "complete"):
-            make_dataset(PRESET, root, seed=0, rirs="lazy", progress=False, workers=1)
-    return root
+    return tiny_four_episode_tree(tmp_path_factory)
 
 
 def _train(data_root: Path, out: Path, variant: str, hidden: int | None = None) -> Path:
