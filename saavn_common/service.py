@@ -9,6 +9,7 @@ logging, signals, session, run, one ``error:`` line for a user mistake."""
 
 from __future__ import annotations
 
+import abc
 import argparse
 import logging
 import os
@@ -196,7 +197,7 @@ class ServiceOptions:
             keys.check_id(self.id, "--id")
 
 
-class Service:
+class Service(abc.ABC):
     """The shape of every service; subclasses set ROLE and implement ``loop`` (and ``setup`` when they wait)."""
 
     ROLE: ClassVar[str]
@@ -227,8 +228,9 @@ class Service:
         """Start-up (e.g. wait for the run's configuration and weights): False when stopped while waiting."""
         return True
 
+    @abc.abstractmethod
     def loop(self) -> int:
-        raise NotImplementedError
+        """The service's work until stopped (or done) → exit code."""
 
     # --- the skeleton ------------------------------------------------------------------------------------------------
     def start(self, heartbeat_s: float = 1.0) -> None:

@@ -288,6 +288,10 @@ class NavSim(_LazyPlay):
     def observe(self, out: dict[str, np.ndarray], k: int) -> None:
         """Write this env's observation into row ``k`` of the preallocated arrays in ``out``."""
         out["spectrogram"][k] = self.renderer.render(self.sources())
+        self.observe_visual(out, k)
+
+    def observe_visual(self, out: dict[str, np.ndarray], k: int) -> None:
+        """The visual part of :meth:`observe` (a vector env renders every row's audio in one batched pass)."""
         if "depth" in out or "rgb" in out:
             if self.cfg.blind:
                 for key in ("depth", "rgb"):

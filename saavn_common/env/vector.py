@@ -9,19 +9,6 @@ from .config import EnvConfig, NUM_VOLUMES
 from .sim import NUM_ACTIONS, EnvSource, NavSim
 
 
-class _DeferredAudio:
-    """Stands in for the renderer inside the sims when rendering is batched: ``NavSim.observe`` hands it the row's
-    sources (in row order) and writes a placeholder 0; :meth:`VectorEnv._flush_audio` then renders all rows in one
-    batched pass into the spectrogram rows."""
-
-    def __init__(self) -> None:
-        self.pending: list = []
-
-    def render(self, sources):
-        self.pending.append(sources)
-        return 0.0
-
-
 class VectorEnv:
     """``num_envs`` copies of the two-player game sharing one audio cache.
 
@@ -49,9 +36,8 @@ class VectorEnv:
         self.renderer = AudioRenderer(self.source.scene, self.source.sounds, self.source.sample_rate,
                                       cache_bytes=self.cfg.audio_cache_mb << 20, rir_index=rir_index or None,
                                       batch_max=max(1, self.cfg.render_batch))
-        self._deferred = _DeferredAudio() if self.cfg.render_batch > 0 else None
-        sim_audio = self._deferred or self.renderer
-        self.sims = [NavSim(self.source, self.cfg, sim_audio, seed=seed * 100_003 + k, env_index=k,
+        self.batched = self.cfg.render_batch > 0
+        self.sims = [NavSim(self.source, self.cfg, self.renderer, seed=seed * 100_003 + k, env_index=k,
                             num_envs=self.num_envs) for k in range(self.num_envs)]
         self.num_attackers = self.cfg.num_attackers
         heads = self.sims[0].heads
@@ -70,13 +56,13 @@ class VectorEnv:
     def _alloc(self) -> dict[str, np.ndarray]:
         return {k: np.empty((self.num_envs,) + shape, dtype) for k, (shape, dtype) in self.obs_spec.items()}
 
-    def _flush_audio(self, obs: dict[str, np.ndarray]) -> None:
-        """Render the spectrogram rows the sims deferred (batched path; a no-op on the per-env path)."""
-        if self._deferred is None:
-            return
-        pending, self._deferred.pending = self._deferred.pending, []
-        assert len(pending) == self.num_envs, "every row is observed once per step"
-        self.renderer.render_batch(pending, obs["spectrogram"])
+    def _observe_batched(self, obs: dict[str, np.ndarray]) -> None:
+        """Batched path: every row's visuals, then all rows' audio in one rendering pass."""
+        sources = []
+        for k, sim in enumerate(self.sims):
+            sources.append(sim.sources())
+            sim.observe_visual(obs, k)
+        self.renderer.render_batch(sources, obs["spectrogram"])
 
     def seed(self, seed: int) -> None:
         for k, sim in enumerate(self.sims):
@@ -86,8 +72,10 @@ class VectorEnv:
         obs = self._alloc()
         for k, sim in enumerate(self.sims):
             sim.reset()
-            sim.observe(obs, k)
-        self._flush_audio(obs)
+            if not self.batched:
+                sim.observe(obs, k)
+        if self.batched:
+            self._observe_batched(obs)
         self._started = True
         return obs
 
@@ -133,8 +121,10 @@ class VectorEnv:
             if d:
                 episodes.append(sim.episode_metrics())
                 sim.reset()
-            sim.observe(obs, k)
-        self._flush_audio(obs)
+            if not self.batched:
+                sim.observe(obs, k)
+        if self.batched:
+            self._observe_batched(obs)
         return obs, reward, done, {"attacker_applied": applied, "episodes": episodes, "truncated": truncated}
 
     def on_goal(self) -> np.ndarray:
