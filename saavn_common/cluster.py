@@ -23,7 +23,7 @@ from pathlib import Path
 
 from .atomic import atomic_write_text
 from .bus.security import child_bus_args, operator_bus_config, prepare_run_certs
-from .bus.session import free_port
+from .bus.session import close_session, free_port
 from .cluster_watch import BusWatch
 from .errors import UserError
 from .rl.eval_envs import column_label
@@ -274,8 +274,7 @@ class Cluster:
             signal.signal(signal.SIGTERM, old)
             self.sup.stop()
             if self.bus is not None:
-                self.bus.close()
-                self.session.close()
+                close_session(self.session, self.bus)
         self._report(rc, split)
         return rc
 

@@ -282,7 +282,7 @@ def service_parser(options_cls: type, *, prog: str, doc: str, role: str) -> argp
 def service_main(options_cls: type, make: Callable[[RunBus, Any, threading.Event], Service], argv: list[str] | None,
                  *, prog: str, doc: str, role: str) -> int:
     """The ``__main__`` of a service: parse, log, open the bus, build, run, close; a user mistake is one line."""
-    from .bus.session import bus_config_from_args, open_session
+    from .bus.session import bus_config_from_args, close_session, open_session
 
     args = service_parser(options_cls, prog=prog, doc=doc, role=role).parse_args(argv)
     setup_logging(args.log_level)
@@ -296,14 +296,17 @@ def service_main(options_cls: type, make: Callable[[RunBus, Any, threading.Event
         torch.set_num_threads(opts.threads)
         session = open_session(bus_config_from_args(args))
         bus = RunBus(session, opts.run_id)
+        code = 1
         try:
             svc = make(bus, opts, stop)
             try:
-                return svc.run()
+                code = svc.run()
+                return code
             finally:
                 svc.close()
         finally:
-            bus.close()
-            session.close()
+            if not close_session(session, bus):
+                logging.shutdown()
+                os._exit(code)  # a wedged zenoh teardown must not keep a finished service alive
 
     return exit_on_user_error(body)

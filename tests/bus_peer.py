@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from saavn_common.bus.channels import RunBus  # noqa: E402
 from saavn_common.bus.keys import last_chunk  # noqa: E402
-from saavn_common.bus.session import BusConfig, open_session  # noqa: E402
+from saavn_common.bus.session import BusConfig, close_session, open_session  # noqa: E402
 from saavn_common.bus.wire import TrajectoryChunk, Weights, decode  # noqa: E402
 from test_wire import make_chunk, make_spec  # noqa: E402
 
@@ -54,8 +54,8 @@ def serve(endpoint: str, run_id: str, n: int) -> int:
     bus.subscribe_chunks(on_chunk)
     out("READY")
     ok = done.wait(60)
-    bus.close()
-    session.close()
+    out("DONE" if ok else "TIMEOUT")
+    close_session(session, bus, timeout_s=5)
     return 0 if ok else 1
 
 
@@ -77,11 +77,13 @@ def work(endpoint: str, run_id: str, worker_id: str, n: int) -> int:
         pub.put(chunk)
         time.sleep(0.05)
     time.sleep(1.0)  # let the last puts drain before the session closes
-    bus.close()
-    session.close()
+    out("DONE")
+    close_session(session, bus, timeout_s=5)
     return 0
 
 
 if __name__ == "__main__":
     mode, args = sys.argv[1], sys.argv[2:]
-    sys.exit(serve(args[0], args[1], int(args[2])) if mode == "serve" else work(args[0], args[1], args[2], int(args[3])))
+    rc = serve(args[0], args[1], int(args[2])) if mode == "serve" else work(args[0], args[1], args[2], int(args[3]))
+    sys.stdout.flush()
+    os._exit(rc)  # not sys.exit: interpreter teardown must not wait on a zenoh runtime that close left behind

@@ -47,7 +47,7 @@ def test_worker_in_other_namespace_reaches_router_over_veth():
             assert learner_out.matching("CHUNK")[0] == "CHUNK w-remote 0 7"
             chunk_bytes = len(encode(make_chunk(make_spec())))
             assert net.rx_bytes("a") > 3 * chunk_bytes  # the chunks crossed the veth into namespace a
-            assert learner.wait(20) == 0 and worker.wait(20) == 0
+            assert learner.wait(30) == 0 and worker.wait(30) == 0
         finally:
             for p in procs:
                 if p.poll() is None:

@@ -19,7 +19,7 @@ import threading
 
 import zenoh
 
-from .session import DEFAULT_LISTEN, BusConfig, add_bus_args, bus_config_from_args, open_session
+from .session import DEFAULT_LISTEN, BusConfig, add_bus_args, bus_config_from_args, close_session, open_session
 
 log = logging.getLogger("saavn.router")
 
@@ -54,7 +54,7 @@ class Router:
     def close(self) -> None:
         if self.telemetry is not None:
             self.telemetry.close()
-        self.session.close()
+        close_session(self.session)
 
     def __enter__(self) -> "Router":
         return self

@@ -20,6 +20,7 @@ import logging
 import os
 import re
 import socket
+import threading
 from dataclasses import dataclass, field
 from typing import Literal, Sequence
 
@@ -228,6 +229,31 @@ def open_session(cfg: BusConfig) -> zenoh.Session:
     log.info("zenoh %s session %s (connect=%s listen=%s, %s)", cfg.mode, session.zid(), cfg.endpoints("connect"),
              cfg.endpoints("listen"), f"mTLS as {cfg.role}" if cfg.secure else "plain TCP")
     return session
+
+
+def close_session(session: zenoh.Session, *entities: object, timeout_s: float = 10.0) -> bool:
+    """Undeclare ``entities`` (anything with ``close()``, e.g. a RunBus) and close ``session``, bounded in time.
+
+    Zenoh's teardown can wedge while its runtime is busy with a peer (seen once in CI on a loaded machine: a
+    process that had done its work never exited). A service that has finished must still exit, so the close
+    runs on a daemon thread; if it has not returned after ``timeout_s`` we log it and go on. Returns whether
+    the close finished."""
+
+    def teardown() -> None:
+        for entity in entities:
+            try:
+                entity.close()  # type: ignore[attr-defined]
+            except Exception as exc:  # a half-closed session: closing the session below still matters
+                log.debug("close %s: %s", type(entity).__name__, exc)
+        session.close()
+
+    thread = threading.Thread(target=teardown, name="zenoh-close", daemon=True)
+    thread.start()
+    thread.join(timeout_s)
+    if thread.is_alive():
+        log.warning("zenoh session close did not return within %.0f s; exiting without it", timeout_s)
+        return False
+    return True
 
 
 _PROG_ROLES = {"services.learner": "learner", "services.sim_worker": "sim_worker",
