@@ -13,6 +13,10 @@ episode, then the constant motion ``pos_fix_action`` (0 = stay); V = the constan
 category person6 (the bank's first 'person' voice where it has no person6). A name may end in ``[k=v,...]`` to change
 the protocol for that env only: ``V=0.5``, ``C=birds``, ``P=0..3``, ``pool=all|heard|unheard``,
 ``motion=skipping|sliding`` — e.g. ``P_learned[V=0.9]`` (the attack-strength sweep) or ``C_random[pool=unheard]``.
+Observation perturbations (:class:`Perturb`) go in the same brackets of any env but ``learned``, ``clean`` included:
+``depth_noise=0.05`` (zero-mean Gaussian noise of that std on the normalised depth, clipped to [0, 1]; Table 10) and
+``blind`` (depth and RGB zeroed, audio unchanged; Table 11). ``suite:NAME`` expands to a paper table's env list
+(:mod:`.eval_suites`).
 
 By (2)–(3) every head is fixed in ``P_fix``, ``V_fix``, ``C_fix`` and ``PVC_fix``, so the four names give the same
 environment (the paper does not state other constants for its four fixed columns); ``P_random`` moves at random with
@@ -36,10 +40,13 @@ DEFAULT_ENVS = ("clean", "P_fix", "P_random", "V_random", "C_random", "PVC_rando
 PROTOCOL_ENVS = ("clean",) + tuple(f"{h}_{m}" for h in ("P", "V", "C", "PVC") for m in ("fix", "random", "learned"))
 """the paper's Table 2 columns plus clean: ``saavn eval``'s default --envs."""
 LEARNED = "learned"
-_NAME = re.compile(r"([PVC]{1,3})_(fix|random|learned)(?:\[([^\]]*)\])?")
+_NAME = re.compile(r"(?:(clean)|([PVC]{1,3})_(fix|random|learned))(?:\[([^\]]*)\])?")
+"""groups: 1 'clean', 2 the heads, 3 the mode, 4 the [...] settings."""
 _MOTIONS = {"stay": 0, "forward": 1, "left": 2, "right": 3}
 _HELP = ("known: clean, learned, X_fix, X_random, X_learned with X a subset of P, V, C (e.g. PVC_random), "
-         "optionally followed by [V=0.5,C=name,P=0..3,pool=all|heard|unheard,motion=skipping|sliding]")
+         "optionally followed by [V=0.5,C=name,P=0..3,pool=all|heard|unheard,motion=skipping|sliding,"
+         "depth_noise=0.05,blind] (clean: only depth_noise, blind), or suite:NAME")
+_ATTACKER_KEYS = ("v", "c", "p", "pool", "motion")
 
 
 @dataclass(frozen=True)
@@ -72,6 +79,24 @@ PROTOCOL = Protocol()
 
 
 @dataclass(frozen=True)
+class Perturb:
+    """What the agent's visual observations suffer in one evaluation env (sim.py applies it where it renders them:
+    ``EnvConfig.depth_noise_std`` / ``blind``); none by default, whatever the trained run's own config says."""
+
+    depth_noise: float = 0.0
+    """std of the zero-mean Gaussian noise on the depth image (normalised to [0, 1]; the paper: 0.01, 0.05)"""
+    blind: bool = False
+    """depth and RGB are zeros (the paper's 'Sound' column: the visual sensor removed)"""
+
+    def apply(self, cfg: EnvConfig) -> EnvConfig:
+        return dataclasses.replace(cfg, depth_noise_std=self.depth_noise, blind=self.blind)
+
+    def describe(self) -> str:
+        parts = [f"depth noise std {self.depth_noise:g}"] if self.depth_noise > 0 else []
+        return ", ".join(parts + (["blind (depth/RGB zeroed)"] if self.blind else []))
+
+
+@dataclass(frozen=True)
 class EvalEnv:
     name: str
     cfg: EnvConfig
@@ -94,13 +119,36 @@ def split_env_list(text: str) -> list[str]:
     return items + [cur]
 
 
-def _overrides(name: str, spec: str | None, protocol: Protocol) -> Protocol:
+def _perturb(name: str, item: str, k: str, value: str, obs: dict[str, object]) -> None:
+    """One observation setting of a [...] list into ``obs`` (one-line ConfigError for a bad value)."""
+    if k == "blind":
+        if value.lower() not in ("", "true", "1", "yes", "false", "0", "no"):
+            raise ConfigError(f"--envs: {name!r}: '{item}' must be blind, blind=true or blind=false")
+        obs["blind"] = value.lower() in ("", "true", "1", "yes")
+        return
+    try:
+        std = float(value)
+    except ValueError:
+        std = -1.0
+    if not 0.0 <= std <= 1.0:
+        raise ConfigError(f"--envs: {name!r}: depth_noise={value} is not a std in [0, 1] (the paper: 0.01, 0.05)")
+    obs["depth_noise"] = std
+
+
+def _overrides(name: str, spec: str | None, protocol: Protocol) -> tuple[Protocol, Perturb]:
     if not spec:
-        return protocol
+        return protocol, Perturb()
     kw: dict[str, object] = {}
+    obs: dict[str, object] = {}
     for item in filter(None, (s.strip() for s in spec.split(","))):
         key, sep, value = (s.strip() for s in item.partition("="))
         k = key.lower()
+        if k in ("blind", "depth_noise") and (sep or k == "blind"):
+            _perturb(name, item, k, value, obs)
+            continue
+        if name.startswith("clean") and k in _ATTACKER_KEYS:
+            raise ConfigError(f"--envs: {name!r}: clean has no attacker, '{item}' does not apply (clean takes "
+                              "depth_noise=STD, blind)")
         if not sep or not value:
             raise ConfigError(f"--envs: {name!r}: '{item}' must look like key=value ({_HELP})")
         if k == "v":
@@ -123,30 +171,39 @@ def _overrides(name: str, spec: str | None, protocol: Protocol) -> Protocol:
             kw["vol_motion"] = value
         else:
             raise ConfigError(f"--envs: {name!r}: unknown setting '{item}' ({_HELP})")
-    return dataclasses.replace(protocol, **kw)  # type: ignore[arg-type]
+    return dataclasses.replace(protocol, **kw), Perturb(**obs)  # type: ignore[arg-type]
 
 
 def _match(name: str):
     m = _NAME.fullmatch(name)
-    if m is None or len(set(m.group(1))) != len(m.group(1)):
+    if m is None or (m.group(2) and len(set(m.group(2))) != len(m.group(2))):
         return None
     return m
 
 
 def parse_env_names(text: str | list[str] | tuple[str, ...]) -> list[str]:
-    """'clean,P_random,learned' → the validated list (order kept, duplicates dropped)."""
+    """'clean,P_random,suite:blind,learned' → the validated list (suites expanded into
+    :class:`~.eval_suites.SuiteEnv` names, order kept, duplicates dropped)."""
+    from . import eval_suites
+
     items = split_env_list(text) if isinstance(text, str) else list(text)
+    flat: list[str] = []
+    for item in items:
+        flat += eval_suites.expand(item) if eval_suites.is_suite(item) else \
+            [item if eval_suites.optional(item) else item.strip()]
     names: list[str] = []
-    for raw in (i.strip() for i in items):
+    for raw in flat:
         if not raw:
             continue
-        if raw not in ("clean", LEARNED):
+        if raw != LEARNED:
             m = _match(raw)
             if m is None:
                 raise ConfigError(f"--envs: unknown evaluation env {raw!r} ({_HELP})")
-            _overrides(raw, m.group(3), PROTOCOL)  # a bad [..] is a one-line error here, not mid-evaluation
+            _overrides(raw, m.group(4), PROTOCOL)  # a bad [..] is a one-line error here, not mid-evaluation
         if raw not in names:
             names.append(raw)
+        elif not eval_suites.optional(raw):  # named explicitly too: it must apply
+            names[names.index(raw)] = raw
     if not names:
         raise ConfigError("--envs: name at least one evaluation env (e.g. clean,PVC_random)")
     return names
@@ -155,9 +212,9 @@ def parse_env_names(text: str | list[str] | tuple[str, ...]) -> list[str]:
 def learned_letters(name: str) -> tuple[str, ...]:
     """The heads an ``X_learned`` env takes from the attacker network (() for any other name)."""
     m = _match(name)
-    if m is None or m.group(2) != "learned":
+    if m is None or m.group(3) != "learned":
         return ()
-    return tuple(h for h in HEADS if any(HEAD_LETTERS[c] == h for c in m.group(1)))
+    return tuple(h for h in HEADS if any(HEAD_LETTERS[c] == h for c in m.group(2)))
 
 
 def resolve_cat_fix(protocol: Protocol, sounds) -> Protocol:
@@ -172,15 +229,17 @@ def resolve_cat_fix(protocol: Protocol, sounds) -> Protocol:
 def protocol_env(name: str, base: EnvConfig, num_attackers: int, protocol: Protocol = PROTOCOL, sounds=None
                  ) -> tuple[EnvConfig, str]:
     """(EnvConfig, description) of a protocol env name (clean, X_fix, X_random, X_learned); ``base`` gives only the
-    rewards, sensors and episode limits of the run, never its attacker."""
-    base = dataclasses.replace(base, episode_order="sequential")
-    if name == "clean":
-        return dataclasses.replace(base, num_attackers=0, attacker=AttackerConfig()), "no attacker"
+    rewards, sensors and episode limits of the run, never its attacker nor its observation noise."""
     m = _match(name)
     if m is None:
         raise ConfigError(f"unknown evaluation env {name!r} ({_HELP})")
-    letters, mode, spec = m.groups()
-    p = resolve_cat_fix(_overrides(name, spec, protocol), sounds)
+    clean, letters, mode, spec = m.groups()
+    p, obs = _overrides(name, spec, protocol)
+    base = obs.apply(dataclasses.replace(base, episode_order="sequential"))
+    extra = "; " + obs.describe() if obs.describe() else ""
+    if clean:
+        return dataclasses.replace(base, num_attackers=0, attacker=AttackerConfig()), "no attacker" + extra
+    p = resolve_cat_fix(p, sounds)
     modes = {h: "fix" for h in HEADS}
     for c in letters:
         modes[HEAD_LETTERS[c]] = mode
@@ -188,7 +247,8 @@ def protocol_env(name: str, base: EnvConfig, num_attackers: int, protocol: Proto
                               vol_motion=p.vol_motion, pos_fix_action=p.pos_fix_action, vol_fix=p.vol_fix,
                               # only a fixed category names a sound (a bank without it fails only where it is used)
                               cat_fix=p.cat_fix if modes["cat"] == "fix" else "", cat_pool=p.cat_pool)
-    return dataclasses.replace(base, num_attackers=max(1, num_attackers), attacker=attacker), p.describe(modes)
+    return (dataclasses.replace(base, num_attackers=max(1, num_attackers), attacker=attacker),
+            p.describe(modes) + extra)
 
 
 def env_config(name: str, base: EnvConfig, variant: Variant | None, num_attackers: int,
@@ -198,7 +258,8 @@ def env_config(name: str, base: EnvConfig, variant: Variant | None, num_attacker
     if name == LEARNED:
         if variant is None or not variant.learned_heads:
             return None
-        return variant.env_config(dataclasses.replace(base, episode_order="sequential"), max(1, num_attackers))
+        return variant.env_config(Perturb().apply(dataclasses.replace(base, episode_order="sequential")),
+                                  max(1, num_attackers))
     need = learned_letters(name)
     if need and (variant is None or not set(need) <= set(variant.learned_heads)):
         return None

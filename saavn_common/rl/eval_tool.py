@@ -23,6 +23,7 @@ from .. import config as cfgmod
 from ..env.metrics import METRICS
 from ..errors import ConfigError, UserError
 from . import eval_envs as envmod
+from . import eval_suites
 from .checkpoint import read_checkpoint
 from .networks import AgentNet, AttackerPolicy
 from .variants import Variant, parse_variant
@@ -172,7 +173,7 @@ def _pick_envs(req: Request, agent_src: Source, att_src: Source | None, sounds) 
             continue
         who = f"{att_src.path} (variant {att_src.variant.name})" if att_src is not None else "no attacker checkpoint"
         need = "".join("PVC"[("pos", "vol", "cat").index(h)] for h in envmod.learned_letters(name)) or "any head"
-        if req.envs is not None:
+        if req.envs is not None and not eval_suites.optional(name):  # a suite's member is skipped, like a default
             raise UserError(f"--envs {name}: needs an attacker that learned {need}; {who} has none — pass "
                             "--attacker-from RUN_DIR/checkpoint.pt of a run that learned it")
         skipped.append(name)
