@@ -43,6 +43,7 @@ def markdown(report: dict) -> str:
             name = report["variant"] if who == "agent" else "random (baseline)"
             lines.append("| " + " | ".join([name, e["env"], *(_cell(pol["metrics"][m], DIGITS[m]) for m in METRICS)])
                          + " |")
+    lines += deltas(report)
     lines += ["", "Environments (the attacker of each; the protocol is the same for every checkpoint):", ""]
     for e in report["envs"]:
         same = f" — the same environment as {e['same_as']}" if e["same_as"] else ""
@@ -50,6 +51,26 @@ def markdown(report: dict) -> str:
     if report["skipped"]:
         lines += ["", f"Skipped (no learned attacker; pass --attacker-from): {', '.join(report['skipped'])}"]
     return "\n".join(lines) + "\n"
+
+
+def deltas(report: dict) -> list[str]:
+    """Markdown lines: each bracketed env against its unbracketed env when both were played (the appendix's
+    Δ SPL / Δ R_mean of Table 11: perturbed minus plain, per policy); [] when there is no such pair."""
+    by = {e["env"]: e for e in report["envs"]}
+    rows = []
+    for who in ("agent", "random"):
+        for e in report["envs"]:
+            plain = by.get(e["env"].split("[", 1)[0])
+            if "[" not in e["env"] or plain is None or who not in e["policies"] or who not in plain["policies"]:
+                continue
+            d = [e["policies"][who]["metrics"][m]["mean"] - plain["policies"][who]["metrics"][m]["mean"]
+                 for m in ("spl", "reward")]
+            name = report["variant"] if who == "agent" else "random (baseline)"
+            rows.append(f"| {name} | {e['env']} | {plain['env']} | {d[0]:+.3f} | {d[1]:+.1f} |")
+    if not rows:
+        return []
+    return ["", "Change against the plain env (perturbed − plain, means):", "",
+            "| policy | env | against | Δ SPL | Δ R_mean |", "|---|---|---|---|---|", *rows]
 
 
 def csv_text(report: dict) -> str:
