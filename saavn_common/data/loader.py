@@ -22,6 +22,7 @@ from typing import Any, Callable, Iterable
 import networkx as nx
 import numpy as np
 from scipy.io import wavfile
+from scipy.signal import resample as scipy_resample
 from scipy.signal import resample_poly
 
 from ..cache import ByteLRU
@@ -207,21 +208,37 @@ class SoundBank:
             return self.names[int(name_or_index)]
         return self.names[self.index(name_or_index)]
 
-    def waveform(self, name_or_index: str | int, sr: int) -> np.ndarray:
-        """Exactly one second at ``sr`` (float32, mono): resampled, then zero-padded or trimmed."""
+    def waveform(self, name_or_index: str | int, sr: int, amplitude: str = "pcm", resample: str = "fft"
+                 ) -> np.ndarray:
+        """Exactly one second at ``sr`` (float32, mono): scaled, resampled, then zero-padded or trimmed.
+
+        Defaults = SoundSpaces 1.0 (soundspaces/simulator.py ``_load_sound_sources``: ``wavfile.read`` and, for a
+        rate other than the RIRs', ``scipy.signal.resample(audio_data, RIR_SAMPLING_RATE)``): ``amplitude='pcm'``
+        keeps integer samples on their PCM scale (int16: ±32767), ``'unit'`` divides them by the dtype's maximum
+        (float clips are used as stored either way); ``resample='fft'`` is scipy.signal.resample to
+        round(n·sr/native) samples (= SoundSpaces' sr samples for its 1-s clips), ``'poly'`` resample_poly.
+        """
+        if amplitude not in ("pcm", "unit") or resample not in ("fft", "poly"):
+            raise ValueError(f"amplitude {amplitude!r} / resample {resample!r}: expected pcm|unit / fft|poly")
         name = self.name_of(name_or_index)
-        key = (name, int(sr))
+        key = (name, int(sr), amplitude, resample)
         with self._lock:
             hit = self._cache.get(key)
         if hit is not None:
             return hit
-        native_sr, x = self._clips[name]()
-        x = np.asarray(x, dtype=np.float32)
+        native_sr, raw = self._clips[name]()
+        raw = np.asarray(raw)
+        x = raw.astype(np.float32)  # exact for int16 PCM
+        if amplitude == "unit" and np.issubdtype(raw.dtype, np.integer):
+            x = x / float(np.iinfo(raw.dtype).max)  # float32, as saavn did before
         if x.ndim == 2:
             x = x.mean(axis=1)
         if native_sr != sr:
-            g = math.gcd(int(native_sr), int(sr))
-            x = resample_poly(x, sr // g, native_sr // g).astype(np.float32)
+            if resample == "fft":
+                x = scipy_resample(x.astype(np.float64), int(round(len(x) * sr / native_sr)))
+            else:
+                g = math.gcd(int(native_sr), int(sr))
+                x = resample_poly(x, sr // g, native_sr // g).astype(np.float32)
         out = np.zeros(sr, np.float32)
         out[: min(sr, len(x))] = x[:sr]
         out.setflags(write=False)
@@ -231,12 +248,11 @@ class SoundBank:
 
 
 def _read_wav(path: Path) -> tuple[int, np.ndarray]:
+    """(rate, samples as stored): the scaling is SoundBank.waveform's (``amplitude``)."""
     try:
         sr, x = wavfile.read(path)
     except (ValueError, OSError) as exc:
         raise DataError(f"{path}: unreadable wav ({exc})") from None
-    if np.issubdtype(x.dtype, np.integer):
-        x = x.astype(np.float32) / float(np.iinfo(x.dtype).max)
     return int(sr), x
 
 

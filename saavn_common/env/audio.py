@@ -22,6 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .config import AudioConfig
 from .convolution import _smooth_len, conv_plan, convolve_truncated, rir_spectrum
 from .heard import HeardWaveforms
 from .spectrogram import (_WIN_PAD, BLOCK, HOP, N_BINS, N_FFT, STFT_GROUP_BYTES, WIN, SpectrogramWorkspace,
@@ -61,15 +62,18 @@ class AudioRenderer:
     """
 
     def __init__(self, scenes, sounds, sample_rate: int, cache_bytes: int = 256 << 20, rir_index=None,
-                 batch_max: int = 4) -> None:
+                 batch_max: int = 4, audio: AudioConfig | None = None) -> None:
         self.sr = int(sample_rate)
         self.shape = spectrogram_shape(self.sr)
-        self.heard = HeardWaveforms(scenes, sounds, self.sr, cache_bytes, rir_index)
+        self.audio = audio or AudioConfig()  # clip amplitude, resampler, STFT padding (SoundSpaces 1.0 defaults)
+        self.pad_mode = self.audio.stft_pad
+        self.heard = HeardWaveforms(scenes, sounds, self.sr, cache_bytes, rir_index, self.audio.amplitude,
+                                    self.audio.resample)
         # rows per batched pass, capped so their frames + spectra stay near L2 size: at 16 kHz (0.8 MB a row) 4
         # envs in one pass ran 10-25 % faster per env; at 44.1 kHz (2.3 MB a row) any batching ran slower
         row_bytes = 2 * num_frames(self.sr) * (N_FFT * 4 + N_BINS * 8)
         self.batch_max = max(1, min(int(batch_max), RENDER_BATCH_BYTES // row_bytes))
-        self._one = SpectrogramWorkspace(self.sr, 1)  # reused buffers of render / mixed_waveform
+        self._one = SpectrogramWorkspace(self.sr, 1, self.pad_mode)  # reused buffers of render / mixed_waveform
         self._batch: SpectrogramWorkspace | None = None  # buffers of render_batch, made on first use
 
     @property
@@ -98,7 +102,7 @@ class AudioRenderer:
     def complex_stft(self, src: Source) -> np.ndarray | None:
         """Complex STFT (2, frames, 257) complex64 of one source at unit gain, None for silence."""
         y = self.waveform(src)
-        return None if y is None else stft(y)
+        return None if y is None else stft(y, pad_mode=self.pad_mode)
 
     # --- the mixture --------------------------------------------------------------------------------------------
     def mixed_waveform(self, sources: Sequence[Source]) -> np.ndarray | None:
@@ -119,7 +123,7 @@ class AudioRenderer:
         y = self.mixed_waveform(sources)
         if y is None:
             return np.zeros((2, num_frames(self.sr), N_BINS), np.complex64)
-        return stft(y)
+        return stft(y, pad_mode=self.pad_mode)
 
     def render(self, sources: Sequence[Source]) -> np.ndarray:
         """Spectrogram (65, T, 2) float32 of the mixture of ``sources`` (one STFT magnitude per step)."""
@@ -128,7 +132,7 @@ class AudioRenderer:
             return np.zeros(self.shape, np.float32)
         acc = self._one.mix[0]
         if y is not acc:
-            np.copyto(acc, y)  # into the zero-bordered STFT input (the centred-frame padding)
+            np.copyto(acc, y)  # into the bordered STFT input (its padding is written by spectrogram_row)
         return self._one.spectrogram_row(0)
 
     # --- several mixtures at once (a VectorEnv step) ---------------------------------------------------------------
@@ -137,11 +141,11 @@ class AudioRenderer:
         :meth:`render` row by row: per chunk of ``batch_max`` rows, one irfft per overlap-save plan for all fresh
         sources and one windowing / rfft / |·| / block mean over all rows (fewer, larger calls; buffers reused)."""
         if self._batch is None:
-            self._batch = SpectrogramWorkspace(self.sr, self.batch_max)
+            self._batch = SpectrogramWorkspace(self.sr, self.batch_max, self.pad_mode)
         ws = self._batch
         for i in range(0, len(batch), self.batch_max):
             rows = self.heard.gained_rows(batch[i: i + self.batch_max])
-            for r, items in enumerate(rows):  # the mixtures, straight into the zero-bordered STFT input
+            for r, items in enumerate(rows):  # the mixtures, straight into the bordered STFT input
                 acc = ws.mix[r]
                 if not items:
                     acc[...] = 0.0  # silence: every later step maps zeros to zeros, so the row comes out 0

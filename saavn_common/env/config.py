@@ -28,8 +28,11 @@ class AttackerConfig:
     """volume alpha of a fixed-volume attacker (rounded to the 0.1 grid)"""
     cat_fix: str = ""
     """sound of a fixed-category attacker; empty = the first 'person' voice of the bank, else the first pooled sound"""
-    cat_pool: Literal["all", "heard", "unheard"] = "all"
-    """categories the attacker may emit: all, heard (training: unheard held out) or unheard (unseen-category eval)"""
+    cat_pool: Literal["all", "heard", "unheard"] = "heard"
+    """categories the attacker may emit. DEFAULT heard = the bank without the goal sound (the manifest's
+    'telephone', else a clip named telephone) and without the held-out 'unheard' sounds: the paper's attacker sounds
+    are "unseen in training" by the agent's goal. all = every clip (the default before the SoundSpaces-exact change,
+    and what a saved config without this key loads as); unheard = only the held-out sounds (unseen-category eval)"""
     unheard: list[str] = field(default_factory=list)
     """explicit held-out categories (default: the sound bank's 'unheard' list from the data manifest)"""
 
@@ -60,6 +63,25 @@ class AttackerConfig:
 
 
 @dataclass
+class AudioConfig:
+    """How the source clips become the spectrogram observation. Defaults = SoundSpaces 1.0 (docs/evaluation.md
+    'SoundSpaces-exact inputs'); a saved run config without these keys loads with the earlier saavn values
+    (run_config.LEGACY_KEYS), so old checkpoints evaluate as they were trained."""
+
+    amplitude: Literal["pcm", "unit"] = "pcm"
+    """pcm: the clip's raw sample values, as scipy.io.wavfile.read returns them (int16 scale, ±32767, for 16-bit
+    PCM; float clips as stored) through convolution, STFT and log1p, as SoundSpaces 1.0 (simulator.py
+    _load_sound_sources). unit: integer PCM divided by its dtype's maximum first (saavn before; float clips are the
+    same either way). RIRs are float32 in SoundSpaces and in every saavn tree and are used as stored"""
+    resample: Literal["fft", "poly"] = "fft"
+    """clips whose rate differs from the dataset's (44.1 kHz clips, 16 kHz mp3d): fft = scipy.signal.resample
+    (SoundSpaces 1.0); poly = scipy.signal.resample_poly (saavn before)"""
+    stft_pad: Literal["reflect", "constant"] = "reflect"
+    """edge padding of the centred STFT frames: reflect = librosa.stft's default before librosa 0.10 (SoundSpaces
+    1.0 ran librosa 0.7/0.8, unpinned, 2020); constant = zeros (librosa >= 0.10's default, saavn before)"""
+
+
+@dataclass
 class EnvConfig:
     max_steps: int = 500
     """episode step limit (SoundSpaces: 500)"""
@@ -85,6 +107,8 @@ class EnvConfig:
     """shuffle: each env samples episodes at random; sequential: env i plays episodes i, i+K, ... in file order"""
     audio_cache_mb: int = 256
     """byte bound of the audio cache (RIR/sound spectra, heard waveforms, complex STFTs), shared by a VectorEnv"""
+    audio: AudioConfig = field(default_factory=AudioConfig)
+    """clip amplitude, resampling and STFT padding (see AudioConfig; defaults = SoundSpaces 1.0)"""
     render_batch: int = 4
     """envs of a VectorEnv whose spectrograms share one FFT pass (batched convolution and STFT); 0 = one env at a
     time, the path of earlier commits. Observations are bit-identical either way; only speed and memory differ"""

@@ -42,9 +42,11 @@ class HeardWaveforms:
     views, rir_index.py).
     """
 
-    def __init__(self, scenes, sounds, sr: int, cache_bytes: int, rir_index=None) -> None:
+    def __init__(self, scenes, sounds, sr: int, cache_bytes: int, rir_index=None, amplitude: str = "pcm",
+                 resample: str = "fft") -> None:
         self._scenes = scenes
         self._sounds = sounds
+        self.clip_kw = {"amplitude": amplitude, "resample": resample}  # SoundBank.waveform's clip scale/resampler
         self.sr = sr
         self.rir_index = rir_index
         # The sound share holds a 102-clip bank's segment spectra at 44.1 kHz (~0.3 MB a clip per plan, RIR
@@ -102,7 +104,7 @@ class HeardWaveforms:
         key = (sound, plan)
         hit = self.sound_cache.get(key)
         if hit is None:
-            w = np.asarray(self._sounds.waveform(int(sound), self.sr), dtype=np.float32)[: self.sr]
+            w = np.asarray(self._sounds.waveform(int(sound), self.sr, **self.clip_kw), dtype=np.float32)[: self.sr]
             hit = segment_spectra(w, plan)
             self.sound_cache.put(key, hit)
         return hit

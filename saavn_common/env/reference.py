@@ -15,6 +15,7 @@ import scipy.fft as sfft
 from scipy.signal import fftconvolve
 
 from .audio import BLOCK, HOP, N_FFT, Source, _WIN_PAD
+from .config import AudioConfig
 
 
 def heard_f64(sound: np.ndarray, rir: np.ndarray, n_out: int) -> np.ndarray:
@@ -26,12 +27,12 @@ def heard_f64(sound: np.ndarray, rir: np.ndarray, n_out: int) -> np.ndarray:
     return out
 
 
-def spectrogram_f64(wave: np.ndarray) -> np.ndarray:
-    """SoundSpaces spectrogram of a (2, n) waveform computed in float64 → (65, T, 2) float64."""
+def spectrogram_f64(wave: np.ndarray, pad_mode: str = "reflect") -> np.ndarray:
+    """SoundSpaces spectrogram of a (2, n) waveform computed in float64 → (65, T, 2) float64 (``pad_mode`` as
+    numpy.pad: reflect = librosa < 0.10, constant = zeros)."""
     x = np.asarray(wave, np.float64)
     pad = N_FFT // 2
-    xp = np.zeros(x.shape[:-1] + (x.shape[-1] + 2 * pad,))
-    xp[..., pad: pad + x.shape[-1]] = x
+    xp = np.pad(x, [(0, 0)] * (x.ndim - 1) + [(pad, pad)], mode=pad_mode)
     frames = np.lib.stride_tricks.sliding_window_view(xp, N_FFT, axis=-1)[..., ::HOP, :]
     mag = np.abs(sfft.rfft(frames * _WIN_PAD.astype(np.float64), axis=-1))  # (C, frames, 257)
     c, f, b = mag.shape
@@ -42,9 +43,11 @@ def spectrogram_f64(wave: np.ndarray) -> np.ndarray:
     return np.log1p(red).transpose(2, 1, 0)
 
 
-def observation_f64(sources: Sequence[Source], scenes, sounds, sample_rate: int) -> np.ndarray:
+def observation_f64(sources: Sequence[Source], scenes, sounds, sample_rate: int,
+                    audio: AudioConfig | None = None) -> np.ndarray:
     """The renderer's observation of ``sources`` (scene lookup ``scenes(name).rir(...)``, ``sounds.waveform``),
-    recomputed in float64."""
+    recomputed in float64 with the renderer's AudioConfig (clip scale, resampler, STFT padding)."""
+    audio = audio or AudioConfig()
     sr = int(sample_rate)
     acc = np.zeros((2, sr))
     for s in sources:
@@ -53,6 +56,6 @@ def observation_f64(sources: Sequence[Source], scenes, sounds, sample_rate: int)
         rir = np.asarray(scenes(s.scene).rir(s.receiver, s.source, s.azimuth), np.float64)[:sr]
         if rir.size == 0 or not np.any(rir):
             continue
-        snd = np.asarray(sounds.waveform(int(s.sound), sr), np.float64)[:sr]
+        snd = np.asarray(sounds.waveform(int(s.sound), sr, audio.amplitude, audio.resample), np.float64)[:sr]
         acc += s.gain * heard_f64(snd, rir, sr)
-    return spectrogram_f64(acc)
+    return spectrogram_f64(acc, audio.stft_pad)

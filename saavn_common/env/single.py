@@ -14,7 +14,7 @@ class SingleEnv:
         self.cfg = cfg or EnvConfig()
         self.source = data if isinstance(data, EnvSource) else EnvSource.from_data(data, split)
         self.renderer = AudioRenderer(self.source.scene, self.source.sounds, self.source.sample_rate,
-                                      cache_bytes=self.cfg.audio_cache_mb << 20)
+                                      cache_bytes=self.cfg.audio_cache_mb << 20, audio=self.cfg.audio)
         self.sim = NavSim(self.source, self.cfg, self.renderer, seed=seed)
         self.sim.reset()
         self.obs_spec = dict(self.sim.visual_shapes())

@@ -1,8 +1,11 @@
 """The SoundSpaces spectrogram of a binaural clip, and the reused buffers the renderer takes it in.
 
-SoundSpaces 1.0 (librosa semantics): per channel the magnitude of an STFT with n_fft 512, hop 160, a periodic Hann
-window of 400 samples centred in the 512 frame, centred frames with constant (zero) padding; then a 4×4 block mean
-zero-padded at the edges (as skimage ``block_reduce``) and ``log1p``; channels last.
+SoundSpaces 1.0 (soundspaces/tasks/audionav_task.py ``compute_spectrogram``: ``librosa.stft(signal, n_fft=512,
+hop_length=160, win_length=400)``): per channel the magnitude of an STFT with a periodic Hann window of 400 samples
+centred in the 512 frame and centred frames whose edges are padded by ``pad_mode``: ``reflect`` (DEFAULT: librosa's
+default before 0.10, the librosa SoundSpaces 1.0 ran in 2020) or ``constant`` (zeros: librosa >= 0.10 and saavn
+before; EnvConfig.audio.stft_pad); then a 4×4 block mean zero-padded at the edges (skimage ``block_reduce``) and
+``log1p``; channels last.
 """
 
 from __future__ import annotations
@@ -34,7 +37,24 @@ def spectrogram_shape(sample_rate: int) -> tuple[int, int, int]:
     return (math.ceil(N_BINS / BLOCK), math.ceil(num_frames(sample_rate) / BLOCK), 2)
 
 
-def stft(x: np.ndarray, work: np.ndarray | None = None) -> np.ndarray:
+PAD_MODES = ("reflect", "constant")
+
+
+def fill_edges(xp: np.ndarray, n: int, pad_mode: str) -> None:
+    """Write the centred-frame padding of ``xp`` (..., n + 2·256) around its middle n samples, in place:
+    ``reflect`` as numpy/librosa (x[256], ..., x[1] | x | x[n-2], ..., x[n-257]), ``constant`` zeros."""
+    pad = N_FFT // 2
+    if pad_mode == "reflect":
+        xp[..., :pad] = xp[..., 2 * pad: pad: -1]
+        xp[..., pad + n:] = xp[..., pad + n - 2: n - 2: -1]
+    elif pad_mode == "constant":
+        xp[..., :pad] = 0.0
+        xp[..., pad + n:] = 0.0
+    else:
+        raise ValueError(f"pad_mode {pad_mode!r} is not one of {PAD_MODES}")
+
+
+def stft(x: np.ndarray, work: np.ndarray | None = None, pad_mode: str = "reflect") -> np.ndarray:
     """Complex STFT of ``x`` (C, n) float32 → (C, frames, 257) complex64 (frames first for contiguous FFTs).
 
     ``work`` is an optional reusable (C, frames, 512) float32 buffer for the windowed frames (same result).
@@ -43,6 +63,7 @@ def stft(x: np.ndarray, work: np.ndarray | None = None) -> np.ndarray:
     pad = N_FFT // 2
     xp = np.zeros(x.shape[:-1] + (x.shape[-1] + 2 * pad,), np.float32)
     xp[..., pad: pad + x.shape[-1]] = x
+    fill_edges(xp, x.shape[-1], pad_mode)
     frames = np.lib.stride_tricks.sliding_window_view(xp, N_FFT, axis=-1)[..., ::HOP, :]
     if work is None or work.shape != frames.shape:
         return sfft.rfft(frames * _WIN_PAD, axis=-1, workers=1)
@@ -78,9 +99,9 @@ def magnitude(z: np.ndarray) -> np.ndarray:
     return np.abs(z)
 
 
-def spectrogram(waveform: np.ndarray) -> np.ndarray:
+def spectrogram(waveform: np.ndarray, pad_mode: str = "reflect") -> np.ndarray:
     """SoundSpaces spectrogram of a (2, n) waveform: (65, ceil((1 + n//160)/4), 2) float32."""
-    return block_log(magnitude(stft(waveform)))
+    return block_log(magnitude(stft(waveform, pad_mode=pad_mode)))
 
 
 def spectrogram_from_stft(z: np.ndarray) -> np.ndarray:
@@ -90,12 +111,14 @@ def spectrogram_from_stft(z: np.ndarray) -> np.ndarray:
 class SpectrogramWorkspace:
     """Reused buffers for the spectrograms of up to ``rows`` mixtures of ``sr`` samples (no fresh pages a step).
 
-    Each row's mixture is written into :attr:`mix`, the middle of a zero-bordered STFT input (the centred-frame
-    padding), whose frames are a strided view built once; |Z| goes straight into a zero-padded block-mean buffer.
+    Each row's mixture is written into :attr:`mix`, the middle of a bordered STFT input (the centred-frame
+    padding: zeros, or the row's reflection written before each STFT with ``pad_mode='reflect'``), whose frames are a strided view built once; |Z| goes straight into a zero-padded block-mean buffer.
     """
 
-    def __init__(self, sr: int, rows: int) -> None:
+    def __init__(self, sr: int, rows: int, pad_mode: str = "reflect") -> None:
         pad, nf = N_FFT // 2, num_frames(sr)
+        fill_edges(np.zeros((1, sr + 2 * pad), np.float32), sr, pad_mode)  # a bad mode fails here, not mid-step
+        self.sr, self.pad_mode = sr, pad_mode
         self.pad_buf = np.zeros((rows, 2, sr + 2 * pad), np.float32)
         self.mix = tuple(self.pad_buf[r, :, pad: pad + sr] for r in range(rows))  # (2, sr): each row's mixture
         self.frames = np.lib.stride_tricks.sliding_window_view(self.pad_buf, N_FFT, axis=-1)[..., ::HOP, :]
@@ -105,6 +128,8 @@ class SpectrogramWorkspace:
 
     def spectrogram_row(self, r: int = 0) -> np.ndarray:
         """(65, T, 2) spectrogram of row ``r``'s mixture: both channels in one windowing / rfft / |·| call."""
+        if self.pad_mode != "constant":
+            fill_edges(self.pad_buf[r], self.sr, self.pad_mode)
         np.multiply(self.frames[r], _WIN_PAD, out=self.frame_buf[r])
         z = sfft.rfft(self.frame_buf[r], axis=-1, workers=1, overwrite_x=True)
         np.abs(z, out=self.bl_buf[r, :, :z.shape[1], :N_BINS])
@@ -117,6 +142,8 @@ class SpectrogramWorkspace:
         L2: at 44.1 kHz one channel is 1.1 MB, and larger calls ran slower), then one block mean.
         """
         nf, rows2 = self.frames.shape[2], 2 * k
+        if self.pad_mode != "constant":
+            fill_edges(self.pad_buf[:k], self.sr, self.pad_mode)
         fr, fb = self.frames[:k].reshape(rows2, nf, N_FFT), self.frame_buf[:k].reshape(rows2, nf, N_FFT)
         mag = self.bl_buf[:k].reshape(rows2, self.bl_buf.shape[2], self.bl_buf.shape[3])
         g = max(1, STFT_GROUP_BYTES // (nf * (N_FFT * 4 + N_BINS * 8)))

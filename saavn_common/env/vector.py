@@ -35,7 +35,7 @@ class VectorEnv:
             rir_index = RirSpectraIndex.for_data(data)
         self.renderer = AudioRenderer(self.source.scene, self.source.sounds, self.source.sample_rate,
                                       cache_bytes=self.cfg.audio_cache_mb << 20, rir_index=rir_index or None,
-                                      batch_max=max(1, self.cfg.render_batch))
+                                      batch_max=max(1, self.cfg.render_batch), audio=self.cfg.audio)
         self.batched = self.cfg.render_batch > 0
         self.sims = [NavSim(self.source, self.cfg, self.renderer, seed=seed * 100_003 + k, env_index=k,
                             num_envs=self.num_envs) for k in range(self.num_envs)]
