@@ -14,6 +14,7 @@ COMMAND_MODULES = [
     "saavn_common.data.cli",
     "saavn_common.env.cli",
     "saavn_common.rl.cli",
+    "saavn_common.rl.report",
     "saavn_common.bus.cli",
     "saavn_common.cluster_cli",
 ]

@@ -35,3 +35,35 @@ def plot_curve(curve: list[dict], path: Path, title: str) -> None:
     with atomic_open(path, "wb") as fh:
         fig.savefig(fh, format="png", dpi=90)
     plt.close(fig)
+
+
+def agg_pyplot():
+    """matplotlib.pyplot on the non-interactive Agg backend (reports run headless, in tests and on servers)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def steps_axis(ax, label: str = "environment steps", nbins: int = 6) -> None:
+    """An x axis of step counts that stays readable: engineering ticks (100k, 1.5M) and at most ``nbins`` of them,
+    so long runs never print digits running into each other."""
+    from matplotlib.ticker import EngFormatter, MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=nbins, integer=True))
+    ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+    ax.set_xlabel(label)
+
+
+def save_png(fig, path: Path, dpi: int = 100) -> Path:
+    """Write ``fig`` as a PNG atomically (readers never see a half-written image) and close it."""
+    import matplotlib.pyplot as plt
+
+    try:
+        with atomic_open(path, "wb") as fh:
+            fig.savefig(fh, format="png", dpi=dpi, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    return Path(path)
