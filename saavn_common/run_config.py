@@ -163,6 +163,42 @@ def build_cluster_config(preset: str, variant: str, steps: int, overrides: list[
                         config_file=config_file)
 
 
+LEGACY_KEYS: dict = {
+    "env": {"audio": {"amplitude": "unit", "resample": "poly", "stft_pad": "constant"},
+            "attacker": {"cat_pool": "all"}},
+    "ppo": {"value_half": 1.0},
+}
+"""Keys added with the SoundSpaces-exact defaults (docs/evaluation.md), at the values saavn used before them: a
+run config saved without a key (config.json, a checkpoint's 'config') loads it at the old value, so an earlier
+run evaluates and resumes exactly as it was trained. New runs record every key."""
+
+
+def saved_config(raw: dict) -> dict:
+    """A saved run config dict with the keys it predates filled in at their earlier values (LEGACY_KEYS); only
+    where the saved dict has the enclosing table (a saved config is complete, a partial user file is not saved)."""
+    def fill(d: dict, legacy: dict) -> dict:
+        out = dict(d)
+        for k, v in legacy.items():
+            if isinstance(v, dict):
+                if isinstance(out.get(k), dict):
+                    out[k] = fill(out[k], v)
+                elif k not in out and isinstance(d, dict) and d:
+                    out[k] = json.loads(json.dumps(v))
+            elif k not in out:
+                out[k] = v
+        return out
+
+    if not isinstance(raw, dict):
+        return raw
+    return fill(raw, {k: v for k, v in LEGACY_KEYS.items() if isinstance(raw.get(k), dict)})
+
+
+def load_saved(raw: dict, cls: type | None = None):
+    """TrainConfig or ClusterConfig (``'dist'`` in the dict) of a saved run config, old keys filled (saved_config)."""
+    raw = saved_config(raw)
+    return from_dict(cls or (ClusterConfig if "dist" in raw else TrainConfig), raw)
+
+
 def config_from_json(text: str) -> ClusterConfig:
     """The config a learner served (JSON of ``to_dict(ClusterConfig)``); ConfigError when it does not fit."""
     try:
@@ -171,4 +207,4 @@ def config_from_json(text: str) -> ClusterConfig:
         raise ConfigError(f"run config is not JSON: {exc}") from None
     if not isinstance(data, dict):
         raise ConfigError("run config must be a JSON object")
-    return from_dict(ClusterConfig, data)
+    return from_dict(ClusterConfig, saved_config(data))

@@ -104,7 +104,10 @@ def test_sounds_episodes_and_observations(tmp_path):
     w = data.sounds.waveform("telephone", 16000)
     assert w.shape == (16000,) and w.dtype == np.float32
     assert 0.45 < np.abs(w).max() < 0.55  # resampled 44.1 kHz → 16 kHz keeps the amplitude
-    assert 0.25 < np.abs(data.sounds.waveform("person6", 16000)).max() < 0.35  # int16 scaled to [-1, 1]
+    # int16 clips stay on the PCM scale by default (SoundSpaces' wavfile.read); amplitude='unit' scales to [-1, 1]
+    assert 0.25 * 32767 < np.abs(data.sounds.waveform("person6", 16000)).max() < 0.35 * 32767
+    assert 0.25 < np.abs(data.sounds.waveform("person6", 16000, amplitude="unit")).max() < 0.35
+    assert 0.25 < np.abs(data.sounds.waveform("person6", 16000, "unit", "poly")).max() < 0.35
     eps = data.episodes("test_telephone")
     assert [e.start_theta for e in eps] == [0, 90]
     assert eps[0].scene == info["scene"] and eps[0].sound == "telephone"

@@ -70,10 +70,10 @@ def test_skipping_volume_jumps_anywhere():
 
 
 def test_random_heads_change_and_learned_heads_follow_the_caller():
-    states, applied, _ = _run(_venv(AttackerConfig()), 100)
+    states, applied, _ = _run(_venv(AttackerConfig(cat_pool="all")), 100)
     assert set(np.unique(applied[..., 0])) == {0, 1, 2, 3}
     assert len(np.unique(applied[..., 2])) == 4
-    env = _venv(AttackerConfig(pos="learned", vol="learned", cat="learned"), n=2, k=2)
+    env = _venv(AttackerConfig(pos="learned", vol="learned", cat="learned", cat_pool="all"), n=2, k=2)
     act = np.array([[[3, 4, 1], [0, 10, 2]], [[2, 0, 0], [1, 5, 3]]])
     _, applied, _ = _run(env, 5, act)
     np.testing.assert_array_equal(applied[-1], act)
@@ -87,7 +87,9 @@ def test_unseen_category_pool():
     fan = heard.source.sounds.index("fan")          # the bank's held-out sound
     _, a_heard, _ = _run(heard, 80)
     _, a_unseen, _ = _run(unseen, 20)
-    assert fan not in set(np.unique(a_heard[..., 2])) and len(np.unique(a_heard[..., 2])) == 3
+    tel = heard.source.sounds.index("telephone")     # the goal sound: not an attacker sound in training either
+    assert fan not in set(np.unique(a_heard[..., 2])) and tel not in set(np.unique(a_heard[..., 2]))
+    assert len(np.unique(a_heard[..., 2])) == 2
     assert set(np.unique(a_unseen[..., 2])) == {fan}
     assert not heard.cat_allowed[fan] and unseen.cat_allowed.sum() == 1
     with pytest.raises(ConfigError):

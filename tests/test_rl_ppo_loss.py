@@ -25,7 +25,7 @@ def _direct(logits, actions, old_logp, adv, values, old_values, returns, cfg):
     v, vo, R = values.detach().numpy(), old_values.numpy(), returns.numpy()
     vc = vo + np.clip(v - vo, -cfg.clip, cfg.clip)
     val = np.maximum((v - R) ** 2, (vc - R) ** 2).mean()
-    return pol, val, ent.mean(), pol + cfg.value_coef * val - cfg.entropy_coef * ent.mean()
+    return pol, val, ent.mean(), pol + cfg.value_coef * cfg.value_half * val - cfg.entropy_coef * ent.mean()
 
 
 def test_branch_terms_match_direct_recomputation():

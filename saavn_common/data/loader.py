@@ -171,22 +171,26 @@ class SoundBank:
     """The 1-second source clips of ``sounds/1s_all``; waveforms resampled to the RIR rate on demand."""
 
     def __init__(self, clips: dict[str, Callable[[], tuple[int, np.ndarray]]], unheard: Iterable[str] = (),
-                 person: Iterable[str] = ()) -> None:
+                 person: Iterable[str] = (), goal: Iterable[str] | None = None) -> None:
         self._clips = clips
         self.names: list[str] = sorted(clips)
         self._index = {n: i for i, n in enumerate(self.names)}
         self.unheard: list[str] = [n for n in unheard if n in self._index]
         self.person: list[str] = [n for n in person if n in self._index] or [n for n in self.names
                                                                             if n.startswith("person")]
-        self._cache: dict[tuple[str, int], np.ndarray] = {}
+        # the goal sound(s) of the task (the manifest's 'telephone', else a clip named telephone): never an
+        # attacker sound in training (AttackerConfig.cat_pool 'heard')
+        self.goal: list[str] = [n for n in (["telephone"] if goal is None else goal) if n in self._index]
+        self._cache: dict[tuple, np.ndarray] = {}
         self._lock = threading.Lock()
 
     @classmethod
-    def from_dir(cls, path: Path, unheard: Iterable[str] = (), person: Iterable[str] = ()) -> "SoundBank":
+    def from_dir(cls, path: Path, unheard: Iterable[str] = (), person: Iterable[str] = (),
+                 goal: Iterable[str] | None = None) -> "SoundBank":
         files = sorted(Path(path).glob("*.wav"))
         if not files:
             raise DataError(f"{path}: no sound clips (*.wav) found")
-        return cls({f.stem: (lambda f=f: _read_wav(f)) for f in files}, unheard, person)
+        return cls({f.stem: (lambda f=f: _read_wav(f)) for f in files}, unheard, person, goal)
 
     @classmethod
     def from_waveforms(cls, clips: dict[str, tuple[int, np.ndarray]], unheard: Iterable[str] = (),
@@ -347,7 +351,8 @@ class SoundSpacesData(BackgroundRirs):
     @cached_property
     def sounds(self) -> SoundBank:
         snd = (self.manifest or {}).get("sounds", {})
-        return SoundBank.from_dir(layout.sounds_dir(self.root), snd.get("unheard", ()), snd.get("person", ()))
+        goal = [snd["telephone"]] if isinstance(snd.get("telephone"), str) else None
+        return SoundBank.from_dir(layout.sounds_dir(self.root), snd.get("unheard", ()), snd.get("person", ()), goal)
 
     # --- scenes ----------------------------------------------------------------------------------------------
     def scene(self, name: str) -> Scene:

@@ -40,11 +40,14 @@ class AttackerHeads:
         if bad:
             raise ConfigError(f"config key 'attacker.unheard': {bad[0]!r} is not in the sound bank")
         unheard_idx = sorted(sounds.index(u) for u in unheard)
+        goal = getattr(sounds, "goal", None)
+        goal = ["telephone"] if goal is None else goal
+        goal_idx = {sounds.index(g) for g in goal if g in sounds.names}
         every = list(range(self.num_categories))
         if cfg.cat_pool == "all":
             pool = every
-        elif cfg.cat_pool == "heard":
-            pool = [i for i in every if i not in set(unheard_idx)]
+        elif cfg.cat_pool == "heard":  # the paper's "unseen in training": no goal sound, no held-out sound
+            pool = [i for i in every if i not in set(unheard_idx) and i not in goal_idx]
         else:
             pool = unheard_idx
         if not pool:

@@ -54,8 +54,9 @@ def _train(args: argparse.Namespace) -> int:
         if not cfg_path.is_file():
             raise UserError(f"--resume: {cfg_path} not found")
         from .. import config as cfgmod
-        from ..run_config import TrainConfig
-        cfg = cfgmod.from_dict(TrainConfig, cfgmod.apply_overrides(json.loads(cfg_path.read_text()), args.set))
+        from ..run_config import TrainConfig, saved_config
+        cfg = cfgmod.from_dict(TrainConfig, cfgmod.apply_overrides(saved_config(json.loads(cfg_path.read_text())),
+                                                                   args.set))
         if args.steps is not None:
             cfg = dataclasses.replace(cfg, steps=args.steps)
     else:

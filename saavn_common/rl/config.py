@@ -71,11 +71,15 @@ class PPOConfig:
     num_minibatches: int = 1
     """minibatches per epoch (appendix G 'num mini batch' 1); recurrent minibatches split the env axis."""
     value_coef: float = 0.5
-    """coefficient of the squared value error: the 0.5 in Eq. (loss) (appendix G 'value loss coef' 0.5).
-    Applied once (habitat additionally halves inside its value loss; we follow the equation)."""
+    """value_loss_coef c_v multiplying the value loss (appendix G 'value loss coef' 0.5; SoundSpaces 0.5)."""
+    value_half: float = 0.5
+    """factor inside the value loss, c_v·value_half·(V−R)²: 0.5 = SoundSpaces/habitat ppo.py
+    ('value_loss = 0.5 * max(...).mean()'), so the squared error's weight is 0.25 as in SoundSpaces; 1.0 = the
+    paper's Eq. (loss) read literally (weight 0.5, saavn before; a saved config without this key loads as 1.0)."""
     entropy_coef: float = 0.02
     """entropy bonus β. DEFAULT 0.02 = appendix G 'entropy coef'; the text of appendix D (and the table's separate
-    'β' row) say 0.01 — set 0.01 to follow that reading."""
+    'β' row) say 0.01 — set 0.01 to follow that reading; SoundSpaces' av_nav configs
+    (train_telephone/audiogoal_depth.yaml) use 0.20 (its default.py 0.01)."""
     max_grad_norm: float = 0.5
     """global gradient-norm clip over all trained parameters (appendix G 0.5)."""
     clip_value_loss: bool = True
@@ -121,7 +125,7 @@ class PPOConfig:
 
     _ranges: ClassVar[dict[str, tuple]] = {
         "lr": (0.0, 1.0), "clip": (0.0, 1.0), "epochs": (1, 1000), "num_minibatches": (1, 100000),
-        "value_coef": (0.0, None), "entropy_coef": (0.0, None), "max_grad_norm": (0.0, None),
+        "value_coef": (0.0, None), "value_half": (0.0, None), "entropy_coef": (0.0, None), "max_grad_norm": (0.0, None),
         "gamma": (0.0, 1.0), "gae_lambda": (0.0, 1.0), "num_steps": (1, 100000), "threads": (1, 256),
         "w_cat": (0.0, None), "w_vol": (0.0, None), "w_pos": (0.0, None), "w_agent": (0.0, None),
         "sa_epsilon": (0.0, None), "sa_steps": (0, 1000), "sa_step_size": (0.0, None), "sa_reg_coef": (0.0, None),
@@ -134,7 +138,7 @@ class PPOConfig:
 
 def cartpole_ppo() -> PPOConfig:
     """CleanRL ppo.py's CartPole-v1 hyper-parameters expressed in PPOConfig (same update code)."""
-    # value_coef 0.25 = CleanRL's 0.5 (inside v_loss) × vf_coef 0.5.
+    # CleanRL: 0.5 inside v_loss × vf_coef 0.5.
     return replace(PPOConfig(), lr=2.5e-4, clip=0.2, epochs=4, num_minibatches=4, entropy_coef=0.01,
-                   value_coef=0.25, num_steps=128, lr_anneal=True, threads=1)
+                   value_coef=0.5, value_half=0.5, num_steps=128, lr_anneal=True, threads=1)
 

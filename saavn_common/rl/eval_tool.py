@@ -66,7 +66,7 @@ def _config_dict(path: Path, st: dict) -> dict:
 
 def load_source(path: str | Path, device: torch.device) -> Source:
     """Read a checkpoint (one-line UserError when missing or not a saavn checkpoint) and its run config."""
-    from ..run_config import ClusterConfig, TrainConfig
+    from ..run_config import ClusterConfig, TrainConfig, saved_config
 
     path = Path(path)
     if not path.is_file():
@@ -74,7 +74,7 @@ def load_source(path: str | Path, device: torch.device) -> Source:
     st = read_checkpoint(path, device)
     raw = _config_dict(path, st)
     try:
-        cfg = cfgmod.from_dict(ClusterConfig if "dist" in raw else TrainConfig, raw)
+        cfg = cfgmod.from_dict(ClusterConfig if "dist" in raw else TrainConfig, saved_config(raw))
     except ConfigError as exc:
         raise UserError(f"{path}: its run config does not load ({exc})") from None
     steps = st.get("step", (st.get("best") or {}).get("steps", -1))

@@ -1,8 +1,9 @@
 """The joint PPO objective of the paper (Sec. 3.3, Eq. loss) and the update step (Algorithm 1, appendix G).
 
 Symbols follow the paper: branch j ∈ {ω (agent), (ν,pos), (ν,vol), (ν,cat)};
-L^j = 0.5·(V̂_θ^j(s) − V^j(s))² − [Â^j·log π_θ^j(a|s) + β·H(π_θ^j)], with PPO's clipped surrogate in place of
-Â·log π and PPO's clipped value error; L^ν = (L^{ν,cat} + L^{ν,vol} + L^{ν,pos}) / 3;
+L^j = c_v·½·(V̂_θ^j(s) − V^j(s))² − [Â^j·log π_θ^j(a|s) + β·H(π_θ^j)], with PPO's clipped surrogate in place of
+Â·log π and PPO's clipped value error; c_v = value_coef 0.5 and ½ = value_half as in SoundSpaces' ppo.py (the
+paper's "0.5·(V̂−V)²" is that product's 0.5·½ = 0.25 in SoundSpaces; value_half 1.0 gives the literal 0.5); L^ν = (L^{ν,cat} + L^{ν,vol} + L^{ν,pos}) / 3;
 L = w1·L^{ν,cat} + w2·L^{ν,vol} + w3·L^{ν,pos} + w4·L^ω.
 Advantages Â^j by GAE (Schulman et al. 2016), one call per branch: the agent on r, every attacker head on −r
 (zero-sum game, Sec. 3.1: R^ω = r, R^ν = −r), each with its own critic's values.
@@ -101,8 +102,8 @@ class BranchTerms:
     clipfrac: Tensor   # E[|ρ − 1| > ε]
 
     def loss(self, cfg: PPOConfig) -> Tensor:
-        # L^j = policy term + 0.5·value error − β·H   (0.5 = cfg.value_coef, β = cfg.entropy_coef)
-        return self.policy + cfg.value_coef * self.value - cfg.entropy_coef * self.entropy
+        """L^j = policy term + c_v·½·value error − β·H (c_v = value_coef, ½ = value_half, β = entropy_coef)."""
+        return self.policy + cfg.value_coef * cfg.value_half * self.value - cfg.entropy_coef * self.entropy
 
 
 def branch_terms(logits: Tensor, actions: Tensor, old_logp: Tensor, adv: Tensor, values: Tensor,

@@ -35,7 +35,7 @@ class RunModels:
 def load_run(run_dir: Path, data, device: torch.device) -> RunModels:
     """The trained networks of ``run_dir`` (config.json + checkpoint.pt)."""
     from ..env.vector import VectorEnv
-    from ..run_config import ClusterConfig, TrainConfig
+    from ..run_config import ClusterConfig, TrainConfig, saved_config
     from .variants import parse_variant
 
     run_dir = Path(run_dir)
@@ -43,7 +43,7 @@ def load_run(run_dir: Path, data, device: torch.device) -> RunModels:
         raw = json.loads((run_dir / "config.json").read_text())
     except (OSError, ValueError) as exc:
         raise UserError(f"{run_dir}: no readable config.json ({exc})") from None
-    cfg = cfgmod.from_dict(ClusterConfig if "dist" in raw else TrainConfig, raw)
+    cfg = cfgmod.from_dict(ClusterConfig if "dist" in raw else TrainConfig, saved_config(raw))
     env_cfg = parse_variant(cfg.variant).env_config(cfg.env, cfg.num_attackers)
     probe = VectorEnv(data, cfg.train_split, 1, env_cfg, seed=cfg.seed)
     models = build_models(probe, cfg.model, device)

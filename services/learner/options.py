@@ -13,7 +13,7 @@ from typing import ClassVar
 
 from saavn_common import config as cfgmod
 from saavn_common.options import to_argv
-from saavn_common.run_config import ClusterConfig, build_cluster_config
+from saavn_common.run_config import ClusterConfig, build_cluster_config, saved_config
 from saavn_common.service import ServiceOptions
 
 MODULE = "services.learner"
@@ -51,7 +51,8 @@ class LearnerOptions(ServiceOptions):
         """preset ← --config file ← --set overrides; a resumed run starts from its own config.json."""
         saved = self.out / "config.json"
         if self.resume and saved.is_file():
-            cfg = cfgmod.from_dict(ClusterConfig, cfgmod.apply_overrides(json.loads(saved.read_text()), self.set))
+            cfg = cfgmod.from_dict(ClusterConfig, cfgmod.apply_overrides(saved_config(json.loads(saved.read_text())),
+                                                                         self.set))
             if self.steps is not None:
                 cfg = dataclasses.replace(cfg, steps=self.steps)
             if self.variant != cfg.variant:
