@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.machine_info import describe  # noqa: E402
 
-VARIANTS = {"avn": "avn", "pvc": "saavn:PVC"}
+VARIANTS = {"avn": "avn", "pvc": "saavn:PVC", "samdp": "sa-mdp"}  # samdp: bench/claim.py's third row
 PATHS = ("local", "dist", "sync")
 # `saavn up` with 2 workers, paced two ways: dist = overlapped (2 chunks per worker and version: sampling goes on
 # during the update, nearly every update at lag 1; the default before e07b275), sync = synchronous (one chunk per
@@ -162,7 +162,8 @@ def plot(res: dict, out: Path, path: Path) -> None:
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.2))
     colors = {("avn", "local"): "tab:blue", ("avn", "dist"): "tab:cyan", ("avn", "sync"): "tab:green",
               ("saavn:PVC", "local"): "tab:red", ("saavn:PVC", "dist"): "tab:orange",
-              ("saavn:PVC", "sync"): "tab:purple"}
+              ("saavn:PVC", "sync"): "tab:purple", ("sa-mdp", "local"): "tab:olive", ("sa-mdp", "dist"): "tab:brown",
+              ("sa-mdp", "sync"): "tab:pink"}
     names = {"local": "local", "dist": "saavn up, 2 workers, lag 1", "sync": "saavn up, 2 workers, synchronous"}
     seen = set()
     for name, r in res["runs"].items():
@@ -191,7 +192,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--steps", type=int, default=300_000)
-    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    ap.add_argument("--variants", nargs="+", default=["avn", "pvc"], choices=list(VARIANTS))
     ap.add_argument("--paths", nargs="+", default=["local", "dist"], choices=list(PATHS))
     ap.add_argument("--out", type=Path, default=Path("runs/learning"))
     ap.add_argument("--data-root", type=Path, default=Path("data/tiny"))

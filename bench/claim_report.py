@@ -1,0 +1,125 @@
+"""Tables and figure of bench/claim.py: Table 1 (clean) and Table 2 (attacked) in the paper's layout, mean ± s.e.
+over training seeds, each cell's evaluation itself a mean over `saavn eval --seeds` × `--episodes` test episodes."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from bench.machine_info import describe
+
+
+def over_seeds(runs: list[dict], env: str, metric: str) -> tuple[float, float]:
+    """Mean and standard error over training seeds of one cell (each seed's own evaluation mean)."""
+    v = np.array([r["cells"][env][metric]["mean"] for r in runs], dtype=float)
+    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
+
+
+def learned_columns(res: dict) -> list[str]:
+    first = next(iter(res["runs"].values()))["cells"]
+    return sorted(k for k in first if k.startswith("PVC_learned@"))
+
+
+def with_learned_mean(res: dict) -> None:
+    """Each run's PVC_learned cell: its mean over the SAAVN seeds' attackers (the per-attacker cells stay)."""
+    cols = learned_columns(res)
+    for r in res["runs"].values():
+        r["cells"]["PVC_learned"] = {m: {"mean": float(np.mean([r["cells"][c][m]["mean"] for c in cols])),
+                                         "se": float(np.mean([r["cells"][c][m]["se"] for c in cols]))}
+                                     for m in r["cells"][cols[0]]}
+
+
+def groups(res: dict) -> dict[str, list[dict]]:
+    g: dict[str, list[dict]] = {}
+    for r in res["runs"].values():
+        g.setdefault(r["variant"], []).append(r)
+    return g
+
+
+def matrix(res: dict, envs: list[str]) -> list[str]:
+    """Rows = variants (mean ± s.e. over seeds) and Random; cells SPL / R_mean; best SPL of each column in bold."""
+    g = groups(res)
+    best = {e: max(over_seeds(rs, e, "spl")[0] for rs in g.values()) for e in envs}
+    lines = ["| trained | seeds | " + " | ".join(envs) + " |", "|---|---|" + "---|" * len(envs)]
+    rnd = res["random"]["clean"]
+    lines.append("| Random | – | " + " | ".join(
+        f"{rnd['spl']['mean']:.3f} / {rnd['reward']['mean']:.1f}" if e == "clean" else "–" for e in envs) + " |")
+    for variant, rs in g.items():
+        row = []
+        for e in envs:
+            (spl, spl_se), (rm, rm_se) = over_seeds(rs, e, "spl"), over_seeds(rs, e, "reward")
+            cell = f"{spl:.3f} ± {spl_se:.3f} / {rm:.1f} ± {rm_se:.1f}"
+            row.append(f"**{cell}**" if spl == best[e] else cell)
+        lines.append(f"| {variant} | {len(rs)} | " + " | ".join(row) + " |")
+    return lines
+
+
+def per_seed(res: dict, envs: list[str]) -> list[str]:
+    lines = ["| run | steps | wall (s) | " + " | ".join(f"{e} SR / SPL" for e in envs) + " |",
+             "|---|---|---|" + "---|" * len(envs)]
+    for name, r in res["runs"].items():
+        wall = f"{r['wall_s']:.0f}" if r.get("wall_s") else "–"
+        lines.append(f"| {name} | {r['steps']} | {wall} | " + " | ".join(
+            f"{r['cells'][e]['success']['mean']:.2f} / {r['cells'][e]['spl']['mean']:.3f}" for e in envs) + " |")
+    return lines
+
+
+def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[str]) -> None:
+    with_learned_mean(res)
+    args.report.mkdir(parents=True, exist_ok=True)
+    meta = {"commit": commit, "machine": describe(), "command": "python bench/claim.py " + " ".join(argv),
+            "episodes": args.episodes, "eval_seeds": args.eval_seeds, "steps": args.steps}
+    (args.report / "claim.json").write_text(json.dumps({**meta, **res}, indent=1))
+    learned = learned_columns(res)
+    table1 = ["clean"]
+    table2 = ["P_fix", "V_fix", "C_fix", "PVC_random", "PVC_learned"]
+    lines = [f"Commit `{commit}`; `{meta['command']}`; {args.steps} env steps per run (`saavn up --preset tiny "
+             f"--workers 2`, synchronous pacing); test split, {args.episodes} episodes × {args.eval_seeds} "
+             f"evaluation seeds per cell (sampled actions), final checkpoints (shipped in {args.ship}).", "",
+             f"Machine: {meta['machine']}", "",
+             "Cells: SPL / R_mean, mean ± s.e. over training seeds; best SPL per column in bold. PVC_learned = the "
+             "mean over the SAAVN:PVC seeds' learned attackers (each run faces every one of them via "
+             "`saavn eval --attacker-from`).", "", "Clean (Table 1):", "", *matrix(res, table1), "",
+             "Attacked (Table 2; fixed values V = 0.1, C = person6, P = constant action after a random start):", "",
+             *matrix(res, table2), "", "Against each SAAVN seed's learned attacker:", "", *matrix(res, learned), "",
+             "Per run (SR / SPL):", "", *per_seed(res, table1 + table2)]
+    (args.report / "claim.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    plot(res, args.report / "claim_curves.png")
+
+
+def plot(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
+
+    from saavn_common.rl.curve import read_curve
+
+    colors = {"AVN": "tab:blue", "SA-MDP": "tab:green", "SAAVN:PVC": "tab:red"}
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.2))
+    seen: set[str] = set()
+    for name, r in res["runs"].items():
+        rows = read_curve(Path(r["dir"]))
+        label = None if r["variant"] in seen else r["variant"]
+        seen.add(r["variant"])
+        steps = [x["step"] for x in rows]
+        a1.plot(steps, [x["success"] for x in rows], color=colors.get(r["variant"]), lw=1, alpha=0.8, label=label)
+        a2.plot(steps, [x["return"] for x in rows], color=colors.get(r["variant"]), lw=1, alpha=0.8, label=label)
+    for ax, what in ((a1, "training SR (last 50 episodes)"), (a2, "training return (last 50 episodes)")):
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(what)
+        ax.xaxis.set_major_formatter(EngFormatter())
+        ax.grid(alpha=0.3)
+    a1.set_ylim(0, 1.02)
+    a1.axhline(res["random"]["clean"]["success"]["mean"], color="gray", ls="--", lw=1,
+               label="random (perfect stopping)")
+    a1.legend(loc="lower right", fontsize=8)
+    fig.suptitle("equal budget on the tiny preset (saavn up, 2 workers): one line per training seed")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
