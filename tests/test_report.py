@@ -81,7 +81,8 @@ def test_report_from_the_runs_own_results(data_root, runs, tmp_path):
     rows = _table(md, "## Evaluation matrix")
     assert rows[0] == ["policy", "steps", "clean", "attacked_random", "attacked_own"]
     assert [r[0] for r in rows[1:]] == ["avn seed 3", "avn seed 4", "saavn:PVC seed 3", "Random"]
-    assert all(re.fullmatch(r"\**[0-9.±–]+\**( / \**[-0-9.±–]+\**)?", c) or c == "–" for r in rows[1:] for c in r[2:])
+    cell = re.compile(r"\**[0-9.±–]+\**( / \**[-0-9.±–]+\**)?")
+    assert all(cell.fullmatch(c) or c == "–" for r in rows[1:] for c in r[2:])
     assert rows[1][4] == "–" and rows[3][4] != "–"  # only the SAAVN run has its own attacker
     agg = _table(md, "Mean ± s.e. over seeds")
     assert agg[1][0] == "avn (mean of 2 seeds: 3, 4)" and agg[-1][0] == "Random"

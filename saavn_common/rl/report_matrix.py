@@ -20,6 +20,7 @@ SWEEP = "attack-strength sweep (V fixed)"
 LOCAL_ENVS = ("attacked_random", "attacked_own")
 """the local trainer's final evaluation names (its run's attacker settings, not the protocol's)."""
 RANDOM_LABEL = "Random"
+LEARNED_HEADER = "learned (each run's own)"
 
 
 def env_group(name: str) -> str:
@@ -104,7 +105,8 @@ def render_matrix(rows: "OrderedDict[str, dict[str, ResultRow]]", envs: list[str
     """A Markdown table: a row per label, a column per env, best SPL and best R_mean of each column in bold."""
     order = list(rows.values())
     best = {e: (_best(order, e, "spl"), _best(order, e, "r_mean")) for e in envs}
-    lines = ["| " + " | ".join([first, "steps", *envs]) + " |", "|" + "|".join("---" for _ in range(len(envs) + 2)) + "|"]
+    heads = [LEARNED_HEADER if e == LEARNED else e for e in envs]
+    lines = ["| " + " | ".join([first, "steps", *heads]) + " |", "|" + "---|" * (len(envs) + 2)]
     for label, cells in rows.items():
         steps = max((c.steps for c in cells.values()), default=-1)
         lines.append("| " + " | ".join([label, str(steps) if steps >= 0 else "–",

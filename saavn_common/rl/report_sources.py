@@ -113,8 +113,12 @@ def _fill_from_results(res: RunResults, store: ResultsStore, run: Path) -> None:
         elif r.policy_version == version:
             res.cells[r.env] = r
             res.steps = max(res.steps, r.steps)
+    where = f"evaluator results ({run / 'eval' / 'results.jsonl'}, {split}"
+    if version is None:
+        res.source = f"{where}: only the random baseline so far, no trained version evaluated yet)"
+        return
     which = "best validation" if version == best and best is not None else "newest"
-    res.source = f"evaluator results ({run / 'eval' / 'results.jsonl'}, {split}, {which} version v{version})"
+    res.source = f"{where}, {which} version v{version})"
 
 
 def _fill_from_local(res: RunResults, path: Path) -> None:
