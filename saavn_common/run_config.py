@@ -165,7 +165,7 @@ def build_cluster_config(preset: str, variant: str, steps: int, overrides: list[
 
 LEGACY_KEYS: dict = {
     "env": {"audio": {"amplitude": "unit", "resample": "poly", "stft_pad": "constant"},
-            "attacker": {"cat_pool": "all"}},
+            "attacker": {"cat_pool": "all", "slide_head": "level", "cat_head": "all"}},
     "ppo": {"value_half": 1.0},
 }
 """Keys added with the SoundSpaces-exact defaults (docs/evaluation.md), at the values saavn used before them: a

@@ -38,7 +38,8 @@ def test_pettingzoo_parallel_api_test():
 
 
 def test_pettingzoo_zero_sum_and_learned_actions_applied():
-    cfg = EnvConfig(num_attackers=1, attacker=AttackerConfig(pos="learned", vol="learned", cat="learned"))
+    cfg = EnvConfig(num_attackers=1, attacker=AttackerConfig(pos="learned", vol="learned", cat="learned",
+                                                             cat_pool="all", cat_head="all"))
     env = SaavnParallelEnv(source(episodes=_eps), cfg=cfg)
     obs, _ = env.reset(seed=0)
     np.testing.assert_array_equal(obs["agent"]["spectrogram"], obs["attacker_0"]["spectrogram"])

@@ -55,8 +55,9 @@ def test_sliding_volume_never_jumps_more_than_one_level():
     vol = states[..., 2]
     jumps = np.abs(np.diff(vol, axis=0))[~dones[:, :, None].repeat(2, axis=2)]
     assert jumps.max() <= 1 and (jumps == 1).any()
-    # learned + sliding: requests are clipped to the ±0.1 neighbourhood
-    env = _venv(AttackerConfig(pos="learned", vol="learned", cat="learned", vol_motion="sliding"), k=1)
+    # learned + sliding, level head (before): requests are clipped to the ±0.1 neighbourhood
+    env = _venv(AttackerConfig(pos="learned", vol="learned", cat="learned", vol_motion="sliding", slide_head="level"),
+                k=1)
     env.reset()
     v0 = env.attacker_state()[0, 0, 2]
     _, _, _, info = env.step([2], np.array([[[0, 10 if v0 < 9 else 0, 1]]]))
@@ -73,7 +74,7 @@ def test_random_heads_change_and_learned_heads_follow_the_caller():
     states, applied, _ = _run(_venv(AttackerConfig(cat_pool="all")), 100)
     assert set(np.unique(applied[..., 0])) == {0, 1, 2, 3}
     assert len(np.unique(applied[..., 2])) == 4
-    env = _venv(AttackerConfig(pos="learned", vol="learned", cat="learned", cat_pool="all"), n=2, k=2)
+    env = _venv(AttackerConfig(pos="learned", vol="learned", cat="learned", cat_pool="all", cat_head="all"), n=2, k=2)
     act = np.array([[[3, 4, 1], [0, 10, 2]], [[2, 0, 0], [1, 5, 3]]])
     _, applied, _ = _run(env, 5, act)
     np.testing.assert_array_equal(applied[-1], act)
@@ -91,7 +92,8 @@ def test_unseen_category_pool():
     assert fan not in set(np.unique(a_heard[..., 2])) and tel not in set(np.unique(a_heard[..., 2]))
     assert len(np.unique(a_heard[..., 2])) == 2
     assert set(np.unique(a_unseen[..., 2])) == {fan}
-    assert not heard.cat_allowed[fan] and unseen.cat_allowed.sum() == 1
+    # the head holds the heard sounds (no fan, no telephone); an unheard env folds every head action into its pool
+    assert heard.head_sizes["cat"] == 2 and heard.cat_allowed.all() and unseen.cat_allowed.all()
     with pytest.raises(ConfigError):
         _venv(AttackerConfig(cat_pool="unheard", unheard=["nosuch"]))
 

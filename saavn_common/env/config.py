@@ -22,6 +22,17 @@ class AttackerConfig:
     """category head: learned, random (uniform over the category pool each step) or fix (the constant cat_fix)"""
     vol_motion: Literal["skipping", "sliding"] = "skipping"
     """skipping: any volume level each step; sliding: the next level is within ±0.1 of the current one"""
+    slide_head: Literal["step", "level"] = "step"
+    """a sliding volume head's actions. step (DEFAULT, the paper's sliding mode): 3 actions {v−0.1, v, v+0.1}
+    (0 down, 1 stay, 2 up), clamped at 0 and 1; random = uniform over the 3. level (saavn before, and what a saved
+    config without this key loads as): the 11 levels, clamped to within ±0.1; random = uniform over the in-range
+    neighbours. A skipping head always has the 11 levels"""
+    cat_head: Literal["heard", "all"] = "heard"
+    """the sounds a learned category head chooses among (its size |A^cat|). heard (DEFAULT): the bank without the
+    goal sound and the held-out 'unheard' sounds = the training pool of cat_pool 'heard' (101 on the SoundSpaces
+    1.0 release: 102 clips − telephone; 83 on the generated trees: 102 − telephone − 18 unheard; docs/data.md).
+    all: every clip (saavn before; pair it with cat_pool=all to train over every sound). Where the env's pool is
+    outside the head (cat_pool=unheard evaluation) action i plays pool[i mod |pool|]"""
     pos_fix_action: int = 0
     """the constant motion of a fixed-position attacker (0 stay, 1 forward, 2 left, 3 right)"""
     vol_fix: float = 0.1

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .audio import AudioRenderer
-from .config import NUM_VOLUMES, EnvConfig
+from .config import EnvConfig
 from .sim import NUM_ACTIONS, EnvSource, NavSim
 
 
@@ -20,7 +20,8 @@ class SingleEnv:
         self.obs_spec = dict(self.sim.visual_shapes())
         self.obs_spec["spectrogram"] = (self.renderer.shape, np.dtype(np.float32))
         self.sim.seed(seed)
-        self.head_sizes = {"pos": NUM_ACTIONS, "vol": NUM_VOLUMES, "cat": self.sim.heads.num_categories}
+        heads = self.sim.heads
+        self.head_sizes = {"pos": NUM_ACTIONS, "vol": heads.num_volumes, "cat": heads.num_categories}
 
     def observe(self) -> dict[str, np.ndarray]:
         buf = {k: np.empty((1,) + shape, dtype) for k, (shape, dtype) in self.obs_spec.items()}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .audio import AudioRenderer
-from .config import EnvConfig, NUM_VOLUMES
+from .config import EnvConfig
 from .sim import NUM_ACTIONS, EnvSource, NavSim
 
 
@@ -17,7 +17,9 @@ class VectorEnv:
     ``-reward``), done bool (K,). A finished env is reset at once and its row of ``obs`` is the first observation of
     the next episode; ``info["episodes"]`` lists the metric dicts of the episodes that finished in this step,
     ``info["truncated"]`` (K,) marks those ended by the step limit rather than STOP, ``info["attacker_applied"]``
-    (K, N, 3) holds the (motion, volume index, category index) each attacker actually applied.
+    (K, N, 3) holds the (motion, volume index, category index) each attacker actually applied and
+    ``info["attacker_taken"]`` the same step in the heads' action spaces (the PPO action: a slide 0..2 for a sliding
+    ``slide_head='step'`` volume head, an index into the category head's sounds).
     """
 
     def __init__(self, data, split: str | None, num_envs: int = 1, cfg: EnvConfig | None = None,
@@ -41,7 +43,8 @@ class VectorEnv:
                             num_envs=self.num_envs) for k in range(self.num_envs)]
         self.num_attackers = self.cfg.num_attackers
         heads = self.sims[0].heads
-        self.head_sizes = {"pos": NUM_ACTIONS, "vol": NUM_VOLUMES, "cat": heads.num_categories}
+        # the attacker heads' action spaces: 11 levels or 3 slides (AttackerConfig.slide_head), the head's sounds
+        self.head_sizes = {"pos": NUM_ACTIONS, "vol": heads.num_volumes, "cat": heads.num_categories}
         self.learned_heads: list[tuple[str, ...]] = [heads.learned for _ in range(self.num_attackers)]
         self.cat_allowed = heads.allowed.copy()
         self.num_actions = NUM_ACTIONS
@@ -113,11 +116,14 @@ class VectorEnv:
         done = np.zeros(self.num_envs, bool)
         truncated = np.zeros(self.num_envs, bool)
         applied = np.empty((self.num_envs, self.num_attackers, 3), np.int64)
+        taken = np.empty((self.num_envs, self.num_attackers, 3), np.int64)
         episodes: list[dict] = []
         for k, sim in enumerate(self.sims):
             r, d, t = sim.step(agent_action[k], None if attacker_action is None else attacker_action[k])
             reward[k], done[k], truncated[k] = r, d, t
             applied[k] = sim.applied
+            for i, a in enumerate(sim.attackers):
+                taken[k, i] = a.taken
             if d:
                 episodes.append(sim.episode_metrics())
                 sim.reset()
@@ -125,7 +131,8 @@ class VectorEnv:
                 sim.observe(obs, k)
         if self.batched:
             self._observe_batched(obs)
-        return obs, reward, done, {"attacker_applied": applied, "episodes": episodes, "truncated": truncated}
+        return obs, reward, done, {"attacker_applied": applied, "attacker_taken": taken, "episodes": episodes,
+                                   "truncated": truncated}
 
     def on_goal(self) -> np.ndarray:
         """(K,) bool: the agent stands on its goal node (for the random baseline's perfect stopping)."""

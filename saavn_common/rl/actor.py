@@ -143,7 +143,7 @@ class RolloutActor:
         done_t = torch.from_numpy(done).to(self.device)
         att = None
         if a_out is not None:
-            applied = torch.from_numpy(info["attacker_applied"]).to(self.device)
+            applied = torch.from_numpy(info["attacker_taken"]).to(self.device)  # in the heads' action spaces
             att = {"action": applied, "prev_action": self.prev_action, "logp": a_out["logp"], "value": a_out["value"]}
             self.prev_action = torch.where(done_t[:, None, None], torch.full_like(applied, -1), applied)
             self.a_hidden = a_out["hidden"]

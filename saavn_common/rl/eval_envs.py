@@ -246,7 +246,9 @@ def protocol_env(name: str, base: EnvConfig, num_attackers: int, protocol: Proto
     attacker = AttackerConfig(pos=modes["pos"], vol=modes["vol"], cat=modes["cat"],  # type: ignore[arg-type]
                               vol_motion=p.vol_motion, pos_fix_action=p.pos_fix_action, vol_fix=p.vol_fix,
                               # only a fixed category names a sound (a bank without it fails only where it is used)
-                              cat_fix=p.cat_fix if modes["cat"] == "fix" else "", cat_pool=p.cat_pool)
+                              cat_fix=p.cat_fix if modes["cat"] == "fix" else "", cat_pool=p.cat_pool,
+                              # the heads' action spaces are the run's (its attacker network's shape)
+                              slide_head=base.attacker.slide_head, cat_head=base.attacker.cat_head)
     return (dataclasses.replace(base, num_attackers=max(1, num_attackers), attacker=attacker),
             p.describe(modes) + extra)
 
