@@ -159,8 +159,14 @@ def test_training_pool_is_heard_by_default_and_unheard_eval_still_works():
     rng = np.random.default_rng(1)
     drawn = {heads.choose(AttackerState(0, 0, 5, 1), None, rng)[2] for _ in range(2000)}
     assert 0 not in drawn and not drawn & {names.index(u) for u in unheard} and len(drawn) == 83
-    cfg, _ = eval_envs.protocol_env("C_learned[pool=unheard]", EnvConfig(), 1)
+    cfg, _ = eval_envs.protocol_env("C_learned[pool=unheard]", EnvConfig(), 1, sounds=bank)
     assert cfg.attacker.cat_pool == "unheard" and cfg.attacker.cat_head == "heard"
+    slid, _ = eval_envs.protocol_env("V_learned[motion=sliding]", EnvConfig(), 1, sounds=bank)  # trained skipping: 11 levels
+    assert AttackerHeads(slid.attacker, bank).num_volumes == 11
+    run = dataclasses.replace(EnvConfig(), attacker=AttackerConfig(vol_motion="sliding"))
+    assert AttackerHeads(eval_envs.protocol_env("V_learned", run, 1, sounds=bank)[0].attacker, bank).num_volumes == 3
+    assert eval_envs.protocol_env("V_random", run, 1, sounds=bank)[0].attacker == \
+        eval_envs.protocol_env("V_random", EnvConfig(), 1, sounds=bank)[0].attacker      # run-independent
     ev = AttackerHeads(cfg.attacker, bank)
     assert ev.num_categories == 83 and ev.allowed.all()          # same head as training; actions fold into pool
     got = {ev.choose(AttackerState(0, 0, 5, 1), np.array([0, 0, a]), rng)[2] for a in range(83)}
@@ -184,8 +190,8 @@ def test_configs_saved_before_the_change_load_with_the_old_behaviour():
         a = cfg.env.attacker
         assert (a.cat_pool, a.slide_head, a.cat_head, cfg.ppo.value_half) == ("all", "level", "all", 1.0)
     # an old run's protocol envs keep its heads' shape
-    envc, _ = eval_envs.protocol_env("PVC_learned[motion=sliding]", load_saved(old).env, 1)
-    assert (envc.attacker.slide_head, envc.attacker.cat_head) == ("level", "all")
+    envc, _ = eval_envs.protocol_env("PVC_learned[motion=sliding]", load_saved(old).env, 1, sounds=_Bank(["a"]))
+    assert (envc.attacker.slide_head, envc.attacker.cat_head, envc.attacker.vol_motion) == ("level", "all", "sliding")
     # new runs record the new keys, and they round-trip as they are
     new = cfgmod.to_dict(TrainConfig())
     assert new["env"]["audio"] == {"amplitude": "pcm", "resample": "fft", "stft_pad": "reflect"}

@@ -226,6 +226,19 @@ def resolve_cat_fix(protocol: Protocol, sounds) -> Protocol:
     return dataclasses.replace(protocol, cat_fix=person[0] if person else "")
 
 
+def _head_shapes(run: AttackerConfig, modes: dict[str, str]) -> dict[str, str]:
+    """The learned heads keep the run's action spaces (its attacker network's shape): a volume head trained
+    sliding with 3 slide actions slides here too; one with 11 levels is clamped to ±0.1 in a sliding env; the
+    category head keeps the run's sounds. Fixed / random heads are the same for every run."""
+    out: dict[str, str] = {}
+    if modes["vol"] == "learned":
+        slides = run.vol_motion == "sliding" and run.slide_head == "step"
+        out.update({"vol_motion": "sliding", "slide_head": "step"} if slides else {"slide_head": "level"})
+    if modes["cat"] == "learned":
+        out["cat_head"] = run.cat_head
+    return out
+
+
 def protocol_env(name: str, base: EnvConfig, num_attackers: int, protocol: Protocol = PROTOCOL, sounds=None
                  ) -> tuple[EnvConfig, str]:
     """(EnvConfig, description) of a protocol env name (clean, X_fix, X_random, X_learned); ``base`` gives only the
@@ -243,12 +256,11 @@ def protocol_env(name: str, base: EnvConfig, num_attackers: int, protocol: Proto
     modes = {h: "fix" for h in HEADS}
     for c in letters:
         modes[HEAD_LETTERS[c]] = mode
-    attacker = AttackerConfig(pos=modes["pos"], vol=modes["vol"], cat=modes["cat"],  # type: ignore[arg-type]
-                              vol_motion=p.vol_motion, pos_fix_action=p.pos_fix_action, vol_fix=p.vol_fix,
-                              # only a fixed category names a sound (a bank without it fails only where it is used)
-                              cat_fix=p.cat_fix if modes["cat"] == "fix" else "", cat_pool=p.cat_pool,
-                              # the heads' action spaces are the run's (its attacker network's shape)
-                              slide_head=base.attacker.slide_head, cat_head=base.attacker.cat_head)
+    kw = dict(vol_motion=p.vol_motion, pos_fix_action=p.pos_fix_action, vol_fix=p.vol_fix,
+              # only a fixed category names a sound (a bank without it fails only where it is used)
+              cat_fix=p.cat_fix if modes["cat"] == "fix" else "", cat_pool=p.cat_pool)
+    kw.update(_head_shapes(base.attacker, modes))
+    attacker = AttackerConfig(pos=modes["pos"], vol=modes["vol"], cat=modes["cat"], **kw)  # type: ignore[arg-type]
     return (dataclasses.replace(base, num_attackers=max(1, num_attackers), attacker=attacker),
             p.describe(modes) + extra)
 
