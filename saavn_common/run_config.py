@@ -75,7 +75,10 @@ PRESETS: dict[str, dict] = {
     # tiny: small nets and short rollouts so a run fits in minutes on 2 CPU cores. lr 2e-3: at 1e-3 AVN reached
     # SR 1.0 but SPL only 0.67 on the test split after 300 k steps (seed 0); 2e-3 sharpens the paths in budget
     # (docs/results.md, bench/learning.py).
-    "tiny": {"model": dataclasses.asdict(ModelConfig.preset("small")), "num_envs": 8,
+    # audio_scale 0.1: at SoundSpaces' PCM amplitude (env.audio, mean log1p ~5) AVN stayed at SR 0.00-0.04 over 120 k
+    # steps at lr 2e-3 and at 5e-4; with the input scaled by 0.1 (≈ 1/ln 32767) it reached SR 0.98 at 85 k
+    # (docs/evaluation.md 'SoundSpaces-exact inputs').
+    "tiny": {"model": {**dataclasses.asdict(ModelConfig.preset("small")), "audio_scale": 0.1}, "num_envs": 8,
              "ppo": {"num_steps": 64, "lr": 2e-3, "num_minibatches": 2}},
     "paper": {},
 }

@@ -199,3 +199,21 @@ def test_configs_saved_before_the_change_load_with_the_old_behaviour():
     assert back.env.audio == AudioConfig() and back.ppo.value_half == 0.5 and back.env.attacker.cat_pool == "heard"
     # a partial user config file is not a saved one: the new defaults apply
     assert cfgmod.from_dict(TrainConfig, {"env": {"max_steps": 10}}).env.audio.amplitude == "pcm"
+
+
+def test_audio_scale_is_a_rescaled_input_and_the_tiny_preset_sets_it():
+    from saavn_common.rl.config import ModelConfig
+    from saavn_common.rl.networks import AudioCNN
+    from saavn_common.run_config import build_config
+
+    torch.manual_seed(0)
+    a = AudioCNN((65, 26, 2), dataclasses.replace(ModelConfig.preset("small"), audio_scale=0.1))
+    b = AudioCNN((65, 26, 2), ModelConfig.preset("small"))
+    b.load_state_dict(a.state_dict())                      # same parameters: the scale is not a weight
+    x = torch.rand(3, 65, 26, 2) * 12
+    assert torch.allclose(a(x), b(0.1 * x), atol=1e-6)
+    assert build_config("tiny", "avn", 10, [], 0, "cpu", None).model.audio_scale == 0.1
+    assert build_config("paper", "avn", 10, [], 0, "cpu", None).model.audio_scale == 1.0   # SoundSpaces
+    old = _strip_new_keys(cfgmod.to_dict(build_config("tiny", "avn", 10, [], 0, "cpu", None)))
+    old["model"].pop("audio_scale")
+    assert load_saved(old).model.audio_scale == 1.0        # runs from before: the spectrogram as it was

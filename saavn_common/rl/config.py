@@ -23,6 +23,11 @@ class ModelConfig:
     """output width of the audio CNN's final Linear+ReLU (paper: 512)."""
     conv_channels: tuple[int, int, int] = (32, 64, 64)
     """channels of the three conv layers of both CNNs (av_nav: 32, 64, 64)."""
+    audio_scale: float = 1.0
+    """constant the spectrogram is multiplied by before the audio CNN. 1.0 = SoundSpaces (log1p values fed
+    directly). At the PCM amplitude (env.audio) the log1p spectrogram has mean ~5, std ~2.5 on the tiny tree (unit
+    amplitude: 0.07 / 0.25); 0.1 ≈ 1/ln(32767) puts int16 full scale at ~1 — the same function class (a rescaled
+    first conv), a smaller initial activation scale: the tiny preset's value (docs/evaluation.md)."""
     visual: Literal["depth", "rgb", "rgbd", "none"] = "depth"
     """which camera inputs feed the visual CNN; RGB is divided by 255 and concatenated with depth on channels."""
     fusion: Literal["concat", "multiply"] = "concat"
@@ -36,7 +41,7 @@ class ModelConfig:
     """with several attackers: one network each ('separate') or one network with an attacker-id one-hot input."""
 
     _ranges: ClassVar[dict[str, tuple]] = {
-        "hidden_size": (1, 8192), "visual_size": (1, 8192), "audio_size": (1, 8192), "prev_action_embed": (1, 512),
+        "hidden_size": (1, 8192), "visual_size": (1, 8192), "audio_scale": (0.0, None), "audio_size": (1, 8192), "prev_action_embed": (1, 512),
     }
 
     def validate(self) -> None:

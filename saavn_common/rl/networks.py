@@ -95,9 +95,11 @@ class AudioCNN(nn.Module):
             kernels, strides = [(8, 8), (4, 4), (3, 3)], [(4, 4), (2, 2), (1, 1)]
         self.cnn = _three_conv(int(spec_shape[2]), spec_shape[:2], kernels, strides, cfg.conv_channels,
                                cfg.audio_size, "spectrogram")
+        self.scale = float(cfg.audio_scale)  # ModelConfig.audio_scale (1.0: SoundSpaces' log1p values as they are)
 
     def forward(self, spectrogram: Tensor) -> Tensor:
-        return self.cnn(spectrogram.float().permute(0, 3, 1, 2))
+        x = spectrogram.float().permute(0, 3, 1, 2)
+        return self.cnn(x if self.scale == 1.0 else x * self.scale)
 
 
 class ObsEncoder(nn.Module):
