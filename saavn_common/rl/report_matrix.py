@@ -41,6 +41,8 @@ def grouped_envs(runs: list[RunResults]) -> "OrderedDict[str, list[str]]":
     groups: OrderedDict[str, list[str]] = OrderedDict([(MAIN, []), (SWEEP, [])])
     for env in env_order(rows):
         groups.setdefault(env_group(env), []).append(env)
+    known = list(PROTOCOL_ENVS) + [LEARNED, *LOCAL_ENVS]  # clean, then Table 2's P, V, C, PVC blocks
+    groups[MAIN].sort(key=lambda e: known.index(e))
     return OrderedDict((g, envs) for g, envs in groups.items() if envs)
 
 

@@ -75,12 +75,13 @@ def plot_sweep(runs: list[RunResults], path: Path) -> Path | None:
     plt = agg_pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4))
     bases = sorted({b for per in pts.values() for b in per})
-    for label, per in pts.items():
-        for base, p in per.items():
-            se = [s if math.isfinite(s) else 0.0 for _, _, s in p]
-            name = label if len(bases) == 1 else f"{label}, {base}"
-            ax.errorbar([v for v, _, _ in p], [s for _, s, _ in p], yerr=se, marker="o", ms=4, capsize=3,
-                        ls="--" if label == "Random" else "-", label=name)
+    n = sum(len(per) for per in pts.values())
+    for i, (label, base, p) in enumerate((lb, b, p) for lb, per in pts.items() for b, p in per.items()):
+        se = [s if math.isfinite(s) else 0.0 for _, _, s in p]
+        name = label if len(bases) == 1 else f"{label}, {base}"
+        dx = (i - (n - 1) / 2) * 0.008  # a small sideways offset: equal curves stay visible side by side
+        ax.errorbar([v + dx for v, _, _ in p], [s for _, s, _ in p], yerr=se, marker="o", ms=4, capsize=3,
+                    ls="--" if label == "Random" else "-", label=name)
     ax.set_xlabel("attacker volume V (fixed, fraction of full scale)")
     ax.set_ylabel("SPL (0–1)")
     ax.set_xlim(0.0, 1.0)
@@ -98,7 +99,7 @@ def plot_trajectory_pair(clean, attacked, path: Path, title: str) -> Path:
     from ..bus.recording import draw_episode
 
     plt = agg_pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5.8))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
     for ax, (ep, scene) in zip(axes, (clean, attacked)):
         draw_episode(ax, ep, scene)
     fig.suptitle(title, fontsize=10)
