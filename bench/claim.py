@@ -118,8 +118,8 @@ def main() -> int:
         subprocess.check_call([sys.executable, "-m", "saavn_common.cli", "data", "make", "--preset", "tiny", "--out",
                                str(args.data_root)])
     print(f"machine: {describe()}", flush=True)
-    for v in args.variants:
-        for s in args.seeds:
+    for s in args.seeds:  # seed-major: an interrupted batch still has every variant for its first seeds
+        for v in args.variants:
             train(v, "sync", s, args.steps, args.out, args.data_root)
     if args.train_only:
         return 0
