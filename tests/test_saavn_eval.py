@@ -135,3 +135,22 @@ def test_bad_input_is_one_line(data_root, runs, tmp_path, capsys):
         rc, out, err = _eval(capsys, *args)
         lines = err.strip().splitlines()
         assert rc == 2 and len(lines) == 1 and needle in lines[0] and "Traceback" not in err, (args, err)
+
+
+def test_attacker_from_a_run_of_other_head_shapes(data_root, runs, tmp_path, capsys):
+    """An agent saved before the SoundSpaces-exact keys (its config loads with the old 'all sounds' category head)
+    faces a new run's attacker (category head over the heard pool): the learned env takes the attacker run's
+    head shapes, not the agent run's."""
+    st = read_checkpoint(runs["avn"], torch.device("cpu"))
+    old = json.loads(json.dumps(st["config"]))
+    for key in ("cat_pool", "slide_head", "cat_head"):
+        old["env"]["attacker"].pop(key, None)
+    legacy = tmp_path / "legacy" / "checkpoint.pt"
+    legacy.parent.mkdir()
+    write_checkpoint(legacy, {**st, "config": old})
+    assert load_source(legacy, torch.device("cpu")).cfg.env.attacker.cat_head == "all"
+    assert load_source(runs["pvc"], torch.device("cpu")).cfg.env.attacker.cat_head != "all"
+    rc, out, err = _eval(capsys, "--checkpoint", str(legacy), "--attacker-from", str(runs["pvc"]),
+                         "--data-root", str(data_root), "--envs", "PVC_learned", "--json")
+    assert rc == 0, err
+    assert [e["env"] for e in json.loads(out)["envs"]] == ["PVC_learned"]

@@ -110,7 +110,8 @@ def build_attacker(src: Source, agent_env, data, split: str, device: torch.devic
         raise UserError(f"{src.path}: variant {src.variant.name} has no learned attacker (the *_learned envs need one "
                         "from a SAAVN or IDL run: --attacker-from RUN_DIR/checkpoint.pt)")
     n = src.cfg.num_attackers
-    cfg, _ = envmod.protocol_env("PVC_learned", agent_env, n)
+    # the agent run's sensors, the attacker run's head shapes (its category head and volume slides)
+    cfg, _ = envmod.protocol_env("PVC_learned", dataclasses.replace(agent_env, attacker=src.cfg.env.attacker), n)
     probe = VectorEnv(data, split, 1, cfg, seed=0)
     attacker = AttackerPolicy(probe.obs_spec, src.cfg.model, probe.head_sizes, n).to(device)
     probe.close()
@@ -164,9 +165,9 @@ def _pick_envs(req: Request, agent_src: Source, att_src: Source | None, sounds) 
     for name in names:
         learned = name == envmod.LEARNED or bool(envmod.learned_letters(name))
         n = att_src.cfg.num_attackers if learned and variant is not None else req.num_attackers
-        # legacy 'learned': the attacker's own training setting (its fixed values) on the agent's sensors
-        b = base if name != envmod.LEARNED or att_src is None else \
-            dataclasses.replace(base, attacker=att_src.cfg.env.attacker)
+        # a learned attacker keeps its own run's action spaces (head shapes: protocol_env reads them from
+        # base.attacker), and legacy 'learned' its own training setting too, on the agent's sensors
+        b = base if not learned or att_src is None else dataclasses.replace(base, attacker=att_src.cfg.env.attacker)
         got = envmod.resolve([name], b, variant, n, req.protocol, sounds)
         if got:
             envs.append(got[0])
