@@ -94,7 +94,6 @@ def update_boundaries(seen: list[tuple[float, int]]) -> list[tuple[float, int]]:
 def bench_cluster(args: argparse.Namespace) -> None:
     import torch
 
-    from saavn_common.cluster import Cluster, UpOptions
     from saavn_common.run_config import build_cluster_config
 
     from saavn_common.rl.config import ModelConfig
@@ -108,32 +107,58 @@ def bench_cluster(args: argparse.Namespace) -> None:
     print(f"(2) learner-only ceiling ({args.learner_threads} torch thread(s), like the learner service):")
     ceiling = learner_step.run(torch.device("cpu"), "mp3d", T, B, args.reps, 102)
 
-    out = Path(args.out or tempfile.mkdtemp(prefix="saavn-throughput-"))
+    ratios = {}
+    for mode in args.modes.split(","):
+        e2e = cluster_run(args, mode, cfg, nets, T, B)
+        if e2e is not None and default_nets:
+            ratios[mode] = e2e / ceiling
+            print(f"    [{mode}] ratio end-to-end / learner-only = {e2e:,.0f} / {ceiling:,.0f} = {e2e / ceiling:.2f} "
+                  "(target >= 0.8)")
+    if not default_nets:
+        print("    no ratio: the learner-only ceiling times default-size nets; run with --preset paper")
+    elif ratios:
+        print("    summary: " + ", ".join(f"{m} {r:.2f}" for m, r in ratios.items()) + f"  ({load()})")
+
+
+# how `saavn up` paces and places its children in each measured mode (bench_cluster's --modes)
+MODES = {"sync": ([], False),  # the default: one chunk per worker and version (lag 0)
+         "sync-pinned": ([], True),
+         "overlap": (["dist.worker_chunks_per_version=2", "dist.max_policy_lag=1"], False),  # sampling beside the update
+         "overlap-pinned": (["dist.worker_chunks_per_version=2", "dist.max_policy_lag=1"], True)}
+
+
+def cluster_run(args: argparse.Namespace, mode: str, cfg, nets: str, T: int, B: int) -> float | None:
+    """One `saavn up` in ``mode``: its steady-state env steps/s (between the first and last update seen)."""
+    from saavn_common.cluster import Cluster, UpOptions
+
+    if mode not in MODES:
+        raise SystemExit(f"error: --modes: unknown mode {mode!r} (known: {', '.join(MODES)})")
+    sets, pin = MODES[mode]
+    out = Path(args.out) / mode if args.out else Path(tempfile.mkdtemp(prefix=f"saavn-throughput-{mode}-"))
     opts = UpOptions(out=out, preset=args.preset, variant=args.variant, workers=args.workers, steps=args.steps,
                      data_root=Path(args.data_root), num_envs=args.num_envs, eval_every=10 ** 6, eval_episodes=1,
-                     final_eval=False, device="cpu", progress_every_s=10.0, actor_nice=args.actor_nice)
+                     final_eval=False, device="cpu", progress_every_s=10.0, actor_nice=args.actor_nice,
+                     overrides=sets, pin_cpus=pin)
     rc, wall, seen = run_watching_learner(Cluster(opts))
     changes = update_boundaries(seen)
-    print(f"(1) embedded cluster: preset {args.preset} ({nets}), {args.variant}, "
-          f"{args.workers} workers x {cfg.num_envs} envs, T={T}, batch {T * B} steps/update, exit code {rc}, "
+    print(f"(1) [{mode}] embedded cluster: preset {args.preset} ({nets}), {args.variant}, "
+          f"{args.workers} workers x {cfg.num_envs} envs, T={T}, batch {T * B} steps/update, "
+          f"{' '.join(sets) or 'default pacing'}{', pinned CPUs' if pin else ''}, exit code {rc}, "
           f"wall {wall:.0f} s, run dir {out}")
     if len(changes) < 3:
         print(f"    only {len(changes)} updates observed: raise --steps for a steady-state rate")
-        return
+        return None
     (ta, sa), (tb, sb) = changes[0], changes[-1]
     e2e = (sb - sa) / (tb - ta)
     per_update = [(b[0] - a[0]) for a, b in zip(changes, changes[1:])]
     print(f"    end-to-end: {e2e:,.0f} env steps/s trained over {len(changes) - 1} updates "
           f"(median {statistics.median(per_update):.1f} s/update)")
-    if default_nets:
-        print(f"    ratio end-to-end / learner-only = {e2e:,.0f} / {ceiling:,.0f} = {e2e / ceiling:.2f} (target >= 0.8)")
-    else:
-        print("    no ratio: the learner-only ceiling times default-size nets; run with --preset paper")
     from saavn_common.rl.curve import read_curve
 
     rows = read_curve(out)
     if rows:
         print(f"    learner curve: {len(rows)} updates, last steps_per_s {rows[-1].get('steps_per_s', 0):,.0f}")
+    return e2e
 
 
 # --------------------------------------------------------------------------------------------- (3)
@@ -262,7 +287,9 @@ def main() -> None:
     ap.add_argument("--actor-nice", type=int, default=10, help="niceness of workers/evaluator (saavn up's default)")
     ap.add_argument("--num-envs", type=int, default=4, help="environments per worker")
     ap.add_argument("--steps", type=int, default=6000, help="cluster run length in env steps")
-    ap.add_argument("--out", default=None, help="cluster run dir (default: a fresh temp dir)")
+    ap.add_argument("--out", default=None, help="cluster run dirs go under it, one per mode (default: temp dirs)")
+    ap.add_argument("--modes", default="sync", help="comma list of sync (the default pacing), sync-pinned, overlap "
+                    "(2 chunks per worker and version: sampling beside the update, lag 1), overlap-pinned")
     ap.add_argument("--learner-threads", type=int, default=1, help="torch threads of the learner-only ceiling")
     ap.add_argument("--reps", type=int, default=3, help="timed learner-only updates")
     ap.add_argument("--publishers", type=int, default=8)

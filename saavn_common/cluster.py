@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import re
 import signal
 import socket
@@ -79,6 +80,10 @@ class UpOptions:
     actor_nice: int = 10
     """scheduling niceness added to sim workers and the evaluator: on a machine with few cores the learner's update
     (the throughput ceiling) keeps its core, and actors sample with the CPU it leaves (0 = equal priority)."""
+    pin_cpus: bool = False
+    """pin the learner to one CPU and the router, sim workers and evaluator to the others (needs >= 2 CPUs), so
+    actors sampling beside an update never take the learner's core (useful with overlapped pacing,
+    dist.worker_chunks_per_version >= 2; docs/results.md 'Speed: distributed system')."""
     restart_budget: int = 5
     """restarts allowed per child after crashes (backoff 1 s, 2 s, 4 s ... 30 s) before the run fails."""
     insecure: bool = False
@@ -88,6 +93,17 @@ class UpOptions:
     """a child's log rolls over at this size (logs/<child>.log.1 ... .3 kept), so a long run's logs stay bounded."""
     progress_every_s: float = 5.0
     """without a terminal: seconds between progress lines (a terminal gets one line rewritten in place)."""
+
+
+def cpu_split(pin: bool) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """(learner CPUs, everyone else's) for ``--pin-cpus``: the learner gets the last CPU this process may use, the
+    others the rest; ((), ()) when not pinning or with a single CPU (pinning would then only serialise)."""
+    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if not pin or len(allowed) < 2:
+        if pin:
+            log.warning("--pin-cpus needs at least 2 CPUs (this process may use %d): not pinning", len(allowed))
+        return (), ()
+    return (allowed[-1],), tuple(allowed[:-1])
 
 
 def run_id_for(out: Path) -> str:
@@ -158,9 +174,13 @@ class Cluster:
         if not any(s.split("=", 1)[0].strip() == "dist.chunks_per_update" for s in sets):
             sets.insert(0, f"dist.chunks_per_update={o.workers}")  # synchronous: one chunk per worker per update
 
+        learner_cpus, actor_cpus = cpu_split(o.pin_cpus)
+
         def child(name: str, make, nice: int = 0) -> Child:
             port = free_port()
-            return self.sup.add(Child(name, make(port), self.out / "logs" / f"{name}.log", metrics_port=port, nice=nice))
+            cpus = learner_cpus if name == "learner" else actor_cpus
+            return self.sup.add(Child(name, make(port), self.out / "logs" / f"{name}.log", metrics_port=port,
+                                      nice=nice, cpus=cpus))
 
         child("router", lambda port: [sys.executable, "-m", "saavn_common.bus.router", "--listen", self.endpoint,
                                       *secure, "--metrics-port", str(port)])

@@ -14,7 +14,7 @@ def _up(args: argparse.Namespace) -> int:
                      config_file=args.config, overrides=list(args.set), num_envs=args.num_envs,
                      eval_every=args.eval_every, eval_episodes=args.eval_episodes, final_eval=not args.no_final_eval,
                      device=args.device, seed=args.seed, run_id=args.run_id, resume=args.resume,
-                     actor_nice=args.actor_nice, restart_budget=args.restart_budget, make_data=args.make_data,
+                     actor_nice=args.actor_nice, pin_cpus=args.pin_cpus, restart_budget=args.restart_budget, make_data=args.make_data,
                      insecure=args.insecure)
     return Cluster(opts).run()
 
@@ -44,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--actor-nice", type=int, default=10,
                    help="niceness added to sim workers and the evaluator so the learner keeps its core (0 = off)")
+    p.add_argument("--pin-cpus", action="store_true",
+                   help="pin the learner to one CPU and the other children to the rest (with overlapped pacing the "
+                        "actors then never slow the update; needs >= 2 CPUs)")
     p.add_argument("--make-data", action="store_true",
                    help="generate the data preset at --data-root when it is missing or incomplete")
     p.add_argument("--restart-budget", type=int, default=5,

@@ -30,12 +30,17 @@ def _die_with_parent() -> None:
         pass
 
 
-def _prepare_child(nice: int) -> None:
+def _prepare_child(nice: int, cpus: tuple[int, ...] = ()) -> None:
     _die_with_parent()
     if nice:
         try:
             os.nice(nice)
         except OSError:
+            pass
+    if cpus:
+        try:
+            os.sched_setaffinity(0, cpus)
+        except OSError:  # a CPU outside this container's set: run unpinned rather than not at all
             pass
 
 
@@ -51,6 +56,8 @@ class Child:
     proc: subprocess.Popen | None = None
     metrics_port: int = 0
     nice: int = 0
+    cpus: tuple[int, ...] = ()
+    """CPUs this child is pinned to (empty: any)."""
     restarts: int = 0
     """times this child was restarted after a crash."""
     restart_cmd: list[str] | None = None
@@ -153,7 +160,7 @@ class Supervisor:
             self.logs[c.name] = RotatingLog(c.log_path, self.log_max_bytes, self.log_backups)
         c.proc = subprocess.Popen(cmd or c.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                   stdin=subprocess.DEVNULL, env=env, process_group=self.pgid or 0,
-                                  preexec_fn=lambda: _prepare_child(c.nice))
+                                  preexec_fn=lambda: _prepare_child(c.nice, c.cpus))
         c.pump = self.logs[c.name].pump(c.proc.stdout)
         if self.pgid is None:
             self.pgid = c.proc.pid
