@@ -92,34 +92,9 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
 
 
 def plot(res: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import EngFormatter
-
-    from saavn_common.rl.curve import read_curve
+    from bench.learning import plot_curves
 
     colors = {"AVN": "tab:blue", "SA-MDP": "tab:green", "SAAVN:PVC": "tab:red"}
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.2))
-    seen: set[str] = set()
-    for name, r in res["runs"].items():
-        rows = read_curve(Path(r["dir"]))
-        label = None if r["variant"] in seen else r["variant"]
-        seen.add(r["variant"])
-        steps = [x["step"] for x in rows]
-        a1.plot(steps, [x["success"] for x in rows], color=colors.get(r["variant"]), lw=1, alpha=0.8, label=label)
-        a2.plot(steps, [x["return"] for x in rows], color=colors.get(r["variant"]), lw=1, alpha=0.8, label=label)
-    for ax, what in ((a1, "training SR (last 50 episodes)"), (a2, "training return (last 50 episodes)")):
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel(what)
-        ax.xaxis.set_major_formatter(EngFormatter())
-        ax.grid(alpha=0.3)
-    a1.set_ylim(0, 1.02)
-    a1.axhline(res["random"]["clean"]["success"]["mean"], color="gray", ls="--", lw=1,
-               label="random (perfect stopping)")
-    a1.legend(loc="lower right", fontsize=8)
-    fig.suptitle("equal budget on the tiny preset (saavn up, 2 workers): one line per training seed")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    series = [(Path(r["dir"]), r["variant"], colors.get(r["variant"], "tab:gray")) for r in res["runs"].values()]
+    plot_curves(series, res["random"]["clean"]["success"]["mean"], path,
+                "equal budget on the tiny preset (saavn up, 2 workers): one line per training seed")

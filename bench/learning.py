@@ -151,6 +151,19 @@ def report(res: dict, out: Path, report_dir: Path, steps: int, episodes: int, co
 
 
 def plot(res: dict, out: Path, path: Path) -> None:
+    colors = {("avn", "local"): "tab:blue", ("avn", "dist"): "tab:cyan", ("avn", "sync"): "tab:green",
+              ("saavn:PVC", "local"): "tab:red", ("saavn:PVC", "dist"): "tab:orange",
+              ("saavn:PVC", "sync"): "tab:purple", ("sa-mdp", "local"): "tab:olive", ("sa-mdp", "dist"): "tab:brown",
+              ("sa-mdp", "sync"): "tab:pink"}
+    names = {"local": "local", "dist": "saavn up, 2 workers, lag 1", "sync": "saavn up, 2 workers, synchronous"}
+    series = [(out / name, f"{r['variant']} {names[r['path']]}", colors[(r["variant"], r["path"])])
+              for name, r in res["runs"].items()]
+    plot_curves(series, res["random"]["success"]["mean"], path,
+                "tiny preset: AVN and SAAVN:PVC, local and distributed (lag 1 / synchronous), one line per seed")
+
+
+def plot_curves(series: list[tuple[Path, str, str]], random_sr: float, path: Path, title: str) -> None:
+    """Training SR and return against env steps, one line per (run dir, label, colour); one legend entry per label."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -160,29 +173,23 @@ def plot(res: dict, out: Path, path: Path) -> None:
     from saavn_common.rl.curve import read_curve
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.2))
-    colors = {("avn", "local"): "tab:blue", ("avn", "dist"): "tab:cyan", ("avn", "sync"): "tab:green",
-              ("saavn:PVC", "local"): "tab:red", ("saavn:PVC", "dist"): "tab:orange",
-              ("saavn:PVC", "sync"): "tab:purple", ("sa-mdp", "local"): "tab:olive", ("sa-mdp", "dist"): "tab:brown",
-              ("sa-mdp", "sync"): "tab:pink"}
-    names = {"local": "local", "dist": "saavn up, 2 workers, lag 1", "sync": "saavn up, 2 workers, synchronous"}
-    seen = set()
-    for name, r in res["runs"].items():
-        rows = read_curve(out / name)
+    seen: set[str] = set()
+    for d, label, color in series:
+        rows = read_curve(d)
         steps = [x["step"] for x in rows]
-        key = (r["variant"], r["path"])
-        label = None if key in seen else f"{r['variant']} {names[r['path']]}"
-        seen.add(key)
-        a1.plot(steps, [x["success"] for x in rows], color=colors[key], alpha=0.8, lw=1, label=label)
-        a2.plot(steps, [x["return"] for x in rows], color=colors[key], alpha=0.8, lw=1, label=label)
+        shown = None if label in seen else label
+        seen.add(label)
+        a1.plot(steps, [x["success"] for x in rows], color=color, alpha=0.8, lw=1, label=shown)
+        a2.plot(steps, [x["return"] for x in rows], color=color, alpha=0.8, lw=1, label=shown)
     for ax, what in ((a1, "training SR (last 50 episodes)"), (a2, "training return (last 50 episodes)")):
         ax.set_xlabel("environment steps")
         ax.set_ylabel(what)
         ax.xaxis.set_major_formatter(EngFormatter())
         ax.grid(alpha=0.3)
     a1.set_ylim(0, 1.02)
-    a1.axhline(res["random"]["success"]["mean"], color="gray", ls="--", lw=1, label="random (perfect stopping)")
+    a1.axhline(random_sr, color="gray", ls="--", lw=1, label="random (perfect stopping)")
     a1.legend(loc="lower right", fontsize=8)
-    fig.suptitle("tiny preset: AVN and SAAVN:PVC, local and distributed (lag 1 / synchronous), one line per seed")
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
