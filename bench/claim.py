@@ -31,7 +31,7 @@ from bench.machine_info import describe  # noqa: E402
 
 ROWS = ("avn", "samdp", "pvc")  # bench.learning.VARIANTS keys
 LABEL = {"avn": "AVN", "samdp": "SA-MDP", "pvc": "SAAVN:PVC"}
-ENVS = ("clean", "P_fix", "V_fix", "C_fix", "PVC_random")
+ENVS = ("clean", "PVC_fix", "PVC_random")
 SAAVN = "pvc"  # whose learned attackers form the PVC_learned columns
 
 
@@ -41,7 +41,10 @@ def ship(d: Path, dest: Path) -> Path:
 
     from saavn_common.rl.checkpoint import read_checkpoint, write_checkpoint
 
-    st = read_checkpoint(d / "checkpoint.pt", torch.device("cpu"))
+    src = d / "checkpoint.pt"
+    if dest.is_file() and dest.stat().st_mtime >= src.stat().st_mtime:
+        return dest  # up to date: its evaluations stay cached
+    st = read_checkpoint(src, torch.device("cpu"))
     write_checkpoint(dest, {k: v for k, v in st.items() if k not in ("learner", "rng", "actor", "envs")})
     return dest
 
@@ -111,7 +114,9 @@ def main() -> int:
     ap.add_argument("--ship", type=Path, default=Path("docs/results/checkpoints"))
     ap.add_argument("--report", type=Path, default=Path("docs/results/claim"))
     ap.add_argument("--episodes", type=int, default=100, help="test episodes per env and evaluation seed")
-    ap.add_argument("--eval-seeds", type=int, default=3, help="evaluation seeds per env (saavn eval --seeds)")
+    ap.add_argument("--eval-seeds", type=int, default=2, help="evaluation seeds per env (saavn eval --seeds)")
+    ap.add_argument("--eval-only", action="store_true", help="train nothing: ship and score the runs that reached "
+                    "--steps")
     ap.add_argument("--train-only", action="store_true")
     args = ap.parse_args()
     if not (args.data_root / "manifest.json").is_file():
@@ -120,7 +125,10 @@ def main() -> int:
     print(f"machine: {describe()}", flush=True)
     for s in args.seeds:  # seed-major: an interrupted batch still has every variant for its first seeds
         for v in args.variants:
-            train(v, "sync", s, args.steps, args.out, args.data_root)
+            if not args.eval_only:
+                train(v, "sync", s, args.steps, args.out, args.data_root)
+            elif finished_steps(run_dir(args.out, v, "sync", s)) < args.steps:
+                raise SystemExit(f"error: {run_dir(args.out, v, 'sync', s)} has not reached {args.steps} steps")
     if args.train_only:
         return 0
     args.ship.mkdir(parents=True, exist_ok=True)

@@ -44,9 +44,9 @@ def matrix(res: dict, envs: list[str]) -> list[str]:
     g = groups(res)
     best = {e: max(over_seeds(rs, e, "spl")[0] for rs in g.values()) for e in envs}
     lines = ["| trained | seeds | " + " | ".join(envs) + " |", "|---|---|" + "---|" * len(envs)]
-    rnd = res["random"]["clean"]
-    lines.append("| Random | – | " + " | ".join(
-        f"{rnd['spl']['mean']:.3f} / {rnd['reward']['mean']:.1f}" if e == "clean" else "–" for e in envs) + " |")
+    rnd = res["random"]  # played in the first call's envs (clean, fixed, random attackers)
+    lines.append("| Random (perfect stopping) | – | " + " | ".join(
+        f"{rnd[e]['spl']['mean']:.3f} / {rnd[e]['reward']['mean']:.1f}" if e in rnd else "–" for e in envs) + " |")
     for variant, rs in g.items():
         row = []
         for e in envs:
@@ -75,7 +75,7 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
     (args.report / "claim.json").write_text(json.dumps({**meta, **res}, indent=1))
     learned = learned_columns(res)
     table1 = ["clean"]
-    table2 = ["P_fix", "V_fix", "C_fix", "PVC_random", "PVC_learned"]
+    table2 = ["PVC_fix", "PVC_random", "PVC_learned"]
     lines = [f"Commit `{commit}`; `{meta['command']}`; {args.steps} env steps per run (`saavn up --preset tiny "
              f"--workers 2`, synchronous pacing); test split, {args.episodes} episodes × {args.eval_seeds} "
              f"evaluation seeds per cell (sampled actions), final checkpoints (shipped in {args.ship}).", "",
