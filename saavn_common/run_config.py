@@ -75,11 +75,15 @@ PRESETS: dict[str, dict] = {
     # tiny: small nets and short rollouts so a run fits in minutes on 2 CPU cores. lr 2e-3: at 1e-3 AVN reached
     # SR 1.0 but SPL only 0.67 on the test split after 300 k steps (seed 0); 2e-3 sharpens the paths in budget
     # (docs/results.md, bench/learning.py).
-    # audio_scale 0.1: at SoundSpaces' PCM amplitude (env.audio, mean log1p ~5) AVN stayed at SR 0.00-0.04 over 120 k
-    # steps at lr 2e-3 and at 5e-4; with the input scaled by 0.1 (≈ 1/ln 32767) it reached SR 0.98 at 85 k
-    # (docs/evaluation.md 'SoundSpaces-exact inputs').
-    "tiny": {"model": {**dataclasses.asdict(ModelConfig.preset("small")), "audio_scale": 0.1}, "num_envs": 8,
-             "ppo": {"num_steps": 64, "lr": 2e-3, "num_minibatches": 2}},
+    # Inputs and value loss: the earlier saavn settings (unit clip amplitude, resample_poly, zero-padded STFT, value
+    # loss weight 1.0), not SoundSpaces' (the defaults, the paper preset). At SoundSpaces' values (with the PCM-scale
+    # spectrogram scaled by 0.1 before the audio CNN) 3 of 5 AVN / SAAVN:PVC runs had learned at 150 k steps, against
+    # 6 of 6 with these by 150-200 k (docs/results.md 'Tiny preset at SoundSpaces-exact inputs'): in the log domain
+    # the goal's few-dB loudness lead over its neighbours becomes a small offset on a large one. Attacker heads and
+    # category pool follow the defaults (heard pool, 3-way sliding).
+    "tiny": {"model": dataclasses.asdict(ModelConfig.preset("small")), "num_envs": 8,
+             "ppo": {"num_steps": 64, "lr": 2e-3, "num_minibatches": 2, "value_half": 1.0},
+             "env": {"audio": {"amplitude": "unit", "resample": "poly", "stft_pad": "constant"}}},
     "paper": {},
 }
 
