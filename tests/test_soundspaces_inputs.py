@@ -201,7 +201,7 @@ def test_configs_saved_before_the_change_load_with_the_old_behaviour():
     assert cfgmod.from_dict(TrainConfig, {"env": {"max_steps": 10}}).env.audio.amplitude == "pcm"
 
 
-def test_audio_scale_is_a_rescaled_input_and_the_tiny_preset_sets_it():
+def test_audio_scale_is_a_rescaled_input_and_the_presets_inputs():
     from saavn_common.rl.config import ModelConfig
     from saavn_common.rl.networks import AudioCNN
     from saavn_common.run_config import build_config
@@ -212,8 +212,12 @@ def test_audio_scale_is_a_rescaled_input_and_the_tiny_preset_sets_it():
     b.load_state_dict(a.state_dict())                      # same parameters: the scale is not a weight
     x = torch.rand(3, 65, 26, 2) * 12
     assert torch.allclose(a(x), b(0.1 * x), atol=1e-6)
-    assert build_config("tiny", "avn", 10, [], 0, "cpu", None).model.audio_scale == 0.1
-    assert build_config("paper", "avn", 10, [], 0, "cpu", None).model.audio_scale == 1.0   # SoundSpaces
+    tiny, paper = (build_config(p, "avn", 10, [], 0, "cpu", None) for p in ("tiny", "paper"))
+    # tiny: the earlier inputs and value weight (they learn in minutes on 2 cores); paper: SoundSpaces' as they are
+    assert (tiny.env.audio.amplitude, tiny.env.audio.resample, tiny.env.audio.stft_pad) == ("unit", "poly", "constant")
+    assert tiny.ppo.value_half == 1.0 and tiny.model.audio_scale == 1.0
+    assert (paper.env.audio.amplitude, paper.env.audio.resample, paper.env.audio.stft_pad) == ("pcm", "fft", "reflect")
+    assert paper.ppo.value_half == 0.5 and paper.model.audio_scale == 1.0
     old = _strip_new_keys(cfgmod.to_dict(build_config("tiny", "avn", 10, [], 0, "cpu", None)))
     old["model"].pop("audio_scale")
     assert load_saved(old).model.audio_scale == 1.0        # runs from before: the spectrogram as it was
