@@ -31,7 +31,7 @@ from bench.machine_info import describe  # noqa: E402
 
 ROWS = ("avn", "samdp", "pvc")  # bench.learning.VARIANTS keys
 LABEL = {"avn": "AVN", "samdp": "SA-MDP", "pvc": "SAAVN:PVC"}
-ENVS = ("clean", "PVC_fix", "PVC_random")
+ENVS = ("clean", "PVC_random")
 SAAVN = "pvc"  # whose learned attackers form the PVC_learned columns
 
 
@@ -42,10 +42,12 @@ def ship(d: Path, dest: Path) -> Path:
     from saavn_common.rl.checkpoint import read_checkpoint, write_checkpoint
 
     src = d / "checkpoint.pt"
-    if dest.is_file() and dest.stat().st_mtime >= src.stat().st_mtime:
-        return dest  # up to date: its evaluations stay cached
+    origin = {"path": str(src.resolve()), "mtime": src.stat().st_mtime}
+    if dest.is_file() and read_checkpoint(dest, torch.device("cpu")).get("shipped_from") == origin:
+        return dest  # the same run's same checkpoint: its evaluations stay cached
     st = read_checkpoint(src, torch.device("cpu"))
-    write_checkpoint(dest, {k: v for k, v in st.items() if k not in ("learner", "rng", "actor", "envs")})
+    write_checkpoint(dest, {**{k: v for k, v in st.items() if k not in ("learner", "rng", "actor", "envs")},
+                            "shipped_from": origin})
     return dest
 
 
@@ -59,15 +61,16 @@ def saavn_eval(ckpt: Path, envs: str, args: argparse.Namespace, cache: Path, att
     if baseline:
         cmd += ["--random-baseline"]
     key = " ".join(cmd)
+    stamp = [ckpt.stat().st_mtime, attacker.stat().st_mtime if attacker is not None else None]
     if cache.is_file():
         hit = json.loads(cache.read_text())
-        if hit.get("cmd") == key and hit.get("mtime") == ckpt.stat().st_mtime:
+        if hit.get("cmd") == key and hit.get("mtime") == stamp:
             return hit["result"]
     out = subprocess.run([sys.executable, "-m", "saavn_common.cli", *cmd[1:]], capture_output=True, text=True)
     if out.returncode != 0:
         raise SystemExit(f"error: {key} exited {out.returncode}: {out.stderr.strip().splitlines()[-1:]}")
     result = json.loads(out.stdout)
-    cache.write_text(json.dumps({"cmd": key, "mtime": ckpt.stat().st_mtime, "result": result}))
+    cache.write_text(json.dumps({"cmd": key, "mtime": stamp, "result": result}))
     return result
 
 

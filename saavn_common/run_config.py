@@ -78,7 +78,7 @@ PRESETS: dict[str, dict] = {
     # Inputs and value loss: the earlier saavn settings (unit clip amplitude, resample_poly, zero-padded STFT, value
     # loss weight 1.0), not SoundSpaces' (the defaults, the paper preset). At SoundSpaces' values (with the PCM-scale
     # spectrogram scaled by 0.1 before the audio CNN) 3 of 5 AVN / SAAVN:PVC runs had learned at 150 k steps, against
-    # 6 of 6 with these by 150-200 k (docs/results.md 'Tiny preset at SoundSpaces-exact inputs'): in the log domain
+    # 6 of 6 with these by 150 k (docs/results.md 'Tiny preset at SoundSpaces-exact inputs'): in the log domain
     # the goal's few-dB loudness lead over its neighbours becomes a small offset on a large one. Attacker heads and
     # category pool follow the defaults (heard pool, 3-way sliding).
     "tiny": {"model": dataclasses.asdict(ModelConfig.preset("small")), "num_envs": 8,
