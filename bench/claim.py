@@ -126,18 +126,24 @@ def main() -> int:
         subprocess.check_call([sys.executable, "-m", "saavn_common.cli", "data", "make", "--preset", "tiny", "--out",
                                str(args.data_root)])
     print(f"machine: {describe()}", flush=True)
+    missing = []
     for s in args.seeds:  # seed-major: an interrupted batch still has every variant for its first seeds
         for v in args.variants:
             if not args.eval_only:
                 train(v, "sync", s, args.steps, args.out, args.data_root)
             elif finished_steps(run_dir(args.out, v, "sync", s)) < args.steps:
-                raise SystemExit(f"error: {run_dir(args.out, v, 'sync', s)} has not reached {args.steps} steps")
+                missing.append(f"{v}-s{s}")
     if args.train_only:
         return 0
+    if missing:
+        print(f"not trained to {args.steps} steps (left out): {', '.join(missing)}", flush=True)
     args.ship.mkdir(parents=True, exist_ok=True)
     shipped = {(v, s): ship(run_dir(args.out, v, "sync", s), args.ship / f"{v}-s{s}.pt")
-               for v in args.variants for s in args.seeds}
+               for v in args.variants for s in args.seeds if f"{v}-s{s}" not in missing}
+    if not any(v == SAAVN for v, _ in shipped):
+        raise SystemExit(f"error: no {LABEL[SAAVN]} run reached {args.steps} steps: no learned attacker to play")
     res = evaluate(args, shipped)
+    res["missing"] = missing
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     from bench.claim_report import write_report
 

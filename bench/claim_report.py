@@ -75,7 +75,7 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
     (args.report / "claim.json").write_text(json.dumps({**meta, **res}, indent=1))
     learned = learned_columns(res)
     table1 = ["clean"]
-    table2 = ["PVC_fix", "PVC_random", "PVC_learned"]
+    table2 = ["PVC_random", "PVC_learned"]
     lines = [f"Commit `{commit}`; `{meta['command']}`; {args.steps} env steps per run (`saavn up --preset tiny "
              f"--workers 2`, synchronous pacing); test split, {args.episodes} episodes × {args.eval_seeds} "
              f"evaluation seeds per cell (sampled actions), final checkpoints (shipped in {args.ship}).", "",
@@ -83,9 +83,11 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
              "Cells: SPL / R_mean, mean ± s.e. over training seeds; best SPL per column in bold. PVC_learned = the "
              "mean over the SAAVN:PVC seeds' learned attackers (each run faces every one of them via "
              "`saavn eval --attacker-from`).", "", "Clean (Table 1):", "", *matrix(res, table1), "",
-             "Attacked (Table 2; fixed values V = 0.1, C = person6, P = constant action after a random start):", "",
+             "Attacked (Table 2: the random attacker and the learned ones):", "",
              *matrix(res, table2), "", "Against each SAAVN seed's learned attacker:", "", *matrix(res, learned), "",
              "Per run (SR / SPL):", "", *per_seed(res, table1 + table2)]
+    if res.get("missing"):
+        lines += ["", f"Not trained to {args.steps} steps, left out: {', '.join(res['missing'])}."]
     (args.report / "claim.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     plot(res, args.report / "claim_curves.png")
