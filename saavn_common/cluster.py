@@ -82,8 +82,8 @@ class UpOptions:
     (the throughput ceiling) keeps its core, and actors sample with the CPU it leaves (0 = equal priority)."""
     pin_cpus: bool = False
     """pin the learner to one CPU and the router, sim workers and evaluator to the others (needs >= 2 CPUs), so
-    actors sampling beside an update never take the learner's core (useful with overlapped pacing,
-    dist.worker_chunks_per_version >= 2; docs/results.md 'Speed: distributed system')."""
+    actors never take the learner's core. For many-core hosts: on 2 CPUs it did not help (0.76-0.79 of the
+    learner ceiling against 0.80-0.81 unpinned, docs/results.md 'Speed: distributed system')."""
     restart_budget: int = 5
     """restarts allowed per child after crashes (backoff 1 s, 2 s, 4 s ... 30 s) before the run fails."""
     insecure: bool = False

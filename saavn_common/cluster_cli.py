@@ -45,8 +45,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--actor-nice", type=int, default=10,
                    help="niceness added to sim workers and the evaluator so the learner keeps its core (0 = off)")
     p.add_argument("--pin-cpus", action="store_true",
-                   help="pin the learner to one CPU and the other children to the rest (with overlapped pacing the "
-                        "actors then never slow the update; needs >= 2 CPUs)")
+                   help="pin the learner to one CPU and the other children to the rest (for many-core hosts; "
+                        "no gain measured on 2 CPUs; needs >= 2 CPUs)")
     p.add_argument("--make-data", action="store_true",
                    help="generate the data preset at --data-root when it is missing or incomplete")
     p.add_argument("--restart-budget", type=int, default=5,
