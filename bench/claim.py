@@ -1,6 +1,6 @@
 """The paper's main claim at equal budget: AVN, SA-MDP and SAAVN:PVC, same env steps, several seeds, each trained
 with `saavn up` (router, learner, 2 sim workers, synchronous pacing) on the tiny preset, then scored by `saavn eval`
-in the same run-independent environments — clean (Table 1), the fixed and random attackers, and **every** run
+in the same run-independent environments — clean (Table 1), the random attacker, and **every** run
 against **each** SAAVN seed's learned attacker (Table 2's PVC_learned column, via ``--attacker-from``).
 
     python bench/claim.py --seeds 0 1 2 --steps 150000 --out runs/claim \
