@@ -81,8 +81,11 @@ PRESETS: dict[str, dict] = {
     # 6 of 6 with these by 150 k (docs/results.md 'Tiny preset at SoundSpaces-exact inputs'): in the log domain
     # the goal's few-dB loudness lead over its neighbours becomes a small offset on a large one. Attacker heads and
     # category pool follow the defaults (heard pool, 3-way sliding).
+    # SA-MDP ε 0.05: the default 0.5 is sized for the PCM-scale spectrogram (std 3.18 log1p units over random
+    # walks on data/tiny); at unit amplitude the std is 0.29, so 0.5 was 1.7 σ on every bin and SA-MDP never
+    # learned (clean SPL 0.04 at 300 k). 0.05 keeps the default's ratio ε/σ ≈ 0.16.
     "tiny": {"model": dataclasses.asdict(ModelConfig.preset("small")), "num_envs": 8,
-             "ppo": {"num_steps": 64, "lr": 2e-3, "num_minibatches": 2, "value_half": 1.0},
+             "ppo": {"num_steps": 64, "lr": 2e-3, "num_minibatches": 2, "value_half": 1.0, "sa_epsilon": 0.05},
              "env": {"audio": {"amplitude": "unit", "resample": "poly", "stft_pad": "constant"}}},
     "paper": {},
 }
