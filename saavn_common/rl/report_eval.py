@@ -64,7 +64,7 @@ def default_attacked_env(has_attacker: bool) -> str:
 def record_pairs(res: RunResults, plan: EvalPlan, episodes: int, attacked: str | None) -> list[tuple]:
     """[(clean (EpisodeRecord, scene dict), attacked (..))] of the first ``episodes`` episodes of the split, the
     same start/goal pairs in both envs (sequential order, same seed)."""
-    from services.evaluator.sampling import EpisodeSampler  # the evaluator's recorder of sampled episodes
+    from .episode_sampler import EpisodeSampler
 
     from ..bus.recording import scene_record
     from ..data import SoundSpacesData

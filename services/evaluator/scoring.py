@@ -30,7 +30,7 @@ from saavn_common.rl import eval_envs as envmod
 from .plot import plot_learning_curve
 from saavn_common.rl.eval_results import BASELINE, BASELINE_VERSION, ResultRow, ResultsStore
 from .runspec import RunSpec, build_nets, load_weights, needs_attacker
-from .sampling import EpisodeSampler
+from saavn_common.rl.episode_sampler import EpisodeSampler
 from saavn_common.rl.eval_table import render_report
 
 log = logging.getLogger("saavn.evaluator")

@@ -21,13 +21,13 @@ from saavn_common.bus.channels import RunBus
 from saavn_common.bus.telemetry import EvaluatorMetrics
 from saavn_common.bus.wire import Control, Heartbeat, Weights
 from saavn_common.errors import UserError
+from saavn_common.rl import eval_envs as envmod
+from saavn_common.rl.episode_sampler import Interrupted
+from saavn_common.rl.eval_results import ResultRow
 from saavn_common.service import Inbox, Service, fetch_run_config
 
-from saavn_common.rl import eval_envs as envmod
 from .options import EvaluatorOptions
-from saavn_common.rl.eval_results import ResultRow
 from .runspec import RunSpec
-from .sampling import Interrupted
 from .scoring import Request, Scorer
 
 log = logging.getLogger("saavn.evaluator")
