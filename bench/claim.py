@@ -29,8 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench.learning import finished_steps, run_dir, train  # noqa: E402
 from bench.machine_info import describe  # noqa: E402
 
-ROWS = ("avn", "samdp", "pvc")  # bench.learning.VARIANTS keys
-LABEL = {"avn": "AVN", "samdp": "SA-MDP", "pvc": "SAAVN:PVC"}
+ROWS = ("avn", "samdp", "pvc", "pv01")  # bench.learning.VARIANTS keys
+LABEL = {"avn": "AVN", "samdp": "SA-MDP", "pvc": "SAAVN:PVC", "pv01": "SAAVN:P,V=0.1,C=person6"}
 ENVS = ("clean", "PVC_random")
 SAAVN = "pvc"  # whose learned attackers form the PVC_learned columns
 

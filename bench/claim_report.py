@@ -96,7 +96,7 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
 def plot(res: dict, path: Path) -> None:
     from bench.learning import plot_curves
 
-    colors = {"AVN": "tab:blue", "SA-MDP": "tab:green", "SAAVN:PVC": "tab:red"}
+    colors = {"AVN": "tab:blue", "SA-MDP": "tab:green", "SAAVN:PVC": "tab:red", "SAAVN:P,V=0.1,C=person6": "tab:purple"}
     series = [(Path(r["dir"]), r["variant"], colors.get(r["variant"], "tab:gray")) for r in res["runs"].values()]
     plot_curves(series, res["random"]["clean"]["success"]["mean"], path,
                 "equal budget on the tiny preset (saavn up, 2 workers): one line per training seed")

@@ -30,7 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.machine_info import describe  # noqa: E402
 
-VARIANTS = {"avn": "avn", "pvc": "saavn:PVC", "samdp": "sa-mdp"}  # samdp: bench/claim.py's third row
+# samdp, pv01: bench/claim.py's other rows (pv01: the paper's Table 1 SAAVN, position learned, V = 0.1, C = person6)
+VARIANTS = {"avn": "avn", "pvc": "saavn:PVC", "samdp": "sa-mdp", "pv01": "saavn:P,V=0.1,C=person6"}
 PATHS = ("local", "dist", "sync")
 # `saavn up` with 2 workers, paced two ways: dist = overlapped (2 chunks per worker and version: sampling goes on
 # during the update, nearly every update at lag 1; the default before e07b275), sync = synchronous (one chunk per
@@ -156,7 +157,7 @@ def plot(res: dict, out: Path, path: Path) -> None:
               ("saavn:PVC", "sync"): "tab:purple", ("sa-mdp", "local"): "tab:olive", ("sa-mdp", "dist"): "tab:brown",
               ("sa-mdp", "sync"): "tab:pink"}
     names = {"local": "local", "dist": "saavn up, 2 workers, lag 1", "sync": "saavn up, 2 workers, synchronous"}
-    series = [(out / name, f"{r['variant']} {names[r['path']]}", colors[(r["variant"], r["path"])])
+    series = [(out / name, f"{r['variant']} {names[r['path']]}", colors.get((r["variant"], r["path"]), "tab:gray"))
               for name, r in res["runs"].items()]
     plot_curves(series, res["random"]["success"]["mean"], path,
                 "tiny preset: AVN and SAAVN:PVC, local and distributed (lag 1 / synchronous), one line per seed")

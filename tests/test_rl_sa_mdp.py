@@ -44,3 +44,39 @@ def test_sa_regularizer_is_differentiable_and_nonnegative():
     assert float(reg.detach()) >= 0
     reg.backward()
     assert float(agent.actor.weight.grad.abs().max()) > 0
+
+
+def _spectrogram_std(tree, audio) -> float:
+    """Spread of the agent's spectrogram over random walks (3 episodes × 20 steps) at the given audio settings."""
+    import numpy as np
+
+    from saavn_common.data import SoundSpacesData
+    from saavn_common.env.config import EnvConfig
+    from saavn_common.env.gym_env import SaavnGymEnv
+
+    env = SaavnGymEnv(SoundSpacesData(tree, "mp3d"), "train_telephone", EnvConfig(audio=audio), seed=0)
+    rng, xs = np.random.default_rng(0), []
+    for ep in range(3):
+        obs, _ = env.reset(seed=ep)
+        for _ in range(20):
+            xs.append(obs["spectrogram"])
+            obs, _, done, trunc, _ = env.step(int(rng.integers(1, 4)))
+            if done or trunc:
+                break
+    return float(np.std(np.stack(xs)))
+
+
+def test_tiny_preset_epsilon_is_as_strong_relative_to_its_input_as_the_default(tmp_path_factory):
+    """SA-MDP's ε is in spectrogram units: the tiny preset's unit-amplitude spectrogram is ~10× narrower than the
+    default PCM-scale one, so its ε must shrink with it (at the default 0.5 it was 1.7 σ: SA-MDP never learned)."""
+    from saavn_common.run_config import build_config
+
+    from shared_trees import tiny_four_episode_tree
+
+    tree = tiny_four_episode_tree(tmp_path_factory)
+    ratio = {}
+    for preset in ("tiny", "paper"):
+        cfg = build_config(preset, "sa-mdp", 1000, [], 0, "cpu", None)
+        ratio[preset] = cfg.ppo.sa_epsilon / _spectrogram_std(tree, cfg.env.audio)
+    assert 0.05 < ratio["paper"] < 0.5, ratio  # the default: a perturbation well inside the signal's spread
+    assert 0.5 < ratio["tiny"] / ratio["paper"] < 2.0, ratio
