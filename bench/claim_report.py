@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from bench.machine_info import describe
+from saavn_common.config import to_dict
+from saavn_common.run_config import load_saved
 
 
 def over_seeds(runs: list[dict], env: str, metric: str) -> tuple[float, float]:
@@ -67,6 +69,36 @@ def per_seed(res: dict, envs: list[str]) -> list[str]:
     return lines
 
 
+def _flat(d: dict, prefix: str = "") -> dict[str, object]:
+    out: dict[str, object] = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+def config_differences(res: dict) -> list[str]:
+    """The training-config keys whose values differ between the runs (from each run's config.json), per variant:
+    so a table says exactly how its rows were trained apart from the variant itself."""
+    configs = {}
+    for name, r in res["runs"].items():
+        f = Path(r["dir"]) / "config.json"
+        if f.is_file():  # as the run was trained: keys it predates at their earlier values, the rest at defaults
+            configs[name] = _flat(to_dict(load_saved(json.loads(f.read_text()))))
+    keys = sorted({k for c in configs.values() for k in c} - {"seed", "variant"})
+    differing = [k for k in keys if len({json.dumps(c.get(k)) for c in configs.values()}) > 1]
+    if not differing:
+        return ["Training configs: identical across runs apart from the variant and the seed."]
+    lines = ["Training-config keys that differ between runs (apart from the variant and the seed):", "",
+             "| variant | " + " | ".join(f"`{k}`" for k in differing) + " |", "|---|" + "---|" * len(differing)]
+    seen = set()
+    for name, c in configs.items():
+        row = f"| {res['runs'][name]['variant']} | " + " | ".join(json.dumps(c.get(k)) for k in differing) + " |"
+        if row not in seen:
+            seen.add(row)
+            lines.append(row)
+    return lines
+
+
 def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[str]) -> None:
     with_learned_mean(res)
     args.report.mkdir(parents=True, exist_ok=True)
@@ -85,7 +117,7 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
              "`saavn eval --attacker-from`).", "", "Clean (Table 1):", "", *matrix(res, table1), "",
              "Attacked (Table 2: the random attacker and the learned ones):", "",
              *matrix(res, table2), "", "Against each SAAVN seed's learned attacker:", "", *matrix(res, learned), "",
-             "Per run (SR / SPL):", "", *per_seed(res, table1 + table2)]
+             "Per run (SR / SPL):", "", *per_seed(res, table1 + table2), "", *config_differences(res)]
     if res.get("missing"):
         lines += ["", f"Not trained to {args.steps} steps, left out: {', '.join(res['missing'])}."]
     (args.report / "claim.md").write_text("\n".join(lines) + "\n")
