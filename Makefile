@@ -21,14 +21,10 @@ install: $(STAMP)
 # Main job on the embedded default: tiny procedural data (resumable: skipped once complete), then the distributed
 # run on this machine (router, learner, 2 sim workers, evaluator as processes over Zenoh; ~5 min on 2 cores) and
 # the final evaluation table (clean and each attacked environment). Re-running continues/finishes the same run.
-# The evaluator scores every EVAL_EVERY-th version on the val split while training runs: every 5th kept it busy
-# for the whole run (57 evaluations of ~6 s each), a third of the 2 cores the learner and workers need.
 STEPS ?= 150000
-EVAL_EVERY ?= 30
 run: $(STAMP)
 	$(BIN)/saavn data make --preset tiny --out $(DATA)
-	$(BIN)/saavn up --preset tiny --variant saavn:PVC --workers 2 --steps $(STEPS) --eval-every $(EVAL_EVERY) \
-		--data-root $(DATA) --out $(RUN) --resume
+	$(BIN)/saavn up --preset tiny --variant saavn:PVC --workers 2 --steps $(STEPS) --data-root $(DATA) --out $(RUN) --resume
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q -m "not slow and not learning and not faults and not compose" tests
