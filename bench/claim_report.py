@@ -53,7 +53,8 @@ def matrix(res: dict, envs: list[str]) -> list[str]:
         row = []
         for e in envs:
             (spl, spl_se), (rm, rm_se) = over_seeds(rs, e, "spl"), over_seeds(rs, e, "reward")
-            cell = f"{spl:.3f} ± {spl_se:.3f} / {rm:.1f} ± {rm_se:.1f}"
+            # one seed has no spread over seeds to show (its cell's own s.e. is over episodes: claim.json)
+            cell = f"{spl:.3f} ± {spl_se:.3f} / {rm:.1f} ± {rm_se:.1f}" if len(rs) > 1 else f"{spl:.3f} / {rm:.1f}"
             row.append(f"**{cell}**" if spl == best[e] else cell)
         lines.append(f"| {variant} | {len(rs)} | " + " | ".join(row) + " |")
     return lines
