@@ -23,15 +23,15 @@ from saavn_common.data import SoundSpacesData
 from saavn_common.device import resolve_device
 from saavn_common.env.vector import VectorEnv
 from saavn_common.errors import ConfigError
+from saavn_common.rl import eval_envs as envmod
 from saavn_common.rl.checkpoint import write_checkpoint
+from saavn_common.rl.episode_sampler import EpisodeSampler
+from saavn_common.rl.eval_results import BASELINE, BASELINE_VERSION, ResultRow, ResultsStore
+from saavn_common.rl.eval_table import render_report
 from saavn_common.rl.evaluation import evaluate
 
-from saavn_common.rl import eval_envs as envmod
 from .plot import plot_learning_curve
-from saavn_common.rl.eval_results import BASELINE, BASELINE_VERSION, ResultRow, ResultsStore
 from .runspec import RunSpec, build_nets, load_weights, needs_attacker
-from saavn_common.rl.episode_sampler import EpisodeSampler
-from saavn_common.rl.eval_table import render_report
 
 log = logging.getLogger("saavn.evaluator")
 
