@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 # Main job on the embedded default: tiny procedural data (resumable: skipped once complete), then the distributed
-# run on this machine (router, learner, 2 sim workers, evaluator as processes over Zenoh; ~5 min on 2 cores) and
+# run on this machine (router, learner, 2 sim workers, evaluator as processes over Zenoh; ~8 min on 2 cores) and
 # the final evaluation table (clean and each attacked environment). Re-running continues/finishes the same run.
 STEPS ?= 150000
 run: $(STAMP)

@@ -3,7 +3,7 @@ with `saavn up` (router, learner, 2 sim workers, synchronous pacing) on the tiny
 in the same run-independent environments — clean (Table 1), the random attacker, and **every** run
 against **each** SAAVN seed's learned attacker (Table 2's PVC_learned column, via ``--attacker-from``).
 
-    python bench/claim.py --seeds 0 1 2 --steps 150000 --out runs/claim \
+    python bench/claim.py --seeds 0 1 2 --steps 300000 --variants avn samdp pvc pv01 --out runs/learning \
         --ship docs/results/checkpoints --report docs/results/claim
 
 Writes:
