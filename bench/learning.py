@@ -51,27 +51,39 @@ def finished_steps(d: Path) -> int:
     return int(rows[-1]["step"]) if rows else 0
 
 
-def train_cmd(variant: str, path: str, seed: int, steps: int, d: Path, data_root: Path) -> list[str]:
+def train_cmd(variant: str, path: str, seed: int, steps: int, d: Path, data_root: Path, preset: str = "tiny",
+              up_args: tuple[str, ...] = ("--eval-every", "100000")) -> list[str]:
+    """The training command of one run; ``up_args`` are the `saavn up` evaluator flags (default: no periodic
+    evaluation, which keeps the CPU for training; bench/claim.py --preset heldout scores the val split for best.pt)."""
     saavn = [sys.executable, "-m", "saavn_common.cli"]
     resume = ["--resume"] if (d / "checkpoint.pt").exists() else []
     if path == "local":
         if resume:
             return [*saavn, "train", "--local", "--out", str(d), "--data-root", str(data_root), "--steps",
                     str(steps), "--no-eval", *resume]
-        return [*saavn, "train", "--local", "--preset", "tiny", "--variant", VARIANTS[variant], "--steps", str(steps),
+        return [*saavn, "train", "--local", "--preset", preset, "--variant", VARIANTS[variant], "--steps", str(steps),
                 "--seed", str(seed), "--out", str(d), "--data-root", str(data_root), "--no-eval",
                 "--set", "log_every=50"]
-    return [*saavn, "up", "--preset", "tiny", "--variant", VARIANTS[variant], "--workers", "2", "--steps", str(steps),
-            "--seed", str(seed), "--out", str(d), "--data-root", str(data_root), "--eval-every", "100000",
-            "--no-final-eval", *resume, *PACING[path]]
+    return [*saavn, "up", "--preset", preset, "--variant", VARIANTS[variant], "--workers", "2", "--steps", str(steps),
+            "--seed", str(seed), "--out", str(d), "--data-root", str(data_root), *up_args,
+            "--no-final-eval", *resume, *PACING[path], *extra_sets(variant)]
 
 
-def train(variant: str, path: str, seed: int, steps: int, out: Path, data_root: Path) -> float:
+EXTRA_SETS: dict[str, list[str]] = {}
+"""variant key -> extra --set flags of its training command (bench/claim.py's variants beyond VARIANTS' own)."""
+
+
+def extra_sets(variant: str) -> list[str]:
+    return list(EXTRA_SETS.get(variant, []))
+
+
+def train(variant: str, path: str, seed: int, steps: int, out: Path, data_root: Path, preset: str = "tiny",
+          up_args: tuple[str, ...] = ("--eval-every", "100000")) -> float:
     d = run_dir(out, variant, path, seed)
     if finished_steps(d) >= steps:
         return float(json.loads((d / "wall.json").read_text())["wall_s"]) if (d / "wall.json").is_file() else 0.0
     d.mkdir(parents=True, exist_ok=True)
-    cmd = train_cmd(variant, path, seed, steps, d, data_root)
+    cmd = train_cmd(variant, path, seed, steps, d, data_root, preset, up_args)
     t0 = time.time()
     with open(d / "bench.log", "ab") as log:
         rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,

@@ -65,6 +65,9 @@ class UpOptions:
     """the evaluator scores every E-th weight version (validation split)."""
     eval_episodes: int = 8
     """episodes per evaluation environment (periodic and final)."""
+    eval_envs: str | None = None
+    """the evaluator's periodic environments (default: its own, clean and the attacked ones); e.g. 'clean' when only
+    the validation checkpoint selection (checkpoints/best.pt, by clean SPL) is wanted during training."""
     final_eval: bool = True
     """ask the evaluator for the test split once the learner is done, and print the table."""
     final_eval_timeout_s: float = 900.0
@@ -196,7 +199,8 @@ class Cluster:
                 **common, seed=o.seed * 1000 + i + 1, num_envs=o.num_envs, metrics_port=port).command(*bus),
                   nice=o.actor_nice)
         child("evaluator", lambda port: EvaluatorOptions(
-            **common, out=self.out, every=o.eval_every, episodes=o.eval_episodes, metrics_port=port).command(*bus),
+            **common, out=self.out, every=o.eval_every, episodes=o.eval_episodes, metrics_port=port,
+            **({"envs": o.eval_envs} if o.eval_envs else {})).command(*bus),
               nice=o.actor_nice)
 
     def _wait_router(self, c: Child, timeout_s: float = 30.0) -> None:

@@ -12,7 +12,7 @@ def _up(args: argparse.Namespace) -> int:
     opts = UpOptions(out=Path(args.out), preset=args.preset, variant=args.variant, workers=args.workers,
                      steps=args.steps, data_root=Path(args.data_root) if args.data_root else None,
                      config_file=args.config, overrides=list(args.set), num_envs=args.num_envs,
-                     eval_every=args.eval_every, eval_episodes=args.eval_episodes, final_eval=not args.no_final_eval,
+                     eval_every=args.eval_every, eval_episodes=args.eval_episodes, eval_envs=args.eval_envs, final_eval=not args.no_final_eval,
                      device=args.device, seed=args.seed, run_id=args.run_id, resume=args.resume,
                      actor_nice=args.actor_nice, pin_cpus=args.pin_cpus, restart_budget=args.restart_budget, make_data=args.make_data,
                      insecure=args.insecure)
@@ -24,7 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               description="Starts the distributed run on this machine, shows one live progress "
                                           "line, stops at --steps or on Ctrl-C (the learner checkpoints) and prints "
                                           "the final evaluation table. Children log to RUN_DIR/logs/<name>.log.")
-    p.add_argument("--preset", default="tiny", help="tiny (small nets; generates data/tiny if missing) or paper")
+    p.add_argument("--preset", default="tiny", help="tiny (small nets; generates data/tiny if missing), heldout "
+                   "(the held-out-scene benchmark: small nets, SoundSpaces inputs, data/heldout) or paper")
     p.add_argument("--variant", default="saavn:PVC", help="avn, saavn:P|V|C|PVC[,V=0.1,C=person6], idl, sa-mdp")
     p.add_argument("--workers", type=int, default=2, help="sim worker processes (default 2)")
     p.add_argument("--steps", type=int, required=True, help="environment steps to train")
@@ -37,6 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="config override, e.g. --set ppo.lr=5e-4 --set dist.max_policy_lag=2 (repeatable)")
     p.add_argument("--eval-every", type=int, default=5, help="evaluate every E weight versions (val split)")
     p.add_argument("--eval-episodes", type=int, default=8, help="episodes per evaluation environment")
+    p.add_argument("--eval-envs", default=None, help="the evaluator's periodic environments, e.g. clean (default: "
+                   "clean and the attacked ones); best.pt is chosen by clean SPL on the val split")
     p.add_argument("--no-final-eval", action="store_true", help="skip the final test-split evaluation")
     p.add_argument("--device", default="auto", help="learner device: auto (CUDA when present), cpu, cuda")
     p.add_argument("--seed", type=int, default=0)

@@ -87,6 +87,11 @@ PRESETS: dict[str, dict] = {
     "tiny": {"model": dataclasses.asdict(ModelConfig.preset("small")), "num_envs": 8,
              "ppo": {"num_steps": 64, "lr": 2e-3, "num_minibatches": 2, "value_half": 1.0, "sa_epsilon": 0.05},
              "env": {"audio": {"amplitude": "unit", "resample": "poly", "stft_pad": "constant"}}},
+    # heldout: the held-out-scene benchmark (data preset `heldout`: 14 training, 4 validation, 6 test houses).
+    # Tiny's nets and PPO batch, but SoundSpaces' own inputs and value loss (the defaults, as the paper preset), so
+    # its numbers are about the paper's setting, not tiny's earlier input settings.
+    "heldout": {"model": dataclasses.asdict(ModelConfig.preset("small")), "num_envs": 8,
+                "ppo": {"num_steps": 64, "lr": 2e-3, "num_minibatches": 2}},
     "paper": {},
 }
 

@@ -116,3 +116,13 @@ def test_attacker_spec_parsing():
         AttackerConfig.parse("pos=sideways")
     with pytest.raises(ConfigError):
         AttackerConfig.parse("colour=red")
+
+
+def test_heard_plus_goal_pool_lets_the_attacker_play_the_goals_own_sound():
+    decoy = _venv(AttackerConfig(cat="random", cat_pool="heard+goal", cat_head="heard+goal"))
+    tel = decoy.source.sounds.index("telephone")
+    fan = decoy.source.sounds.index("fan")
+    _, applied, _ = _run(decoy, 80)
+    played = set(np.unique(applied[..., 2]).tolist())
+    assert tel in played and fan not in played and len(played) == 3   # the 2 heard sounds and the goal's
+    assert decoy.head_sizes["cat"] == 3   # a learned head can choose the decoy too

@@ -43,7 +43,7 @@ def test_protocol_envs_are_identical_across_variants():
     att = seen["P_fix"][0].attacker
     assert (att.pos, att.vol, att.cat, att.vol_fix, att.cat_fix, att.pos_fix_action) == \
         ("fix", "fix", "fix", 0.1, "person6", 0)
-    assert (att.vol_motion, att.cat_pool, att.unheard) == ("skipping", "all", [])
+    assert (att.vol_motion, att.cat_pool, att.unheard) == ("skipping", "heard", [])
     assert seen["P_fix"][0].max_steps == 40 and seen["clean"][0].num_attackers == 0  # rewards/limits: the run's
 
 
@@ -112,3 +112,19 @@ def test_fixed_position_is_a_constant_action_after_a_random_start():
         assert (info["attacker_applied"][:, 0, 0] == 0).all()
     venv.close()
     assert all(inside) and len(set(starts)) > 1  # constant within an episode, random start across episodes
+
+
+def test_seen_columns_draw_categories_from_the_training_pool_and_unseen_ones_from_the_held_out_sounds():
+    v = parse_variant("saavn:PVC")
+    base = EnvConfig(attacker=AttackerConfig(pos="learned", vol="learned", cat="learned"))
+    by = {e.name: e for e in envmod.resolve(["C_random", "PVC_learned", "PVC_learned[unseen]", "C_fix[unseen]"],
+                                            base, v, 1)}
+    assert by["C_random"].cfg.attacker.cat_pool == "heard"        # no goal sound, no held-out sound
+    assert by["PVC_learned"].cfg.attacker.cat == "learned"
+    unseen = by["PVC_learned[unseen]"]
+    assert (unseen.cfg.attacker.pos, unseen.cfg.attacker.vol) == ("learned", "learned")
+    assert (unseen.cfg.attacker.cat, unseen.cfg.attacker.cat_pool) == ("random", "unheard")
+    assert unseen.uses_attacker_net and "C random unseen" in unseen.description
+    assert by["C_fix[unseen]"].cfg.attacker.cat == "random"
+    with pytest.raises(ConfigError, match="unknown setting 'unseen=1'"):
+        envmod.resolve(["PVC_learned[unseen=1]"], base, v, 1)

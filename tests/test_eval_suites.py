@@ -32,6 +32,7 @@ EXPECTED = {
     + [f"P_random[V={v}]" for v in (0.1, 0.3, 0.5, 0.7, 0.9)],
     "strength_fix": [f"PVC_fix[V={v}]" for v in (0.1, 0.3, 0.5, 0.7, 0.9)],
     "paper": list(envmod.PROTOCOL_ENVS),
+    "unseen": [n for h in ("P", "V", "C", "PVC") for n in (f"{h}_learned", f"{h}_learned[unseen]")],
 }
 
 

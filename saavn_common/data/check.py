@@ -71,7 +71,56 @@ def check_tree(root: str | Path, dataset: str, rir_sample: int = 64, seed: int =
     rep.summary["rirs"] = "lazy" if data.lazy_rirs else "files"
     _check_sounds(rep, data)
     _check_episodes(rep, data, scene_nodes)
+    _check_split_properties(rep, data)
     return rep
+
+
+SPLIT_KINDS = ("train", "val", "test")
+
+
+def split_properties(data: SoundSpacesData) -> dict:
+    """What a result on this tree can claim: which scenes each split kind (train/val/test, by the split name's
+    prefix) plays in, whether those scene sets are disjoint (the paper's unseen-scene setting), and per split the
+    episode count, the distinct (scene, start, goal) episodes and the repeats among them."""
+    scenes: dict[str, set[str]] = {k: set() for k in SPLIT_KINDS}
+    per_split: dict[str, dict] = {}
+    for split in data.splits():
+        try:
+            eps = data.episodes(split)
+        except DataError:
+            continue  # reported by _check_episodes
+        keys = [(e.scene, layout.position_key(e.start_position), layout.position_key(e.goal_position)) for e in eps]
+        kind = split.split("_", 1)[0]
+        if kind in scenes:
+            scenes[kind].update(e.scene for e in eps)
+        per_split[split] = {"episodes": len(eps), "distinct": len(set(keys)), "repeats": len(keys) - len(set(keys)),
+                            "scenes": len({e.scene for e in eps})}
+    shared = {f"{a}/{b}": sorted(scenes[a] & scenes[b]) for i, a in enumerate(SPLIT_KINDS)
+              for b in SPLIT_KINDS[i + 1:] if scenes[a] and scenes[b]}
+    return {"scenes": {k: len(v) for k, v in scenes.items()}, "shared_scenes": {k: v for k, v in shared.items() if v},
+            "scene_disjoint": not any(shared.values()), "splits": per_split}
+
+
+def _check_split_properties(rep: CheckReport, data: SoundSpacesData) -> None:
+    """States the split properties in the summary; a generated tree that declares scene splits (every preset but
+    tiny's shared scenes) must keep them disjoint and must not repeat an evaluation episode."""
+    props = split_properties(data)
+    rep.summary["split_scenes"] = " / ".join(f"{k} {n}" for k, n in props["scenes"].items())
+    rep.summary["scene_disjoint"] = ("yes" if props["scene_disjoint"] else
+                                     "no: " + "; ".join(f"{k} share {len(v)}" for k, v in props["shared_scenes"].items()))
+    rep.summary["split_episodes"] = ", ".join(
+        f"{s} {d['distinct']}/{d['episodes']} distinct" for s, d in sorted(props["splits"].items()))
+    dmeta = ((data.manifest or {}).get("datasets") or {}).get(data.dataset, {})
+    assign = dmeta.get("scene_splits") or {}
+    if data.manifest is None or not assign or assign.get("train") == assign.get("test"):
+        return  # a real release is checked as it is; tiny shares its scenes on purpose (disjoint start/goal pools)
+    where = layout.episodes_root(data.root, data.dataset) / data.version
+    for k, v in props["shared_scenes"].items():
+        rep.add(where, f"{k} splits share scenes {', '.join(v[:5])}{' ...' if len(v) > 5 else ''}: "
+                       "a held-out result needs disjoint scenes")
+    for split, d in sorted(props["splits"].items()):
+        if not split.startswith("train") and d["repeats"]:
+            rep.add(where / split, f"{d['repeats']} repeated (scene, start, goal) episodes in an evaluation split")
 
 
 def _check_graph(rep: CheckReport, data: SoundSpacesData, mdir: Path, graph, nodes: set[int]) -> None:

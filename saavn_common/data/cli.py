@@ -8,8 +8,7 @@ import sys
 from pathlib import Path
 
 from ..errors import UserError
-
-PRESETS = ("tiny", "replica-like", "mp3d-like")
+from .generate.presets import PRESETS  # the one list of data presets
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,6 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--dataset", required=True, choices=("replica", "mp3d"))
     r.add_argument("--shard", default="0/1", help="I/N: this process does batches k with k %% N == I (default 0/1)")
     r.add_argument("--workers", type=int, default=1, help="processes for this shard (default 1)")
+    r.add_argument("--scenes", default=None, help="only these scenes: train, val, test (the split's scenes) or "
+                   "names separated by commas (default: every scene)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=_rirs)
 
@@ -60,7 +61,8 @@ def _rirs(args: argparse.Namespace) -> int:
     shard = parse_shard(args.shard)
     if not args.data_root.is_dir():
         raise UserError(f"--data-root {args.data_root}: not a directory")
-    st = fill_shard(args.data_root, args.dataset, shard, workers=args.workers, progress=not args.no_progress)
+    st = fill_shard(args.data_root, args.dataset, shard, workers=args.workers, progress=not args.no_progress,
+                    scenes=args.scenes)
     print(f"shard {st['shard']}: {st['done']}/{st['total']} source batches on disk ({st['computed']} computed now, "
           f"{st['seconds']} s); tree {'complete' if st['complete'] else 'not complete yet'}")
     return 0

@@ -44,7 +44,10 @@ def _pools(cfg: AttackerConfig, sounds) -> tuple[list[int], list[int]]:
     goal_idx = {sounds.index(g) for g in (["telephone"] if goal is None else goal) if g in sounds.names}
     every = list(range(len(sounds.names)))
     heard = [i for i in every if i not in unheard_idx and i not in goal_idx]  # the paper's "unseen in training"
-    pool = {"all": every, "heard": heard, "unheard": sorted(unheard_idx)}[cfg.cat_pool]
+    # heard+goal: the paper's A^cat lists 'telephone' itself, the strongest decoy (a second source of the goal's
+    # own sound)
+    pool = {"all": every, "heard": heard, "unheard": sorted(unheard_idx),
+            "heard+goal": sorted(set(heard) | goal_idx)}[cfg.cat_pool]
     if not pool:
         raise ConfigError(f"config key 'attacker.cat_pool': pool '{cfg.cat_pool}' is empty for this sound bank"
                           " (set attacker.unheard to the held-out sounds)")
@@ -62,7 +65,9 @@ class AttackerHeads:
         self.cfg = cfg
         heard, pool = _pools(cfg, sounds)
         every = list(range(len(sounds.names)))
-        self.vocab = np.asarray(heard if cfg.cat_head == "heard" else every, dtype=np.int64)
+        goal = [sounds.index(g) for g in (getattr(sounds, "goal", None) or ["telephone"]) if g in sounds.names]
+        vocab = {"heard": heard, "all": every, "heard+goal": sorted(set(heard) | set(goal))}[cfg.cat_head]
+        self.vocab = np.asarray(vocab, dtype=np.int64)
         if not len(self.vocab):
             raise ConfigError("config key 'attacker.cat_head': no heard sound in this bank (set it to 'all')")
         self.num_categories = len(self.vocab)  # the category head's size |A^cat|

@@ -27,11 +27,12 @@ class AttackerConfig:
     (0 down, 1 stay, 2 up), clamped at 0 and 1; random = uniform over the 3. level (saavn before, and what a saved
     config without this key loads as): the 11 levels, clamped to within ±0.1; random = uniform over the in-range
     neighbours. A skipping head always has the 11 levels"""
-    cat_head: Literal["heard", "all"] = "heard"
+    cat_head: Literal["heard", "all", "heard+goal"] = "heard"
     """the sounds a learned category head chooses among (its size |A^cat|). heard (DEFAULT): the bank without the
     goal sound and the held-out 'unheard' sounds = the training pool of cat_pool 'heard' (101 on the SoundSpaces
     1.0 release: 102 clips − telephone; 83 on the generated trees: 102 − telephone − 18 unheard; docs/data.md).
-    all: every clip (saavn before; pair it with cat_pool=all to train over every sound). Where the env's pool is
+    all: every clip (saavn before; pair it with cat_pool=all to train over every sound). heard+goal: heard and the
+    goal sound (the paper's A^cat lists 'telephone'; pair it with cat_pool=heard+goal). Where the env's pool is
     outside the head (cat_pool=unheard evaluation) action i plays pool[i mod |pool|]"""
     pos_fix_action: int = 0
     """the constant motion of a fixed-position attacker (0 stay, 1 forward, 2 left, 3 right)"""
@@ -39,11 +40,12 @@ class AttackerConfig:
     """volume alpha of a fixed-volume attacker (rounded to the 0.1 grid)"""
     cat_fix: str = ""
     """sound of a fixed-category attacker; empty = the first 'person' voice of the bank, else the first pooled sound"""
-    cat_pool: Literal["all", "heard", "unheard"] = "heard"
+    cat_pool: Literal["all", "heard", "unheard", "heard+goal"] = "heard"
     """categories the attacker may emit. DEFAULT heard = the bank without the goal sound (the manifest's
     'telephone', else a clip named telephone) and without the held-out 'unheard' sounds: the paper's attacker sounds
     are "unseen in training" by the agent's goal. all = every clip (the default before the SoundSpaces-exact change,
-    and what a saved config without this key loads as); unheard = only the held-out sounds (unseen-category eval)"""
+    and what a saved config without this key loads as); unheard = only the held-out sounds (unseen-category eval);
+    heard+goal = heard and the goal's own sound (the strongest decoy: the paper's A^cat includes 'telephone')"""
     unheard: list[str] = field(default_factory=list)
     """explicit held-out categories (default: the sound bank's 'unheard' list from the data manifest)"""
 

@@ -115,7 +115,8 @@ def _eval(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     t = sub.add_parser("train", help="train a variant in one process (--local)")
     t.add_argument("--local", action="store_true", help="vector env + networks + update in this process")
-    t.add_argument("--preset", default="tiny", help="tiny (small nets, fast) or paper (appendix G sizes)")
+    t.add_argument("--preset", default="tiny", help="tiny (small nets, fast), heldout (small nets, SoundSpaces "
+                   "inputs; data preset heldout) or paper (appendix G sizes)")
     t.add_argument("--variant", default="avn", help="random, avn, saavn:P|V|C|PVC[,V=0.1,C=person6], idl, sa-mdp")
     t.add_argument("--steps", type=int, default=None, help="environment steps (default 100000)")
     t.add_argument("--out", required=True, help="run directory")
@@ -159,7 +160,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         f"[V=0.5,C=name,P=0..3,pool=heard|unheard,motion=sliding] (default: {','.join(PROTOCOL_ENVS)};"
                         " *_learned skipped when no attacker is available)")
     e.add_argument("--episodes", type=int, default=100, help="episodes per env and seed (the first N of the split)")
-    e.add_argument("--seeds", type=int, default=5, help="seeds per env (the paper: 5)")
+    e.add_argument("--seeds", type=int, default=5, help="seeds per env (default 5; the paper tests \"several times with different seeds\" and names no number)")
     e.add_argument("--seed", type=int, default=1, help="first seed (seeds SEED .. SEED+K-1)")
     e.add_argument("--num-envs", type=int, default=4, help="parallel environments")
     e.add_argument("--num-attackers", type=int, default=1, help="attackers in the fix/random envs")

@@ -11,8 +11,10 @@ run-independent fixed values (the evaluation protocol, docs/evaluation.md).
 Fixed policies (:class:`Protocol`, the same for every trained variant): P = a random start node and heading in each
 episode, then the constant motion ``pos_fix_action`` (0 = stay); V = the constant volume 0.1; C = the constant
 category person6 (the bank's first 'person' voice where it has no person6). A name may end in ``[k=v,...]`` to change
-the protocol for that env only: ``V=0.5``, ``C=birds``, ``P=0..3``, ``pool=all|heard|unheard``,
-``motion=skipping|sliding`` — e.g. ``P_learned[V=0.9]`` (the attack-strength sweep) or ``C_random[pool=unheard]``.
+the protocol for that env only: ``V=0.5``, ``C=birds``, ``P=0..3``, ``pool=heard|heard+goal|unheard|all``,
+``motion=skipping|sliding``, ``unseen`` (the category head replaced by a random sound unseen in training: the
+paper's Tables 13-16) — e.g. ``P_learned[V=0.9]`` (the attack-strength sweep), ``C_random[pool=unheard]`` or
+``PVC_learned[unseen]``.
 Observation perturbations (:class:`Perturb`) go in the same brackets of any env but ``learned``, ``clean`` included:
 ``depth_noise=0.05`` (zero-mean Gaussian noise of that std on the normalised depth, clipped to [0, 1]; Table 10) and
 ``blind`` (depth and RGB zeroed, audio unchanged; Table 11). ``suite:NAME`` expands to a paper table's env list
@@ -44,9 +46,10 @@ _NAME = re.compile(r"(?:(clean)|([PVC]{1,3})_(fix|random|learned))(?:\[([^\]]*)\
 """groups: 1 'clean', 2 the heads, 3 the mode, 4 the [...] settings."""
 _MOTIONS = {"stay": 0, "forward": 1, "left": 2, "right": 3}
 _HELP = ("known: clean, learned, X_fix, X_random, X_learned with X a subset of P, V, C (e.g. PVC_random), "
-         "optionally followed by [V=0.5,C=name,P=0..3,pool=all|heard|unheard,motion=skipping|sliding,"
-         "depth_noise=0.05,blind] (clean: only depth_noise, blind), or suite:NAME")
-_ATTACKER_KEYS = ("v", "c", "p", "pool", "motion")
+         "optionally followed by [V=0.5,C=name,P=0..3,pool=heard|heard+goal|unheard|all,motion=skipping|sliding,"
+         "unseen,depth_noise=0.05,blind] (clean: only depth_noise, blind), or suite:NAME")
+_ATTACKER_KEYS = ("v", "c", "p", "pool", "motion", "unseen")
+_POOLS = ("all", "heard", "unheard", "heard+goal")
 
 
 @dataclass(frozen=True)
@@ -61,8 +64,14 @@ class Protocol:
     """constant motion of a fixed position head after its random start (0 stay, 1 forward, 2 left, 3 right)"""
     vol_motion: Literal["skipping", "sliding"] = "skipping"
     """how a random / learned volume head moves between levels"""
-    cat_pool: Literal["all", "heard", "unheard"] = "all"
-    """categories a random / learned category head may emit (the bank's manifest names the unheard ones)"""
+    cat_pool: Literal["all", "heard", "unheard", "heard+goal"] = "heard"
+    """categories a random / learned category head may emit: heard = the training pool (the bank without the goal
+    sound and the manifest's unheard sounds), so a seen-sound column plays only sounds seen in training; heard+goal
+    adds the goal's own sound (the strongest decoy), unheard = the held-out sounds, all = every clip (the protocol
+    before the held-out benchmark)"""
+    cat_unseen: bool = False
+    """the category head, whatever its mode, is replaced by a uniformly random sound of the unheard pool each step:
+    "the attacker with the sound of a random category that is unseen in training" (the paper's Tables 13-16)"""
 
     def describe(self, modes: dict[str, str]) -> str:
         """'P fix (stay after a random start), V=0.1, C learned' for the heads' modes."""
@@ -70,8 +79,10 @@ class Protocol:
         fixed = {"pos": f"P fix ({motion} after a random start)", "vol": f"V={self.vol_fix:g}",
                  "cat": f"C={self.cat_fix or 'first person voice'}"}
         parts = [fixed[h] if modes[h] == "fix" else f"{'PVC'[i]} {modes[h]}" for i, h in enumerate(HEADS)]
+        if self.cat_unseen:
+            parts[2] = "C random unseen"
         extra = [f"volume {self.vol_motion}"] if self.vol_motion != "skipping" else []
-        extra += [f"category pool {self.cat_pool}"] if self.cat_pool != "all" else []
+        extra += [f"category pool {self.cat_pool}"] if self.cat_pool != "heard" and not self.cat_unseen else []
         return ", ".join(parts + extra)
 
 
@@ -149,6 +160,9 @@ def _overrides(name: str, spec: str | None, protocol: Protocol) -> tuple[Protoco
         if name.startswith("clean") and k in _ATTACKER_KEYS:
             raise ConfigError(f"--envs: {name!r}: clean has no attacker, '{item}' does not apply (clean takes "
                               "depth_noise=STD, blind)")
+        if k == "unseen" and not sep:
+            kw["cat_unseen"] = True
+            continue
         if not sep or not value:
             raise ConfigError(f"--envs: {name!r}: '{item}' must look like key=value ({_HELP})")
         if k == "v":
@@ -165,8 +179,10 @@ def _overrides(name: str, spec: str | None, protocol: Protocol) -> tuple[Protoco
             if str(pos) not in ("0", "1", "2", "3"):
                 raise ConfigError(f"--envs: {name!r}: P={value} is not a motion 0..3 or stay/forward/left/right")
             kw["pos_fix_action"] = int(pos)
-        elif k == "pool" and value in ("all", "heard", "unheard"):
+        elif k == "pool" and value in _POOLS:
             kw["cat_pool"] = value
+        elif k == "unseen" and not sep:
+            kw["cat_unseen"] = True
         elif k == "motion" and value in ("skipping", "sliding"):
             kw["vol_motion"] = value
         else:
@@ -256,6 +272,9 @@ def protocol_env(name: str, base: EnvConfig, num_attackers: int, protocol: Proto
     modes = {h: "fix" for h in HEADS}
     for c in letters:
         modes[HEAD_LETTERS[c]] = mode
+    if p.cat_unseen:
+        modes["cat"] = "random"
+        p = dataclasses.replace(p, cat_pool="unheard")
     kw = dict(vol_motion=p.vol_motion, pos_fix_action=p.pos_fix_action, vol_fix=p.vol_fix,
               # only a fixed category names a sound (a bank without it fails only where it is used)
               cat_fix=p.cat_fix if modes["cat"] == "fix" else "", cat_pool=p.cat_pool)

@@ -35,7 +35,10 @@ def _levels(envs: tuple[str, ...], key: str, values) -> tuple[str, ...]:
 _PAPER = ("clean",) + tuple(f"{h}_{m}" for h in ("P", "V", "C", "PVC") for m in ("fix", "random", "learned"))
 _ATTACKED = ("clean", "PVC_random", "PVC_learned")
 SUITES: dict[str, tuple[tuple[str, ...], str]] = {
-    "paper": (_PAPER, "Table 2 (and Tables 9, 13-15): clean and the twelve P/V/C/PVC fix/random/learned columns"),
+    "paper": (_PAPER, "Table 2 (and Table 9): clean and the twelve P/V/C/PVC fix/random/learned columns"),
+    "unseen": (tuple(n for h in ("P", "V", "C", "PVC") for n in (f"{h}_learned", f"{h}_learned[unseen]")),
+               "Tables 13-16: each learned attacker as trained ('seen') and with its category replaced by a random "
+               "sound unseen in training ('Unseen'; the bank's unheard pool)"),
     "depth_noise": (_levels(_ATTACKED, "depth_noise", DEPTH_NOISE),
                     "Table 10: Gaussian depth noise, std 0 / 0.01 / 0.05 (the paper: under the PVC attacker)"),
     "blind": (tuple(n for e in _ATTACKED for n in (e, f"{e}[blind]")),

@@ -62,11 +62,16 @@ def min_actions(forward: dict, start: int, theta: int, goal: int) -> int:
 
 
 def make_episodes(plan: FloorPlan, graph: nx.Graph, dataset: str, scene: str, pairs: list[tuple[int, int]],
-                  steps: dict, count: int, sounds: list[str], rng: np.random.Generator) -> list[dict]:
+                  steps: dict, count: int, sounds: list[str], rng: np.random.Generator,
+                  distinct: bool = False) -> list[dict]:
     if not pairs or count <= 0:
         return []
     forward = _forward_table(plan, graph)
     episodes = []
+    # training episodes may repeat a pair when a house has fewer pairs than episodes; evaluation episodes never do
+    # (an evaluation cell must not replay an episode): a val/test split gets at most one episode per pair
+    if distinct:
+        count = min(count, len(pairs))
     picks = rng.choice(len(pairs), size=count, replace=len(pairs) < count)
     for i, p in enumerate(picks.tolist()):
         a, b = pairs[p]

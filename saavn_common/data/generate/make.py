@@ -231,7 +231,7 @@ def _make_scene(p: Preset, out: Path, seed: int, si: int, scene: str, assign: di
         if scene not in assign[kind]:
             continue
         eps = ep.make_episodes(plan, graph, ds, scene, pools[kind], steps, p.episodes.get(s, 0), split_sounds[s],
-                               np.random.default_rng([seed, si, 3, k]))
+                               np.random.default_rng([seed, si, 3, k]), distinct=kind != "train")
         atomic_write_bytes(out / "datasets" / ds / "v1" / s / "content" / f"{scene}.json.gz", gz_json({"episodes": eps}))
         n_eps[s] = len(eps)
     n_rir = 0

@@ -81,6 +81,19 @@ PRESETS: dict[str, Preset] = {
         # ray-traced tail (2000 rays, room kept per scene), RIRs trimmed at -45 dB and capped at 0.375 s (3 disk
         # blocks as µ-law), stored as µ-law
         ism="numpy", rt_rays=2000, tail_db=-45.0, max_rir_s=0.375, rir_format="ulaw", background_rirs=True),
+    # heldout: the paper's setting (train on some scenes, select on others, test on still others) at a size this
+    # 2-core machine trains in well under an hour per run. 24 houses split by scene like SoundSpaces (14/4/6 ≈
+    # 58/17/25 %), ~40-70 nodes each so that the random baseline with perfect stopping stays near SR 0.2 on test
+    # (tiny's 24-node houses: 0.57), 1 020 distinct test episodes (170 per test scene) and 208 validation episodes
+    # (52 per val scene). RIRs by the mp3d-like fast path (numpy image sources of order 2, -45 dB, 0.375 s, µ-law):
+    # 24 houses at ~1 s per source, about 20 minutes for the whole tree on 2 cores, ~2.3 GB.
+    "heldout": Preset(
+        name="heldout", dataset="mp3d", sample_rate=16000, grid_size=1.0, obs_size=64, num_scenes=24,
+        house_cells=((7, 9), (6, 7)), min_room_cells=2, max_room_cells=4, notch_prob=0.3, wall_height=2.6,
+        ism_order=2, scene_splits=(14, 4, 6),
+        episodes={"train_telephone": 1000, "val_telephone": 52, "test_telephone": 170,
+                  "train_multiple": 1000, "val_multiple": 52, "test_multiple_unheard": 170},
+        ism="numpy", rt_rays=2000, tail_db=-45.0, max_rir_s=0.375, rir_format="ulaw"),
 }
 
 

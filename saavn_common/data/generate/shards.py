@@ -61,9 +61,26 @@ def _job(item: tuple[str, int]) -> int:
     return 1
 
 
+def select_scenes(dsm: dict, spec: str | None) -> list[str]:
+    """The scenes ``--scenes`` names: all (None), a split kind's (train / val / test, from the manifest's scene
+    assignment) or a comma-separated list of scene names."""
+    scenes = list(dsm["scenes"])
+    if not spec:
+        return scenes
+    assign = dsm.get("scene_splits") or {}
+    if spec in ("train", "val", "test"):
+        return [s for s in scenes if s in set(assign.get(spec, []))]
+    names = [s.strip() for s in spec.split(",") if s.strip()]
+    unknown = [s for s in names if s not in scenes]
+    if unknown:
+        raise UserError(f"--scenes: {', '.join(unknown)} not in this tree (train, val, test or scene names)")
+    return names
+
+
 def fill_shard(root: str | Path, dataset: str, shard: tuple[int, int] = (0, 1), workers: int = 1,
-               progress: bool = True) -> dict:
-    """Compute this shard's missing batches; returns {done, computed, total, seconds, complete}."""
+               progress: bool = True, scenes: str | None = None) -> dict:
+    """Compute this shard's missing batches (of every scene, or those ``scenes`` selects: see select_scenes);
+    returns {done, computed, total, seconds, complete}. Shards split the selected scenes' batches."""
     root = Path(root)
     man = _manifest(root)
     dsm = (man.get("datasets") or {}).get(dataset)
@@ -76,7 +93,7 @@ def fill_shard(root: str | Path, dataset: str, shard: tuple[int, int] = (0, 1), 
     i, n = shard
     synth = LazyRirSynthesizer(root, dataset, cache_sources=0)
     items = work_items(synth, dsm["scenes"])
-    mine = items[i::n]
+    mine = work_items(synth, select_scenes(dsm, scenes))[i::n]
     todo = [it for it in mine if not synth.batch_done(*it)]
     prog_path = root / "rir_shards" / dataset / f"shard-{i}-of-{n}.json"
     t0 = time.monotonic()
