@@ -1,10 +1,22 @@
 """The paper's main claim at equal budget: AVN, SA-MDP and SAAVN:PVC, same env steps, several seeds, each trained
-with `saavn up` (router, learner, 2 sim workers, synchronous pacing) on the tiny preset, then scored by `saavn eval`
-in the same run-independent environments — clean (Table 1), the random attacker, and **every** run
-against **each** SAAVN seed's learned attacker (Table 2's PVC_learned column, via ``--attacker-from``).
+with `saavn up` (router, learner, 2 sim workers, synchronous pacing), then scored by `saavn eval` in the same
+run-independent environments — clean (Table 1), the random attacker, and **every** run against **each** SAAVN
+seed's learned attacker (Table 2's PVC_learned column, via ``--attacker-from``).
 
-    python bench/claim.py --seeds 0 1 2 --steps 300000 --variants avn samdp pvc pv01 --out runs/learning \
-        --ship docs/results/checkpoints --report docs/results/claim
+Two settings (``--preset``):
+
+* ``heldout`` (the paper's: scenes unseen in training): the held-out benchmark (data preset heldout, 14/4/6
+  houses). During training the evaluator scores the 208 validation episodes (clean) every ``--eval-every``
+  versions and keeps the best as ``checkpoints/best.pt``; that checkpoint is shipped and scored on **all** 1 020
+  test episodes × ``--eval-seeds``, plus the same checkpoint on 1 020 training-scene episodes (the seen column:
+  the generalisation gap). ``pvcgoal`` is SAAVN:PVC whose attacker may also play the goal's own sound.
+
+      python bench/claim.py --preset heldout --seeds 0 1 2 --steps 600000 --variants avn pvc --out runs/heldout
+
+* ``tiny`` (the earlier table; test episodes in the training houses), final checkpoints:
+
+      python bench/claim.py --seeds 0 1 2 --steps 300000 --variants avn samdp pvc pv01 --out runs/learning \
+          --ship docs/results/checkpoints --report docs/results/claim
 
 Writes:
     <ship>/<variant>-s<seed>.pt   the final checkpoints without optimiser/RNG state (a few MB; `saavn eval` loads them)
@@ -22,26 +34,58 @@ import argparse
 import json
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.learning import finished_steps, run_dir, train  # noqa: E402
+from bench.learning import EXTRA_SETS, VARIANTS, finished_steps, run_dir, train  # noqa: E402
 from bench.machine_info import describe  # noqa: E402
 
-ROWS = ("avn", "samdp", "pvc", "pv01")  # bench.learning.VARIANTS keys
-LABEL = {"avn": "AVN", "samdp": "SA-MDP", "pvc": "SAAVN:PVC", "pv01": "SAAVN:P,V=0.1,C=person6"}
+ROWS = ("avn", "samdp", "pvc", "pv01", "pvcgoal")  # bench.learning.VARIANTS keys
+LABEL = {"avn": "AVN", "samdp": "SA-MDP", "pvc": "SAAVN:PVC", "pv01": "SAAVN:P,V=0.1,C=person6",
+         "pvcgoal": "SAAVN:PVC (goal-sound decoy)"}
 ENVS = ("clean", "PVC_random")
 SAAVN = "pvc"  # whose learned attackers form the PVC_learned columns
+DECOY = "pvcgoal"  # its attacker may also play the goal's own sound (the paper's A^cat lists 'telephone')
+VARIANTS[DECOY] = "saavn:PVC"
+EXTRA_SETS[DECOY] = ["--set", "env.attacker.cat_pool=heard+goal", "--set", "env.attacker.cat_head=heard+goal"]
 
 
-def ship(d: Path, dest: Path) -> Path:
-    """The run's final checkpoint without optimiser and RNG state: what `saavn eval` needs (agent, attacker, config)."""
+@dataclass(frozen=True)
+class Setting:
+    """How one --preset trains, selects and scores its runs."""
+
+    data_root: str
+    ship: str
+    report: str
+    episodes: int
+    """test episodes per cell and evaluation seed (0 = the whole split)"""
+    selection: str
+    """'best': the evaluator's best validation checkpoint (checkpoints/best.pt); 'final': checkpoint.pt"""
+    seen_split: str = ""
+    """a split of the training scenes to score the same checkpoints on (the generalisation gap), or none"""
+    up_args: tuple[str, ...] = ("--eval-every", "100000")
+
+
+SETTINGS = {
+    "tiny": Setting("data/tiny", "docs/results/checkpoints", "docs/results/claim", 100, "final"),
+    # val every 150 versions (77 k env steps at 8 envs x 64 steps): ~8-13 validation points per run; 208 = the val split
+    "heldout": Setting("data/heldout", "docs/results/checkpoints/heldout", "docs/results/heldout", 0, "best",
+                       "train_telephone", ("--eval-every", "150", "--eval-episodes", "208", "--eval-envs", "clean")),
+}
+
+
+def ship(d: Path, dest: Path, selection: str = "final") -> Path:
+    """The run's final (or best validation) checkpoint without optimiser and RNG state: what `saavn eval` needs
+    (agent, attacker, config; best.pt also says which version it is and its validation scores)."""
     import torch
 
     from saavn_common.rl.checkpoint import read_checkpoint, write_checkpoint
 
-    src = d / "checkpoint.pt"
+    src = d / ("checkpoints/best.pt" if selection == "best" else "checkpoint.pt")
+    if not src.is_file():
+        raise SystemExit(f"error: {src} is missing (no validation evaluation finished in that run?)")
     origin = {"path": str(src.resolve()), "mtime": src.stat().st_mtime}
     if dest.is_file() and read_checkpoint(dest, torch.device("cpu")).get("shipped_from") == origin:
         return dest  # the same run's same checkpoint: its evaluations stay cached
@@ -52,10 +96,12 @@ def ship(d: Path, dest: Path) -> Path:
 
 
 def saavn_eval(ckpt: Path, envs: str, args: argparse.Namespace, cache: Path, attacker: Path | None = None,
-               baseline: bool = False) -> dict:
+               baseline: bool = False, split: str | None = None, seeds: int | None = None) -> dict:
     """One `saavn eval --json` call (the exact command a user types); cached by its arguments."""
     cmd = ["saavn", "eval", "--checkpoint", str(ckpt), "--data-root", str(args.data_root), "--envs", envs,
-           "--episodes", str(args.episodes), "--seeds", str(args.eval_seeds), "--json"]
+           "--episodes", str(args.episodes), "--seeds", str(seeds or args.eval_seeds), "--json"]
+    if split:
+        cmd += ["--split", split]
     if attacker is not None:
         cmd += ["--attacker-from", str(attacker)]
     if baseline:
@@ -83,22 +129,35 @@ def cells(result: dict, policy: str = "agent") -> dict:
 def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> dict:
     cache = args.out / "eval-cache"
     cache.mkdir(parents=True, exist_ok=True)
-    attackers = {s: p for (v, s), p in shipped.items() if v == SAAVN}
+    attackers = {f"s{s}": p for (v, s), p in shipped.items() if v == SAAVN}
+    decoys = {f"s{s}": p for (v, s), p in shipped.items() if v == DECOY}
+    seen = args.setting.seen_split
     res: dict = {"runs": {}}
     for (variant, seed), ckpt in shipped.items():
         first = (variant, seed) == next(iter(shipped))
-        r = saavn_eval(ckpt, ",".join(ENVS), args, cache / f"{ckpt.stem}.json", baseline=first)
+        # tiny: the random baseline with the first run's seeds; heldout: once, one evaluation seed (random walks
+        # of up to 500 steps on 1 020 episodes cost more than every trained agent's cells together)
+        r = saavn_eval(ckpt, ",".join(ENVS), args, cache / f"{ckpt.stem}.json", baseline=first and not seen)
         row = cells(r)
         if first:
-            res["random"] = cells(r, "random")
-        for s, att in attackers.items():
-            learned = saavn_eval(ckpt, "PVC_learned", args, cache / f"{ckpt.stem}-vs-s{s}.json", attacker=att)
-            row[f"PVC_learned@s{s}"] = cells(learned)["PVC_learned"]
+            res["random"] = cells(r, "random") if not seen else cells(saavn_eval(
+                ckpt, ",".join(ENVS), args, cache / "random.json", baseline=True, seeds=1), "random")
+        for name, att in attackers.items():
+            learned = saavn_eval(ckpt, "PVC_learned", args, cache / f"{ckpt.stem}-vs-{name}.json", attacker=att)
+            row[f"PVC_learned@{name}"] = cells(learned)["PVC_learned"]
+        for name, att in decoys.items():
+            learned = saavn_eval(ckpt, "PVC_learned", args, cache / f"{ckpt.stem}-vs-goal-{name}.json", attacker=att)
+            row[f"PVCgoal_learned@{name}"] = cells(learned)["PVC_learned"]
+        if seen:
+            row["seen_clean"] = cells(saavn_eval(ckpt, "clean", args, cache / f"{ckpt.stem}-seen.json",
+                                                 split=seen))["clean"]
         d = run_dir(args.out, variant, "sync", seed)
+        best = d / "eval" / "best.json"
         res["runs"][ckpt.stem] = {"variant": LABEL[variant], "seed": seed, "dir": str(d), "steps": finished_steps(d),
-                                  "wall_s": wall_of(args.out, variant, seed), "cells": row}
+                                  "wall_s": wall_of(args.out, variant, seed), "cells": row,
+                                  "best": json.loads(best.read_text()) if best.is_file() else None}
         print(f"evaluated {ckpt.stem}: clean SPL {row['clean']['spl']['mean']:.3f}, PVC_learned SPL "
-              + " ".join(f"{row[f'PVC_learned@s{s}']['spl']['mean']:.3f}" for s in attackers), flush=True)
+              + " ".join(f"{row[f'PVC_learned@{n}']['spl']['mean']:.3f}" for n in attackers), flush=True)
     return res
 
 
@@ -109,28 +168,39 @@ def wall_of(out: Path, variant: str, seed: int) -> float | None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", choices=list(SETTINGS), default="tiny", help="heldout: unseen test scenes, best "
+                    "validation checkpoints; tiny: the earlier table (test episodes in the training houses)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--steps", type=int, default=150_000)
     ap.add_argument("--variants", nargs="+", default=list(ROWS), choices=list(ROWS))
     ap.add_argument("--out", type=Path, default=Path("runs/claim"))
-    ap.add_argument("--data-root", type=Path, default=Path("data/tiny"))
-    ap.add_argument("--ship", type=Path, default=Path("docs/results/checkpoints"))
-    ap.add_argument("--report", type=Path, default=Path("docs/results/claim"))
-    ap.add_argument("--episodes", type=int, default=100, help="test episodes per env and evaluation seed")
+    ap.add_argument("--data-root", type=Path, default=None)
+    ap.add_argument("--ship", type=Path, default=None)
+    ap.add_argument("--report", type=Path, default=None)
+    ap.add_argument("--episodes", type=int, default=None, help="test episodes per env and evaluation seed "
+                    "(default: tiny 100, heldout the whole test split)")
     ap.add_argument("--eval-seeds", type=int, default=2, help="evaluation seeds per env (saavn eval --seeds)")
     ap.add_argument("--eval-only", action="store_true", help="train nothing: ship and score the runs that reached "
                     "--steps")
     ap.add_argument("--train-only", action="store_true")
     args = ap.parse_args()
+    args.setting = st = SETTINGS[args.preset]
+    args.data_root = args.data_root or Path(st.data_root)
+    args.ship, args.report = args.ship or Path(st.ship), args.report or Path(st.report)
+    args.episodes = st.episodes if args.episodes is None else args.episodes
     if not (args.data_root / "manifest.json").is_file():
-        subprocess.check_call([sys.executable, "-m", "saavn_common.cli", "data", "make", "--preset", "tiny", "--out",
-                               str(args.data_root)])
+        subprocess.check_call([sys.executable, "-m", "saavn_common.cli", "data", "make", "--preset", args.preset,
+                               "--out", str(args.data_root)])
     print(f"machine: {describe()}", flush=True)
+    if not args.episodes:
+        from saavn_common.data import SoundSpacesData
+
+        args.episodes = len(SoundSpacesData(args.data_root, "mp3d").episodes("test_telephone"))
     missing = []
     for s in args.seeds:  # seed-major: an interrupted batch still has every variant for its first seeds
         for v in args.variants:
             if not args.eval_only:
-                train(v, "sync", s, args.steps, args.out, args.data_root)
+                train(v, "sync", s, args.steps, args.out, args.data_root, args.preset, args.setting.up_args)
             elif finished_steps(run_dir(args.out, v, "sync", s)) < args.steps:
                 missing.append(f"{v}-s{s}")
     if args.train_only:
@@ -138,7 +208,7 @@ def main() -> int:
     if missing:
         print(f"not trained to {args.steps} steps (left out): {', '.join(missing)}", flush=True)
     args.ship.mkdir(parents=True, exist_ok=True)
-    shipped = {(v, s): ship(run_dir(args.out, v, "sync", s), args.ship / f"{v}-s{s}.pt")
+    shipped = {(v, s): ship(run_dir(args.out, v, "sync", s), args.ship / f"{v}-s{s}.pt", args.setting.selection)
                for v in args.variants for s in args.seeds if f"{v}-s{s}" not in missing}
     if not any(v == SAAVN for v, _ in shipped):
         raise SystemExit(f"error: no {LABEL[SAAVN]} run reached {args.steps} steps: no learned attacker to play")

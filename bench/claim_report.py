@@ -104,32 +104,103 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
     with_learned_mean(res)
     args.report.mkdir(parents=True, exist_ok=True)
     meta = {"commit": commit, "machine": describe(), "command": "python bench/claim.py " + " ".join(argv),
-            "episodes": args.episodes, "eval_seeds": args.eval_seeds, "steps": args.steps}
+            "preset": args.preset, "episodes": args.episodes, "eval_seeds": args.eval_seeds, "steps": args.steps}
     (args.report / "claim.json").write_text(json.dumps({**meta, **res}, indent=1))
     learned = learned_columns(res)
-    table1 = ["clean"]
+    decoys = sorted(k for k in next(iter(res["runs"].values()))["cells"] if k.startswith("PVCgoal_learned@"))
+    heldout = args.setting.selection == "best"
+    table1 = ["clean"] + (["seen_clean"] if heldout else [])
     table2 = ["PVC_random", "PVC_learned"]
-    lines = [f"Commit `{commit}`; `{meta['command']}`; {args.steps} env steps per run (`saavn up --preset tiny "
-             f"--workers 2`, synchronous pacing); test split, {args.episodes} episodes × {args.eval_seeds} "
-             f"evaluation seeds per cell (sampled actions), final checkpoints (shipped in {args.ship}).", "",
+    where = ("test split of the held-out preset (6 houses no run trained or selected in; all "
+             f"{args.episodes} episodes) × {args.eval_seeds} evaluation seeds per cell (sampled actions), the best "
+             "validation checkpoint of each run (`checkpoints/best.pt`: clean SPL on the 208 episodes of the 4 "
+             f"validation houses; shipped in {args.ship}); `seen_clean` = the same checkpoint on {args.episodes} "
+             "training-house episodes (spread over the 14 training houses)" if heldout else
+             f"test split, {args.episodes} episodes × {args.eval_seeds} evaluation seeds per cell (sampled "
+             f"actions), final checkpoints (shipped in {args.ship})")
+    lines = [f"Commit `{commit}`; `{meta['command']}`; {args.steps} env steps per run (`saavn up --preset "
+             f"{args.preset} --workers 2`, synchronous pacing); {where}.", "",
              f"Machine: {meta['machine']}", "",
              "Cells: SPL / R_mean, mean ± s.e. over training seeds; best SPL per column in bold. PVC_learned = the "
              "mean over the SAAVN:PVC seeds' learned attackers (each run faces every one of them via "
              "`saavn eval --attacker-from`).", "", "Clean (Table 1):", "", *matrix(res, table1), "",
              "Attacked (Table 2: the random attacker and the learned ones):", "",
-             *matrix(res, table2), "", "Against each SAAVN seed's learned attacker:", "", *matrix(res, learned), "",
-             "Per run (SR / SPL):", "", *per_seed(res, table1 + table2), "", *config_differences(res)]
+             *matrix(res, table2), "", "Against each SAAVN seed's learned attacker:", "", *matrix(res, learned), ""]
+    if decoys:
+        lines += ["Against the goal-sound decoy attacker (SAAVN:PVC trained with `env.attacker.cat_pool=heard+goal`):",
+                  "", *matrix(res, decoys), ""]
+    if heldout:
+        lines += ["Best validation checkpoint per run:", "", *best_versions(res), ""]
+    lines += ["Per run (SR / SPL):", "", *per_seed(res, table1 + table2), "", *config_differences(res)]
     if res.get("missing"):
         lines += ["", f"Not trained to {args.steps} steps, left out: {', '.join(res['missing'])}."]
     (args.report / "claim.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    plot(res, args.report / "claim_curves.png")
+    if heldout:
+        plot_validation(res, args.report / "validation_curves.png")
+    else:
+        plot(res, args.report / "claim_curves.png")
+
+
+def best_versions(res: dict) -> list[str]:
+    lines = ["| run | trained to (steps) | best val version | at step | val SR / SPL |", "|---|---|---|---|---|"]
+    for name, r in res["runs"].items():
+        b = r.get("best") or {}
+        lines.append(f"| {name} | {r['steps']} | {b.get('version', '–')} | {b.get('steps', '–')} | "
+                     + (f"{b['success']:.2f} / {b['spl']:.3f}" if b else "–") + " |")
+    return lines
+
+
+def validation_curve(d: Path) -> list[tuple[int, float]]:
+    """(env steps, clean SPL on the validation split) of every scheduled evaluation of a run."""
+    from saavn_common.rl.eval_results import BASELINE, ResultsStore
+
+    rows = [r for r in ResultsStore(d / "eval").rows if r.env == "clean" and r.split.startswith("val")
+            and r.variant != BASELINE and r.steps >= 0]
+    return sorted({r.steps: r.metric("spl") for r in rows}.items())
+
+
+def plot_validation(res: dict, path: Path) -> None:
+    """Validation SPL (clean, the 4 validation houses) against env steps: the quantity best.pt is chosen by, the
+    same for every variant; the chosen points circled."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
+
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    shown: set[str] = set()
+    for r in res["runs"].values():
+        pts = validation_curve(Path(r["dir"]))
+        if not pts:
+            continue
+        c = COLORS.get(r["variant"], "tab:gray")
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], color=c, lw=1.2, marker=".",
+                label=None if r["variant"] in shown else r["variant"])
+        shown.add(r["variant"])
+        if r.get("best"):
+            ax.plot([r["best"]["steps"]], [r["best"]["spl"]], "o", mfc="none", mec=c, ms=9)
+    rnd = res["random"]["clean"]["spl"]["mean"]
+    ax.axhline(rnd, color="gray", ls="--", lw=1, label="random, perfect stopping (test)")
+    ax.set(xlabel="environment steps", ylabel="validation SPL (clean, unseen houses)", ylim=(0, 1))
+    ax.xaxis.set_major_formatter(EngFormatter())
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=8, frameon=False)
+    ax.set_title("held-out preset: validation SPL during training (circles: the best.pt shipped)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    fig.savefig(path.with_suffix(".pdf"))
+    plt.close(fig)
+
+
+COLORS = {"AVN": "tab:blue", "SA-MDP": "tab:green", "SAAVN:PVC": "tab:red", "SAAVN:P,V=0.1,C=person6": "tab:purple",
+          "SAAVN:PVC (goal-sound decoy)": "tab:orange"}
 
 
 def plot(res: dict, path: Path) -> None:
     from bench.learning import plot_curves
 
-    colors = {"AVN": "tab:blue", "SA-MDP": "tab:green", "SAAVN:PVC": "tab:red", "SAAVN:P,V=0.1,C=person6": "tab:purple"}
-    series = [(Path(r["dir"]), r["variant"], colors.get(r["variant"], "tab:gray")) for r in res["runs"].values()]
+    series = [(Path(r["dir"]), r["variant"], COLORS.get(r["variant"], "tab:gray")) for r in res["runs"].values()]
     plot_curves(series, res["random"]["clean"]["success"]["mean"], path,
                 "equal budget on the tiny preset (saavn up, 2 workers): one line per training seed")

@@ -159,7 +159,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"comma list of clean, X_fix, X_random, X_learned (X ⊆ PVC), learned, each optionally "
                         f"[V=0.5,C=name,P=0..3,pool=heard|unheard,motion=sliding] (default: {','.join(PROTOCOL_ENVS)};"
                         " *_learned skipped when no attacker is available)")
-    e.add_argument("--episodes", type=int, default=100, help="episodes per env and seed (the first N of the split)")
+    e.add_argument("--episodes", type=int, default=100, help="episodes per env and seed (N spread evenly over the split, which is "
+                   "stored scene by scene; a smaller split is cycled)")
     e.add_argument("--seeds", type=int, default=5, help="seeds per env (default 5; the paper tests \"several times with different seeds\" and names no number)")
     e.add_argument("--seed", type=int, default=1, help="first seed (seeds SEED .. SEED+K-1)")
     e.add_argument("--num-envs", type=int, default=4, help="parallel environments")

@@ -3,7 +3,7 @@ episodes × K seeds, against its own learned attacker or another run's (``--atta
 
 Any saavn checkpoint loads: a run directory's ``checkpoint.pt`` (local trainer or distributed learner) and the
 evaluator's ``checkpoints/best.pt``; the run config comes from the checkpoint's ``config`` (else the ``config.json``
-of its run directory). Every seed plays the same first N episodes of the split (sequential order); the seeds change
+of its run directory). Every seed plays the same N episodes of the split (spread evenly over it; sequential order); the seeds change
 the attacker's random start and random heads and the policy's sampled actions. Identical environments (P_fix and
 PVC_fix, say) are played once and reported under each name.
 """

@@ -15,10 +15,24 @@ from .actor import RolloutActor
 from .networks import AgentNet, AttackerPolicy
 
 
+def spread_source(data, split: str, episodes: int):
+    """The split's episodes as an EnvSource; fewer wanted than it holds: ``episodes`` of them spread evenly over it
+    (a split is stored scene by scene, so its first N would all come from its first scenes)."""
+    from ..env.sim import EnvSource
+
+    src = data if isinstance(data, EnvSource) else EnvSource.from_data(data, split)
+    n = len(src.episodes)
+    if 0 < episodes < n:
+        src = dataclasses.replace(src, episodes=[src.episodes[i * n // episodes] for i in range(episodes)],
+                                  ready_episodes={})
+    return src
+
+
 def evaluate(data, split: str, env_cfg: EnvConfig, agent: AgentNet | None, attacker: AttackerPolicy | None,
              episodes: int, num_envs: int, seed: int, device: torch.device, deterministic: bool = False,
              observer=None) -> dict:
-    """Run ``episodes`` episodes of ``split`` (sequential order, cycled if the split is smaller) → aggregated metrics.
+    """Run ``episodes`` episodes of ``split`` (sequential order; spread evenly over a larger split, cycled over a
+    smaller one) → aggregated metrics.
 
     ``agent=None`` evaluates the random baseline (perfect stopping). ``attacker`` drives the learned heads of
     ``env_cfg.attacker`` (fix/random heads are played by the environment). ``observer`` (optional) sees the
@@ -29,7 +43,7 @@ def evaluate(data, split: str, env_cfg: EnvConfig, agent: AgentNet | None, attac
     from ..env.vector import VectorEnv
 
     cfg = dataclasses.replace(env_cfg, episode_order="sequential")
-    venv = VectorEnv(data, split, num_envs, cfg, seed=seed)
+    venv = VectorEnv(spread_source(data, split, episodes), None, num_envs, cfg, seed=seed)
     K = venv.num_envs  # a split smaller than ``episodes`` is cycled (sequential order), like repeated evaluation runs
     quota = [len(range(k, episodes, K)) for k in range(K)]
     got: list[list[dict]] = [[] for _ in range(K)]
