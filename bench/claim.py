@@ -170,6 +170,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", choices=list(SETTINGS), default="tiny", help="heldout: unseen test scenes, best "
                     "validation checkpoints; tiny: the earlier table (test episodes in the training houses)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+                    help="a config override for every training run of this batch (recorded in each run's config)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--steps", type=int, default=150_000)
     ap.add_argument("--variants", nargs="+", default=list(ROWS), choices=list(ROWS))
@@ -200,7 +202,8 @@ def main() -> int:
     for s in args.seeds:  # seed-major: an interrupted batch still has every variant for its first seeds
         for v in args.variants:
             if not args.eval_only:
-                train(v, "sync", s, args.steps, args.out, args.data_root, args.preset, args.setting.up_args)
+                train(v, "sync", s, args.steps, args.out, args.data_root, args.preset,
+                      (*args.setting.up_args, *(f for kv in args.sets for f in ("--set", kv))))
             elif finished_steps(run_dir(args.out, v, "sync", s)) < args.steps:
                 missing.append(f"{v}-s{s}")
     if args.train_only:

@@ -80,7 +80,7 @@ PRESETS: dict[str, dict] = {
     # spectrogram scaled by 0.1 before the audio CNN) 3 of 5 AVN / SAAVN:PVC runs had learned at 150 k steps, against
     # 6 of 6 with these by 150 k (docs/results.md 'Tiny preset at SoundSpaces-exact inputs'): in the log domain
     # the goal's few-dB loudness lead over its neighbours becomes a small offset on a large one. Attacker heads and
-    # category pool follow the defaults (heard pool, 3-way sliding).
+    # category pool follow the defaults (heard pool; volume by skipping, the 3-way head applies only when sliding).
     # SA-MDP ε 0.05: the default 0.5 is sized for the PCM-scale spectrogram (std 3.18 log1p units over random
     # walks on data/tiny); at unit amplitude the std is 0.29, so 0.5 was 1.7 σ on every bin and SA-MDP never
     # learned (clean SPL 0.04 at 300 k). 0.05 keeps the default's ratio ε/σ ≈ 0.16.
