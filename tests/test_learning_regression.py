@@ -63,17 +63,19 @@ CLAIM = Path(__file__).resolve().parents[1] / "docs" / "results" / "claim" / "cl
 @pytest.mark.skipif(not CLAIM.is_file(), reason="no published equal-budget results (bench/claim.py) yet")
 @pytest.mark.parametrize("run", ["pvc-s0", "avn-s0"])
 def test_shipped_checkpoints_reproduce_the_published_cells(fresh_tiny, run):
-    """docs/results.md's cells from the shipped checkpoint on a freshly generated tiny tree, within 2 s.e."""
+    """docs/results.md's cells from the shipped checkpoint on a freshly generated tiny tree, within 2 s.e. The tiny
+    table was scored before the protocol's category pool became the training pool ('heard'): its attacked cells are
+    re-scored with the whole bank (``[pool=all]``), the protocol they were published with."""
     pub = json.loads(CLAIM.read_text())
     ship = CLAIM.parents[1] / "checkpoints"
     cells = pub["runs"][run]["cells"]
     cmd = [sys.executable, "-m", "saavn_common.cli", "eval", "--checkpoint", str(ship / f"{run}.pt"),
            "--attacker-from", str(ship / "pvc-s0.pt"), "--data-root", str(fresh_tiny), "--envs",
-           "clean,PVC_random,PVC_learned", "--episodes", str(pub["episodes"]), "--seeds", str(pub["eval_seeds"]),
-           "--json"]
+           "clean,PVC_random[pool=all],PVC_learned[pool=all]", "--episodes", str(pub["episodes"]), "--seeds",
+           str(pub["eval_seeds"]), "--json"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
-    got = {e["env"]: e["policies"]["agent"]["metrics"] for e in json.loads(out.stdout)["envs"]}
+    got = {e["env"].split("[")[0]: e["policies"]["agent"]["metrics"] for e in json.loads(out.stdout)["envs"]}
     for env, published in (("clean", cells["clean"]), ("PVC_random", cells["PVC_random"]),
                            ("PVC_learned", cells["PVC_learned@s0"])):
         for m in ("spl", "success"):
