@@ -45,7 +45,7 @@ from bench.machine_info import describe  # noqa: E402
 ROWS = ("avn", "samdp", "pvc", "pv01", "pvcgoal")  # bench.learning.VARIANTS keys
 LABEL = {"avn": "AVN", "samdp": "SA-MDP", "pvc": "SAAVN:PVC", "pv01": "SAAVN:P,V=0.1,C=person6",
          "pvcgoal": "SAAVN:PVC (goal-sound decoy)"}
-ENVS = ("clean", "PVC_random")
+ENVS = ["clean", "PVC_random"]
 SAAVN = "pvc"  # whose learned attackers form the PVC_learned columns
 DECOY = "pvcgoal"  # its attacker may also play the goal's own sound (the paper's A^cat lists 'telephone')
 VARIANTS[DECOY] = "saavn:PVC"
@@ -127,38 +127,69 @@ def cells(result: dict, policy: str = "agent") -> dict:
 
 
 def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> dict:
+    """Every cell of every shipped run; the `saavn eval` calls go ``--jobs`` at a time (each is one process)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     cache = args.out / "eval-cache"
     cache.mkdir(parents=True, exist_ok=True)
     attackers = {f"s{s}": p for (v, s), p in shipped.items() if v == SAAVN}
     decoys = {f"s{s}": p for (v, s), p in shipped.items() if v == DECOY}
     seen = args.setting.seen_split
-    res: dict = {"runs": {}}
+    first_ckpt = next(iter(shipped.values()))
+    pool = ThreadPoolExecutor(max(1, args.jobs))
+    jobs: dict = {}
     for (variant, seed), ckpt in shipped.items():
-        first = (variant, seed) == next(iter(shipped))
+        first = ckpt == first_ckpt
         # tiny: the random baseline with the first run's seeds; heldout: once, one evaluation seed (random walks
         # of up to 500 steps on 1 020 episodes cost more than every trained agent's cells together)
-        r = saavn_eval(ckpt, ",".join(ENVS), args, cache / f"{ckpt.stem}.json", baseline=first and not seen)
-        row = cells(r)
-        if first:
-            res["random"] = cells(r, "random") if not seen else cells(saavn_eval(
-                ckpt, ",".join(ENVS), args, cache / "random.json", baseline=True, seeds=1), "random")
+        jobs[ckpt, "main"] = pool.submit(saavn_eval, ckpt, ",".join(ENVS), args, cache / f"{ckpt.stem}.json",
+                                         baseline=first and not seen)
         for name, att in attackers.items():
-            learned = saavn_eval(ckpt, "PVC_learned", args, cache / f"{ckpt.stem}-vs-{name}.json", attacker=att)
-            row[f"PVC_learned@{name}"] = cells(learned)["PVC_learned"]
+            jobs[ckpt, f"PVC_learned@{name}"] = pool.submit(
+                saavn_eval, ckpt, "PVC_learned", args, cache / f"{ckpt.stem}-vs-{name}.json", attacker=att)
         for name, att in decoys.items():
-            learned = saavn_eval(ckpt, "PVC_learned", args, cache / f"{ckpt.stem}-vs-goal-{name}.json", attacker=att)
-            row[f"PVCgoal_learned@{name}"] = cells(learned)["PVC_learned"]
+            jobs[ckpt, f"PVCgoal_learned@{name}"] = pool.submit(
+                saavn_eval, ckpt, "PVC_learned", args, cache / f"{ckpt.stem}-vs-goal-{name}.json", attacker=att)
         if seen:
-            row["seen_clean"] = cells(saavn_eval(ckpt, "clean", args, cache / f"{ckpt.stem}-seen.json",
-                                                 split=seen))["clean"]
+            jobs[ckpt, "seen_clean"] = pool.submit(saavn_eval, ckpt, "clean", args, cache / f"{ckpt.stem}-seen.json",
+                                                   split=seen)
+    if seen and not args.random_from:
+        jobs[first_ckpt, "random"] = pool.submit(saavn_eval, first_ckpt, ",".join(ENVS), args, cache / "random.json",
+                                                 baseline=True, seeds=1)
+    res: dict = {"runs": {}}
+    for (variant, seed), ckpt in shipped.items():
+        r = jobs[ckpt, "main"].result()
+        row = cells(r)
+        if ckpt == first_ckpt:
+            res["random"] = (random_from(args.random_from) if args.random_from else
+                             cells((jobs[ckpt, "random"] if seen else jobs[ckpt, "main"]).result(), "random"))
+        for key, fut in jobs.items():
+            if key[0] == ckpt and key[1] not in ("main", "random"):
+                got = cells(fut.result())
+                row[key[1]] = got["clean"] if key[1] == "seen_clean" else got["PVC_learned"]
         d = run_dir(args.out, variant, "sync", seed)
         best = d / "eval" / "best.json"
         res["runs"][ckpt.stem] = {"variant": LABEL[variant], "seed": seed, "dir": str(d), "steps": finished_steps(d),
                                   "wall_s": wall_of(args.out, variant, seed), "cells": row,
                                   "best": json.loads(best.read_text()) if best.is_file() else None}
-        print(f"evaluated {ckpt.stem}: clean SPL {row['clean']['spl']['mean']:.3f}, PVC_learned SPL "
+        print(f"evaluated {ckpt.stem}: clean SPL {row['clean']['spl']['mean']:.3f}"
+              + (", PVC_learned SPL " if attackers else "")
               + " ".join(f"{row[f'PVC_learned@{n}']['spl']['mean']:.3f}" for n in attackers), flush=True)
+    pool.shutdown()
     return res
+
+
+def random_from(spec: list[str]) -> dict:
+    """The Random row from `saavn env rollout --policy random --json` files, ENV=FILE each (the same episodes,
+    sampled with its own seed): env -> {metric: {mean, se}}."""
+    from saavn_common.env.metrics import LABELS, METRICS
+
+    out = {}
+    for item in spec:
+        env, _, path = item.partition("=")
+        r = json.loads(Path(path).read_text())
+        out[env] = {m: {"mean": r[LABELS[m]], "se": r["se"][LABELS[m]]} for m in METRICS}
+    return out
 
 
 def wall_of(out: Path, variant: str, seed: int) -> float | None:
@@ -185,8 +216,15 @@ def main() -> int:
     ap.add_argument("--eval-only", action="store_true", help="train nothing: ship and score the runs that reached "
                     "--steps")
     ap.add_argument("--train-only", action="store_true")
+    ap.add_argument("--random-from", nargs="+", default=None, metavar="ENV=FILE", help="the Random row from "
+                    "`saavn env rollout --policy random --json` output (e.g. clean=random.json) instead of `saavn "
+                    "eval --random-baseline`")
+    ap.add_argument("--jobs", type=int, default=2, help="`saavn eval` processes at a time (default 2: the cores)")
+    ap.add_argument("--envs", default="clean,PVC_random", help="the attacker-independent envs of every run "
+                    "(default clean,PVC_random)")
     args = ap.parse_args()
     args.setting = st = SETTINGS[args.preset]
+    ENVS[:] = args.envs.split(",")
     args.data_root = args.data_root or Path(st.data_root)
     args.ship, args.report = args.ship or Path(st.ship), args.report or Path(st.report)
     args.episodes = st.episodes if args.episodes is None else args.episodes
@@ -214,7 +252,8 @@ def main() -> int:
     shipped = {(v, s): ship(run_dir(args.out, v, "sync", s), args.ship / f"{v}-s{s}.pt", args.setting.selection)
                for v in args.variants for s in args.seeds if f"{v}-s{s}" not in missing}
     if not any(v == SAAVN for v, _ in shipped):
-        raise SystemExit(f"error: no {LABEL[SAAVN]} run reached {args.steps} steps: no learned attacker to play")
+        print(f"no {LABEL[SAAVN]} run reached {args.steps} steps: no learned attacker, no PVC_learned column",
+              flush=True)
     res = evaluate(args, shipped)
     res["missing"] = missing
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()

@@ -28,6 +28,8 @@ def learned_columns(res: dict) -> list[str]:
 def with_learned_mean(res: dict) -> None:
     """Each run's PVC_learned cell: its mean over the SAAVN seeds' attackers (the per-attacker cells stay)."""
     cols = learned_columns(res)
+    if not cols:
+        return
     for r in res["runs"].values():
         r["cells"]["PVC_learned"] = {m: {"mean": float(np.mean([r["cells"][c][m]["mean"] for c in cols])),
                                          "se": float(np.mean([r["cells"][c][m]["se"] for c in cols]))}
@@ -110,7 +112,8 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
     decoys = sorted(k for k in next(iter(res["runs"].values()))["cells"] if k.startswith("PVCgoal_learned@"))
     heldout = args.setting.selection == "best"
     table1 = ["clean"] + (["seen_clean"] if heldout else [])
-    table2 = ["PVC_random", "PVC_learned"]
+    first = next(iter(res["runs"].values()))["cells"]
+    table2 = [e for e in ("PVC_random", "PVC_learned") if e in first]
     where = ("test split of the held-out preset (6 houses no run trained or selected in; all "
              f"{args.episodes} episodes) × {args.eval_seeds} evaluation seeds per cell (sampled actions), the best "
              "validation checkpoint of each run (`checkpoints/best.pt`: clean SPL on the 208 episodes of the 4 "
@@ -124,8 +127,9 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
              "Cells: SPL / R_mean, mean ± s.e. over training seeds; best SPL per column in bold. PVC_learned = the "
              "mean over the SAAVN:PVC seeds' learned attackers (each run faces every one of them via "
              "`saavn eval --attacker-from`).", "", "Clean (Table 1):", "", *matrix(res, table1), "",
-             "Attacked (Table 2: the random attacker and the learned ones):", "",
-             *matrix(res, table2), "", "Against each SAAVN seed's learned attacker:", "", *matrix(res, learned), ""]
+             *(["Attacked (Table 2: the random attacker and the learned ones):", "", *matrix(res, table2), ""]
+               if table2 else []),
+             *(["Against each SAAVN seed's learned attacker:", "", *matrix(res, learned), ""] if learned else [])]
     if decoys:
         lines += ["Against the goal-sound decoy attacker (SAAVN:PVC trained with `env.attacker.cat_pool=heard+goal`):",
                   "", *matrix(res, decoys), ""]
