@@ -25,7 +25,9 @@ common name and rules by static key expressions, with no substitution of the pee
 "a worker puts only under ``chunks/<its own id>``" needs one certificate and one rule per worker id, fixed when the
 router starts (workers join with random ids, so the shipped list allows ``chunks/*`` to every worker; the
 content checks are the services'). It also cannot look inside a payload: the weights' version or a chunk's
-rewards are the services' checks.
+rewards are the services' checks. Which worker *life* a chunk belongs to is bound by the learner instead: a worker
+asks ``join`` for a random token that only the learner and that worker see (replies go to the asker, and only the
+learner may receive ``chunks/*``); a chunk without a token the learner granted is refused (docs/security.md).
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ POLICY: dict[str, dict[str, tuple[str, ...]]] = {
         "announce": ("weights", "heartbeat/**"),
         "subscribe": ("chunks/*", "heartbeat/**", "control/*"),
         "receive": ("chunks/*", "heartbeat/**", "control/*"),
-        "serve": ("config", "weights/latest"),
+        "serve": ("config", "weights/latest", "join"),
         "ask": (),
     },
     "sim_worker": {
@@ -50,7 +52,7 @@ POLICY: dict[str, dict[str, tuple[str, ...]]] = {
         "subscribe": ("weights", "heartbeat/**", "control/*"),
         "receive": ("weights", "heartbeat/learner/*", "control/*"),
         "serve": (),
-        "ask": ("config", "weights/latest"),
+        "ask": ("config", "weights/latest", "join"),
     },
     "evaluator": {
         "put": ("eval/*", "heartbeat/evaluator/*"),

@@ -21,7 +21,7 @@ import zenoh
 
 from . import keys
 from .shm import ShmStager
-from .wire import Control, EvalResult, Heartbeat, RunConfig, TrajectoryChunk, Weights, encode
+from .wire import Control, EvalResult, Heartbeat, JoinRequest, RunConfig, TrajectoryChunk, Weights, encode
 
 log = logging.getLogger(__name__)
 
@@ -108,6 +108,25 @@ class RunBus:
     def fetch_config(self, timeout_s: float = 2.0) -> bytes | None:
         """The run's RunConfig bytes from the learner, or None if nobody answered (yet)."""
         return self._fetch(keys.config(self.run_id), timeout_s)
+
+    # ---------------------------------------------------------------- worker lives
+    def serve_join(self, grant: Callable[[bytes], bytes | None]) -> zenoh.Queryable:
+        """Answer ``get`` on ``join`` (the learner): ``grant(request payload)`` → the JoinGrant bytes, or None to
+        give no reply (a request that does not decode). The reply goes to the asker only."""
+        key = keys.join(self.run_id)
+
+        def on_query(query: zenoh.Query) -> None:
+            data = grant(query.payload.to_bytes() if query.payload is not None else b"")
+            if data is not None:
+                query.reply(key, data)
+        return self._keep(self.session.declare_queryable(key, on_query, complete=True))
+
+    def request_join(self, request: JoinRequest, timeout_s: float = 2.0) -> bytes | None:
+        """A worker's JoinRequest → the learner's JoinGrant bytes, or None if nobody answered."""
+        for reply in self.session.get(keys.join(self.run_id), payload=encode(request), timeout=timeout_s):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        return None
 
     def subscribe_weights(self, callback: Payload) -> zenoh.Subscriber:
         return self._keep(self.session.declare_subscriber(keys.weights(self.run_id), _raw(callback)))

@@ -33,6 +33,12 @@ REASONS: tuple[str, ...] = (
     "non_finite",      # NaN/inf in a float array that must be finite
 )
 
+# The learner's refusals of chunks that decode fine (services/learner/lives.py), same metric label.
+LIFE_REASONS: tuple[str, ...] = (
+    "unknown_life",    # a chunk whose token no join of this learner life granted (forged, or a bug)
+    "seq_jump",        # a sequence number too far past its life's last one (refused, never adopted)
+)
+
 # Little-endian dtypes only; anything else (object, strings, complex, datetimes, big-endian) is refused.
 DTYPES: dict[str, np.dtype] = {
     name: np.dtype(code)
@@ -52,6 +58,8 @@ LIMITS: dict[str, int] = {
     "eval": 1 << 20,
     "control": 64 << 10,
     "run_config": 512 << 10,
+    "join": 4 << 10,
+    "join_grant": 4 << 10,
 }
 MAX_SCALARS = 256      # entries in a scalar map (meta, counters, metrics, episode dicts)
 MAX_STR = 1024         # characters in any string value

@@ -6,6 +6,7 @@
 | ``saavn/<run>/weights``                     | Weights          | learner (put, every version)  | workers, evaluator subscribe |
 | ``saavn/<run>/weights/latest``              | Weights          | learner queryable             | late joiners ``get`` it on start |
 | ``saavn/<run>/config``                      | RunConfig        | learner queryable             | workers / evaluator ``get`` it on start |
+| ``saavn/<run>/join``                        | JoinRequest → JoinGrant | learner queryable      | each worker ``get``s a life token |
 | ``saavn/<run>/heartbeat/<role>/<id>``       | Heartbeat        | every service (put, ~1 s)     | learner / cluster ``heartbeat/**`` |
 | ``saavn/<run>/eval/<env>``                  | EvalResult       | evaluator (put)               | cluster, dashboards ``eval/*`` |
 | ``saavn/<run>/control/<target>``            | Control          | operator / ``saavn up``       | each service ``control/*`` (filters by target) |
@@ -60,6 +61,10 @@ def weights_latest(run_id: str) -> str:
 
 def config(run_id: str) -> str:
     return f"{root(run_id)}/config"
+
+
+def join(run_id: str) -> str:
+    return f"{root(run_id)}/join"
 
 
 def heartbeat(run_id: str, role: str, instance_id: str) -> str:

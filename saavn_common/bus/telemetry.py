@@ -17,6 +17,7 @@ from typing import Any, Iterable, Mapping
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, start_http_server
 
 from ..errors import UserError
+from .codec import LIFE_REASONS
 from .wire import REASONS
 
 log = logging.getLogger(__name__)
@@ -94,8 +95,9 @@ class LearnerMetrics(ServiceMetrics):
         super().__init__(run_id, instance_id)
         c, g, h = self.counter, self.gauge, self.histogram
         self.chunks_received = c("saavn_learner_chunks_received_total", "Chunks that arrived on the bus")
-        self.chunks_rejected = c("saavn_learner_chunks_rejected_total", "Chunks refused by validation", ["reason"])
-        for r in REASONS:  # pre-create every label so rates exist (at 0) before the first rejection
+        self.chunks_rejected = c("saavn_learner_chunks_rejected_total",
+                                 "Chunks refused by validation or by their worker life (token, sequence)", ["reason"])
+        for r in (*REASONS, *LIFE_REASONS):  # pre-create every label so rates exist (at 0) before the first rejection
             self.chunks_rejected.labels(reason=r)
         self.stale_chunks = c("saavn_learner_stale_chunks_total",
                               "Chunks over the max policy lag (dropped or importance-corrected) or of another learner epoch", ["action"])

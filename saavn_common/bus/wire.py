@@ -29,9 +29,11 @@ from .codec import (DTYPES, LIMITS, REASONS, WireError, arrays_map, check_float,
                     plain_map, same_keys)
 from .codec import AGENT_ARRAYS, ATTACKER_ARRAYS, CHUNK_ARRAYS, ChunkSpec  # noqa: F401
 from .codec import expect as expect_shape
+from .chunkcheck import validate_chunk
 from .zerocopy import packb, unpack_views
 
-SCHEMA_VERSION = 3  # 3: chunks in the Batch layout, typed heartbeat/control/weights fields
+SCHEMA_VERSION = 4  # 3: chunks in the Batch layout, typed heartbeat/control/weights fields; 4: worker lives (join)
+#                                                                                  and on-demand request ids
 
 # --------------------------------------------------------------------------------------------- messages
 
@@ -83,6 +85,9 @@ class TrajectoryChunk(Message):
     """epoch of the learner whose weights sampled it (Weights.epoch): a chunk of another epoch is never used."""
     episodes: list[dict[str, Any]] = field(default_factory=list)
     created: float = field(default_factory=time.time)
+    token: str = ""
+    """the learner's grant for this worker life (JoinGrant.token): only the worker and the learner know it, so a
+    chunk with another life's token, or none, is refused and cannot touch that life's sequence numbers."""
 
     @property
     def T(self) -> int:
@@ -100,7 +105,8 @@ class TrajectoryChunk(Message):
         return {"run_id": self.run_id, "worker_id": self.worker_id, "seq": int(self.seq),
                 "policy_version": int(self.policy_version), "policy_epoch": int(self.policy_epoch),
                 "obs": arrays_map(self.obs, "obs"), "arrays": arrays_map(self.arrays, "arrays"),
-                "episodes": [plain_map(e) for e in self.episodes], "created": float(self.created)}
+                "episodes": [plain_map(e) for e in self.episodes], "created": float(self.created),
+                "token": self.token}
 
     @classmethod
     def from_wire(cls, obj: dict, ctx: Expect) -> "TrajectoryChunk":
@@ -115,63 +121,9 @@ class TrajectoryChunk(Message):
             policy_epoch=check_int(obj["policy_epoch"], "policy_epoch"),
             obs=get_arrays(obj, "obs"), arrays=get_arrays(obj, "arrays"),
             episodes=[check_scalars(e, f"episodes[{i}]") for i, e in enumerate(episodes)],
-            created=check_float(obj["created"], "created"))
+            created=check_float(obj["created"], "created"), token=check_str(obj["token"], "token", 64))
         validate_chunk(chunk, spec)
         return chunk
-
-
-def _in_range(arr: np.ndarray, where: str, lo: int, hi: np.ndarray | int) -> None:
-    if arr.size and (arr.min() < lo or (arr >= hi).any()):
-        raise WireError("value_range", f"{where}: index outside [{lo}, {hi if np.isscalar(hi) else list(hi)})")
-
-
-def validate_chunk(c: TrajectoryChunk, spec: ChunkSpec | None) -> None:
-    """Shapes/dtypes/ranges against ``spec``; without a spec only the schema's names and T/B consistency."""
-    rewards = c.arrays.get("rewards")
-    if rewards is None or rewards.ndim != 2:
-        raise WireError("missing_field" if rewards is None else "shape", "arrays[rewards]: expected (T, B)")
-    T, B = rewards.shape
-    if T < 1 or B < 1:
-        raise WireError("shape", f"rewards: empty chunk of shape {(T, B)}")
-    if spec is None:
-        same_keys(c.arrays, CHUNK_ARRAYS if "attacker_action" in c.arrays else AGENT_ARRAYS, "arrays")
-        for name, arr in c.arrays.items():
-            lead, dt = CHUNK_ARRAYS[name]
-            if arr.shape[:2 if lead == "T" else 1] != ((T, B) if lead == "T" else (B,)) or arr.dtype != dt:
-                raise WireError("shape", f"arrays[{name}]: shape {arr.shape} / {arr.dtype} does not fit (T, B)")
-        for name, arr in c.obs.items():
-            if arr.shape[:2] != (T + 1, B):
-                raise WireError("shape", f"obs[{name}]: leading dims {arr.shape[:2]} != {(T + 1, B)}")
-        return
-    if T != spec.T:
-        raise WireError("shape", f"chunk has T={T} steps but the run uses T={spec.T}")
-    if B > spec.max_envs:
-        raise WireError("shape", f"chunk has B={B} environments > max_envs={spec.max_envs}")
-    same_keys(c.obs, spec.obs, "obs")
-    for name, (shape, dtype) in spec.obs.items():
-        expect_shape(c.obs[name], f"obs[{name}]", (T + 1, B, *shape), dtype)
-    same_keys(c.arrays, spec.arrays(), "arrays")
-    for name, (_, dtype) in spec.arrays().items():
-        expect_shape(c.arrays[name], f"arrays[{name}]", spec.full_shape(name, B), dtype)
-    a = c.arrays
-    _in_range(a["agent_action"], "agent_action", 0, spec.agent_actions)
-    if spec.num_attackers:
-        sizes = np.asarray(spec.head_sizes)
-        _in_range(a["attacker_action"], "attacker_action", 0, sizes)
-        _in_range(a["attacker_prev_action"], "attacker_prev_action", -1, sizes)
-    for name in ("agent_logp", "attacker_logp"):
-        lp = a.get(name)
-        if lp is not None and lp.size and lp.max() > 1e-4:
-            raise WireError("value_range", f"{name}: positive log-probability")
-    if a["masks"].size and not np.isin(a["masks"], (0.0, 1.0)).all():
-        raise WireError("value_range", "masks: values other than 0 and 1")
-    if spec.check_finite:
-        for group, where in ((c.arrays, "arrays"), (c.obs, "obs")):
-            for name, arr in group.items():
-                finite(arr, f"{where}[{name}]")
-    if spec.reward_bound is not None and rewards.size and float(np.abs(rewards).max()) > spec.reward_bound:
-        raise WireError("value_range", f"rewards: |r| = {float(np.abs(rewards).max()):.3g} exceeds the run's bound "
-                                       f"{spec.reward_bound:g}")
 
 
 @dataclass(eq=False)
@@ -276,6 +228,8 @@ class Heartbeat(Message):
     metrics_port: int = 0
     counters: dict[str, Any] = field(default_factory=dict)
     time: float = field(default_factory=time.time)
+    served: str = ""
+    """evaluator: the request id (Control.request) of the last on-demand evaluation it finished."""
 
     def to_wire(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -295,7 +249,8 @@ class Heartbeat(Message):
                    steps_target=check_int(obj["steps_target"], "steps_target"), done=obj["done"],
                    lag=check_float(obj["lag"], "lag"), pid=check_int(obj["pid"], "pid"),
                    host=check_str(obj["host"], "host", 255), metrics_port=check_int(obj["metrics_port"], "metrics_port"),
-                   counters=check_scalars(obj["counters"], "counters"), time=check_float(obj["time"], "time"))
+                   counters=check_scalars(obj["counters"], "counters"), time=check_float(obj["time"], "time"),
+                   served=check_str(obj["served"], "served", 64))
 
 
 @dataclass(eq=False)
@@ -313,6 +268,8 @@ class EvalResult(Message):
     variant: str = ""
     evaluator_id: str = ""
     time: float = field(default_factory=time.time)
+    request: str = ""
+    """the on-demand request (Control.request) this result answers; empty for a scheduled evaluation."""
 
     def to_wire(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -326,7 +283,8 @@ class EvalResult(Message):
                    split=check_str(obj["split"], "split", 128), env=check_str(obj["env"], "env", 128),
                    episodes=check_int(obj["episodes"], "episodes"),
                    metrics=check_scalars(obj["metrics"], "metrics"), variant=check_str(obj["variant"], "variant", 128),
-                   evaluator_id=check_str(obj["evaluator_id"], "evaluator_id", 64), time=check_float(obj["time"], "time"))
+                   evaluator_id=check_str(obj["evaluator_id"], "evaluator_id", 64), time=check_float(obj["time"], "time"),
+                   request=check_str(obj["request"], "request", 64))
 
 
 COMMANDS = ("stop", "eval", "checkpoint", "pause", "resume")
@@ -346,6 +304,9 @@ class Control(Message):
     episodes: int = 0
     seq: int = 0
     issued_at: float = field(default_factory=time.time)
+    request: str = ""
+    """eval: the request's id, echoed by its results and the evaluator's heartbeat (``served``) once done, so the
+    asker tracks *its* evaluation across evaluator restarts (a re-sent request with the same id is one request)."""
 
     def to_wire(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -355,7 +316,8 @@ class Control(Message):
         return cls(run_id=check_id(obj["run_id"], "run_id"), command=_one_of(obj["command"], "command", COMMANDS),
                    target=check_id(obj["target"], "target"), split=check_str(obj["split"], "split", 128),
                    envs=check_str(obj["envs"], "envs", 512), episodes=check_int(obj["episodes"], "episodes"),
-                   seq=check_int(obj["seq"], "seq"), issued_at=check_float(obj["issued_at"], "issued_at"))
+                   seq=check_int(obj["seq"], "seq"), issued_at=check_float(obj["issued_at"], "issued_at"),
+                   request=check_str(obj["request"], "request", 64))
 
     def addressed_to(self, role: str, instance: str) -> bool:
         return self.target in ("all", role, instance)
@@ -394,9 +356,51 @@ class RunConfig(Message):
         return json.loads(self.config)
 
 
+@dataclass(eq=False)
+class JoinRequest(Message):
+    """A sim worker asking the learner for a new life (the ``join`` queryable): at start and whenever it follows a
+    new learner epoch. ``worker_id`` is the worker's label (its chunks' key and display name)."""
+
+    TYPE: ClassVar[str] = "join"
+    run_id: str
+    worker_id: str
+    created: float = field(default_factory=time.time)
+
+    def to_wire(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_wire(cls, obj: dict, ctx: Expect) -> "JoinRequest":
+        return cls(run_id=check_id(obj["run_id"], "run_id"), worker_id=check_id(obj["worker_id"], "worker_id"),
+                   created=check_float(obj["created"], "created"))
+
+
+@dataclass(eq=False)
+class JoinGrant(Message):
+    """The learner's answer to a JoinRequest: a fresh random ``token`` naming this worker life. Replies go only to
+    the asker and only the learner receives chunks, so no other peer learns it (docs/security.md)."""
+
+    TYPE: ClassVar[str] = "join_grant"
+    run_id: str
+    worker_id: str
+    token: str
+    epoch: int
+    """the learner epoch that granted it (a new learner life knows none of the old tokens)."""
+    created: float = field(default_factory=time.time)
+
+    def to_wire(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_wire(cls, obj: dict, ctx: Expect) -> "JoinGrant":
+        return cls(run_id=check_id(obj["run_id"], "run_id"), worker_id=check_id(obj["worker_id"], "worker_id"),
+                   token=check_str(obj["token"], "token", 64), epoch=check_int(obj["epoch"], "epoch"),
+                   created=check_float(obj["created"], "created"))
+
+
 # The decode dispatch table: wire tag -> message class (its fields are what the map must hold, exactly).
 MESSAGE_TYPES: dict[str, type[Message]] = {c.TYPE: c for c in (TrajectoryChunk, Weights, Heartbeat, EvalResult, Control,
-                                                                RunConfig)}
+                                                                RunConfig, JoinRequest, JoinGrant)}
 _FIELDS = {tag: {f.name for f in dataclasses.fields(cls)} for tag, cls in MESSAGE_TYPES.items()}  # type: ignore
 
 
