@@ -141,6 +141,14 @@ class DistConfig:
     """bound of the queue between the bus callback and the update thread; a full queue drops (and counts) chunks."""
     ckpt_every: int = 20
     """updates between atomic checkpoints (one is also written on SIGTERM/stop and at the end)."""
+    ckpt_every_s: float = 30.0
+    """also checkpoint after an update once this many seconds have passed since the last checkpoint (or the
+    start), whatever ckpt_every says: a kill -9 of the learner loses at most this much training plus the update in
+    flight, also before its first ckpt_every-th update (docs/faults.md). 0 = by update count only."""
+    max_seq_gap: int = 1000
+    """largest step forward in a worker life's chunk sequence numbers the learner accepts (a worker numbers its
+    chunks 0, 1, 2 ... per life; a few may be lost in transit). A bigger jump is refused and counted, never
+    adopted: one forged chunk with seq 2**62 must not make every later chunk of that life a 'duplicate'."""
     keep_every: int = 500
     """besides the latest checkpoint.pt, keep the one of every keep_every-th update as checkpoints/v<version>.pt
     (0 = none): a week-long run can go back to an earlier policy."""
@@ -160,6 +168,7 @@ class DistConfig:
     _ranges: ClassVar[dict[str, tuple]] = {"chunks_per_update": (1, 4096), "max_policy_lag": (0, 1_000_000),
                                            "worker_chunks_per_version": (0, 1_000_000), "envs_per_worker": (0, 1024),
                                            "queue_chunks": (1, 100_000), "ckpt_every": (1, None),
+                                           "ckpt_every_s": (0.0, None), "max_seq_gap": (1, None),
                                            "keep_every": (0, None), "keep_max": (1, 100_000),
                                            "heartbeat_s": (0.05, 60.0), "worker_timeout_s": (0.1, 3600.0)}
 

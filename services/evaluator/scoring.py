@@ -45,6 +45,8 @@ class Request:
     envs: list[str]
     episodes: int
     reason: str
+    request_id: str = ""
+    """Control.request of an on-demand evaluation (echoed by its results)."""
 
 
 class Scorer:
@@ -128,6 +130,7 @@ class Scorer:
         """``checkpoints/best.pt`` (these nets, loadable by read_checkpoint) and ``eval/best.json`` when this
         version's clean-env SPL on the validation split beats every earlier one."""
         row = next((r for r in rows if r.env == "clean"), rows[0] if rows else None)
+        self.best = self._read_best()  # the file, not a cached copy: a restarted learner may have set it aside
         if row is None or (self.best is not None and row.metric("spl") <= float(self.best["spl"])):
             return
         best = {"version": w.version, "steps": w.steps, "epoch": w.epoch, "split": row.split, "env": row.env,
@@ -155,7 +158,7 @@ class Scorer:
         self.store.add([row])
         result = EvalResult(run_id=self.bus.run_id, policy_version=w.version, split=req.split, env=env.name,
                             episodes=row.episodes, metrics={**row.metrics, "steps": w.steps, "duration_s": dt},
-                            variant=cfg.variant, evaluator_id=self.id)
+                            variant=cfg.variant, evaluator_id=self.id, request=req.request_id)
         try:
             self.bus.publish_eval(result)
         except Exception as exc:  # a closed session while stopping: the files still have the row

@@ -3,8 +3,8 @@
 Run directory (``--out``)::
 
     config.json         the resolved ClusterConfig (also served on the bus to workers and the evaluator)
-    checkpoint.pt       nets, optimiser(s), version, epoch, steps, RNG (atomic; every dist.ckpt_every updates,
-                        on SIGTERM / stop, and at the end)
+    checkpoint.pt       nets, optimiser(s), version, epoch, steps, RNG (atomic; every dist.ckpt_every updates or
+                        dist.ckpt_every_s seconds, whichever comes first, on SIGTERM / stop, and at the end)
     curve.jsonl         one row per update (steps, version, losses, training-episode SR/SPL/return), appended
     learning_curve.png  return / SR / SPL against steps
     recordings/learner-*.mcap   /train/metrics per update (Foxglove)
@@ -23,7 +23,6 @@ from typing import Callable
 import numpy as np
 import torch
 
-from saavn_common.atomic import atomic_write_text, remove_stale_temps
 from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.recording import Recorder
@@ -34,8 +33,7 @@ from saavn_common.errors import UserError
 from saavn_common.fairqueue import FairQueue
 from saavn_common.ratelimit import RateLimitedLog
 from saavn_common.rl.actor import build_models
-from saavn_common.rl.checkpoint import (keep_checkpoint, read_checkpoint, restore_training, rng_state, training_state,
-                                         write_checkpoint)
+from saavn_common.rl.checkpoint import keep_checkpoint, rng_state, training_state, write_checkpoint
 from saavn_common.rl.curve import Curve, update_row
 from saavn_common.rl.networks import module_arrays
 from saavn_common.rl.ppo import PPOLearner
@@ -44,7 +42,9 @@ from saavn_common.rl.trajectory import batch_from_chunks, chunk_spec, revalue_ch
 from saavn_common.rl.variants import parse_variant
 from saavn_common.service import Service
 
+from .lives import WorkerLives
 from .options import LearnerOptions
+from .rundir import open_run_dir
 
 log = logging.getLogger("saavn.learner")
 
@@ -56,13 +56,16 @@ class ChunkIngest:
     run's ChunkSpec and applies the policy-lag rule on the consumer side."""
 
     def __init__(self, spec: wire.ChunkSpec, run_id: str, metrics: LearnerMetrics, maxsize: int, max_lag: int,
-                 stale: str, correct: Callable[[wire.TrajectoryChunk], wire.TrajectoryChunk] | None = None) -> None:
+                 stale: str, correct: Callable[[wire.TrajectoryChunk], wire.TrajectoryChunk] | None = None,
+                 lives: WorkerLives | None = None) -> None:
         self.spec, self.run_id, self.m = spec, run_id, metrics
+        # which worker life a chunk is from, and its sequence numbers (lives.py); without a table of granted
+        # lives (in-process tests) chunks are tracked by worker id
+        self.lives = lives if lives is not None else WorkerLives(run_id, 0, require_token=False)
         self.q: FairQueue[bytes] = FairQueue(maxsize)
         self.max_lag, self.stale, self.correct = max_lag, stale, correct
         self.rejected: dict[str, int] = {}
         self.stale_counts = {"dropped": 0, "corrected": 0, "other_epoch": 0, "duplicate": 0}
-        self.last_seq: dict[str, int] = {}  # per worker id: a chunk never counts twice
         self.dropped = 0
         self.warn = RateLimitedLog(log)  # a flood of garbage: one line per reason per minute (all counted)
         metrics.queue_depth.set_function(self.q.qsize)
@@ -84,13 +87,12 @@ class ChunkIngest:
         try:
             c = wire.decode(payload, wire.TrajectoryChunk, spec=self.spec, run_id=self.run_id)
         except wire.WireError as exc:
-            self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
-            self.m.chunks_rejected.labels(reason=exc.reason).inc()
-            self.warn.warning(exc.reason, "chunk rejected (%s): %s", exc.reason, exc.detail)
-            return None
+            return self._reject(exc.reason, exc.detail)
         if c.policy_epoch != epoch:
             self._stale("other_epoch")
             return None
+        if not self.lives.known(c):  # no token this learner life granted to that worker: forged (or a bug)
+            return self._reject("unknown_life", f"worker {c.worker_id}: no life of this learner has its token")
         lag = version - c.policy_version
         if lag < 0 or lag > self.max_lag:
             # lag < 0: sampled by a version this learner never had (a learner restarted from an older checkpoint)
@@ -99,13 +101,21 @@ class ChunkIngest:
                 return None
             c = self.correct(c)
             self._stale("corrected")
-        if c.seq <= self.last_seq.get(c.worker_id, -1):  # a re-delivery (a worker numbers its chunks 0, 1, 2 ...)
+        why = self.lives.advance(c)  # per worker life: 0, 1, 2 ...; a re-delivery or a jump is never trained on
+        if why == "duplicate":
             self._stale("duplicate")
             return None
-        self.last_seq[c.worker_id] = c.seq
+        if why is not None:
+            return self._reject(why, f"worker {c.worker_id}: chunk seq {c.seq} refused ({why})")
         self.m.policy_lag.observe(max(lag, 0))
         self.m.steps_received.inc(c.steps)
         return c, lag
+
+    def _reject(self, reason: str, detail: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        self.m.chunks_rejected.labels(reason=reason).inc()
+        self.warn.warning(reason, "chunk rejected (%s): %s", reason, detail)
+        return None
 
     def next_chunk(self, version: int, timeout_s: float, epoch: int = 0) -> tuple[wire.TrajectoryChunk, int] | None:
         payload = self.q.get(timeout_s)
@@ -151,9 +161,12 @@ class WorkerRoster:
         self.refresh()
         if not self.alive:
             return "no sim worker is alive (none has sent a heartbeat within dist.worker_timeout_s)"
-        st = ingest.stale_counts
+        st, rej = ingest.stale_counts, ingest.rejected
+        life = {k: rej.get(k, 0) for k in ("unknown_life", "seq_jump")}
         return (f"{len(self.alive)} worker(s) alive ({', '.join(sorted(self.alive)[:4])}); chunks refused so far: "
-                f"stale {st['dropped']}, other epoch {st['other_epoch']}, invalid {sum(ingest.rejected.values())}")
+                f"stale {st['dropped']}, other epoch {st['other_epoch']}, duplicate {st['duplicate']}, "
+                f"unknown life {life['unknown_life']}, sequence jump {life['seq_jump']}, "
+                f"invalid {sum(rej.values()) - sum(life.values())}")
 
 
 def reward_bound(env_cfg, grid_size: float) -> float:
@@ -201,9 +214,10 @@ class Learner(Service):
         self.epoch = int(time.time())
         self.log = Curve(self.out, f"{cfg.variant} (distributed)")
         self.episodes: deque[dict] = deque(maxlen=cfg.window)
-        self._open_run_dir(opts.resume)
+        open_run_dir(self, opts.resume)
+        self.lives = WorkerLives(bus.run_id, self.epoch, cfg.dist.max_seq_gap)
         self.ingest = ChunkIngest(self.spec, bus.run_id, self.metrics, cfg.dist.queue_chunks, cfg.dist.max_policy_lag,
-                                  cfg.dist.stale_chunks, correct=self._revalue)
+                                  cfg.dist.stale_chunks, correct=self._revalue, lives=self.lives)
         self.recorder = Recorder(self.out / "recordings", "learner")
         self.roster = WorkerRoster(self.metrics, cfg.dist.worker_timeout_s)
         self.ckpt_requested = threading.Event()
@@ -212,31 +226,13 @@ class Learner(Service):
         self.no_chunk_warn_s = 30.0
         self.t_start, self.step_start = time.time(), self.step
         self.update_seconds: list[float] = []
-
-    def _open_run_dir(self, resume: bool) -> None:
-        self.out.mkdir(parents=True, exist_ok=True)
-        stale = remove_stale_temps(self.out, ("checkpoint.pt", "curve.jsonl", "learning_curve.png", "config.json"))
-        if stale:
-            log.info("removed %d temp file(s) a killed learner left in %s", stale, self.out)
-        ckpt = self.out / "checkpoint.pt"
-        if resume and ckpt.is_file():
-            st = read_checkpoint(ckpt, self.device)
-            self.step, self.update, self.episodes = restore_training(st, self.agent, self.attacker, self.ppo, self.log,
-                                                                     self.cfg.window)
-            self.version, self.epoch = int(st["version"]), max(int(st.get("epoch", 0)) + 1, self.epoch)
-            log.info("resumed %s at version %d, step %d (epoch %d)", self.out, self.version, self.step, self.epoch)
-        elif ckpt.exists() and not resume:
-            raise UserError(f"{self.out} already holds a run; pass --resume to continue it or choose another --out")
-        else:
-            if resume:
-                log.info("--resume: no checkpoint in %s yet, starting a new run", self.out)
-            self.log.start(None)
-        atomic_write_text(self.out / "config.json", json.dumps(to_dict(self.cfg), indent=1))
+        self.last_save = time.monotonic()  # the timer of dist.ckpt_every_s starts with this life
 
     # -------------------------------------------------------------------------------------------- bus side
     def start(self, heartbeat_s: float = 1.0) -> None:
         self.bus.serve_config(wire.RunConfig(run_id=self.bus.run_id, config=json.dumps(to_dict(self.cfg))))
         self.bus.serve_latest_weights()
+        self.bus.serve_join(self.lives.grant)
         self._publish()
         self.bus.subscribe_heartbeats(self._on_heartbeat)
         self.bus.subscribe_chunks(self.ingest.on_payload)
@@ -308,7 +304,9 @@ class Learner(Service):
             if len(pending) >= self.cfg.dist.chunks_per_update:
                 self._update([c for c, _ in pending], [lag for _, lag in pending])
                 pending = []
-                if self.update % self.cfg.dist.ckpt_every == 0:
+                every_s = self.cfg.dist.ckpt_every_s  # by the clock too: a crash loses <= every_s of training
+                if self.update % self.cfg.dist.ckpt_every == 0 or (
+                        every_s and time.monotonic() - self.last_save >= every_s):
                     self.save()
         self.status = "stopping"
         self.save()
@@ -340,6 +338,7 @@ class Learner(Service):
 
     # -------------------------------------------------------------------------------------------- checkpoints
     def save(self) -> None:
+        self.last_save = time.monotonic()
         write_checkpoint(self.out / "checkpoint.pt", training_state(
             self.agent, self.attacker, self.ppo, step=self.step, update=self.update, episodes=self.episodes,
             config=to_dict(self.cfg), rng=rng_state(), version=self.version, epoch=self.epoch))

@@ -22,6 +22,7 @@ from saavn_common.device import resolve_device
 from saavn_common.rl.variants import parse_variant
 from saavn_common.service import Inbox, Service, fetch_run_config, wait_for
 
+from .life import WorkerLife
 from .options import WorkerOptions
 
 log = logging.getLogger("saavn.sim_worker")
@@ -60,6 +61,7 @@ class SimWorker(Service):
         self.paused = threading.Event()
         self.inbox = Inbox()  # weights payloads from the zenoh thread, decoded between chunks on the main thread
         self._weights_arrived = threading.Event()
+        self.life = WorkerLife(bus, self.id, stop)  # the learner's grant: chunks carry its token and sequence
         self.load_latency: list[float] = []
         self.recv_latency: list[float] = []
         if opts.exit_when_done:
@@ -144,6 +146,8 @@ class SimWorker(Service):
         if self.epoch and w.epoch != self.epoch:  # a restarted learner (maybe resumed below our version)
             log.warning("learner epoch %d -> %d: following its v%d (had v%d)", self.epoch, w.epoch, w.version,
                         self.version)
+        if w.epoch != self.epoch:
+            self.life.end()  # the new learner life knows none of the old tokens: join it
         load_arrays(self.agent, w.tensors["agent"])
         if self.attacker is not None:
             load_arrays(self.attacker, w.tensors["attacker"])
@@ -184,6 +188,10 @@ class SimWorker(Service):
                             used -= 1  # the chunks it waits for were lost (router restart): send one more
                             self.resent += 1
                 continue
+            if not self.life.ensure():  # no grant from this learner yet: chunks without one would be refused
+                self.status = "waiting_weights"
+                self.stop.wait(0.5)
+                continue
             self.status = "running"
             used += 1
             self.venv.seconds = 0.0
@@ -191,8 +199,9 @@ class SimWorker(Service):
             episodes = self.actor.rollout(self.storage)
             T = self.storage.T
             self.metrics.inference.observe(max(0.0, time.perf_counter() - t0 - self.venv.seconds) / (T + 1))
-            chunk = self.storage.chunk(run_id=self.bus.run_id, worker_id=self.id, seq=self.seq,
-                                       policy_version=self.version, episodes=episodes, policy_epoch=self.epoch)
+            chunk = self.life.stamp(self.storage.chunk(run_id=self.bus.run_id, worker_id=self.id,
+                                                       policy_version=self.version, episodes=episodes,
+                                                       policy_epoch=self.epoch))
             t1 = time.perf_counter()
             nbytes = self.publisher.put(chunk)
             self.metrics.publish.observe(time.perf_counter() - t1)
