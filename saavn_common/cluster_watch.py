@@ -6,10 +6,16 @@ from __future__ import annotations
 import sys
 import threading
 import time
+import uuid
 from collections import deque
+from typing import Callable
 
 from .bus import wire
 from .bus.channels import RunBus
+
+
+HEARTBEAT_TTL_S = 30.0
+"""an instance not heard from for this long is forgotten: a kill -9'd one never says 'stopping'."""
 
 
 class BusWatch:
@@ -30,8 +36,11 @@ class BusWatch:
             hb = wire.decode(payload, wire.Heartbeat, run_id=self.bus.run_id)
         except wire.WireError:
             return
+        now = time.monotonic()
         with self._lock:
-            self.heartbeats[(hb.role, hb.id)] = (hb, time.monotonic())
+            self.heartbeats[(hb.role, hb.id)] = (hb, now)
+            for k in [k for k, (_, t) in self.heartbeats.items() if now - t > HEARTBEAT_TTL_S]:
+                del self.heartbeats[k]  # dead instances (a restart gets a new id) do not pile up or answer for it
             if hb.role == "learner":
                 self.samples.append((time.monotonic(), hb.steps))
 
@@ -85,25 +94,29 @@ class BusWatch:
                      f"SPL {float(e.metrics.get('spl', float('nan'))):.2f}")
         return line
 
-    def final_evaluation(self, split: str, episodes: int, timeout_s: float, alive) -> list[wire.EvalResult]:
-        """Ask the evaluator for ``split`` on the newest version and wait (bounded, while ``alive()``) until its
-        results stop coming and it is no longer evaluating."""
-        t_req = time.monotonic()
-        self.bus.send_control(wire.Control(run_id=self.bus.run_id, command="eval", target="evaluator",
-                                           split=split, episodes=episodes))
+    def final_evaluation(self, split: str, episodes: int, timeout_s: float, alive: Callable[[], bool],
+                         resend_s: float = 60.0) -> bool:
+        """Ask the evaluator for ``split`` on the newest version and wait (bounded, while ``alive()``) until a live
+        evaluator's heartbeat says it *served* this request (its id). The request goes again to every evaluator
+        instance that appears meanwhile (a restarted one knows nothing of it) and, in case it was lost, every
+        ``resend_s`` while no live evaluator is busy; re-sent, it is still one request (same id)."""
+        request = uuid.uuid4().hex[:16]
+        ctl = wire.Control(run_id=self.bus.run_id, command="eval", target="evaluator", split=split,
+                           episodes=episodes, request=request)
         print(f"final evaluation on {split} ({episodes} episodes per environment) ...", file=sys.stderr, flush=True)
+        t_req = time.monotonic()
+        asked: set[str] = set()
+        last_send = -1e9
         while time.monotonic() < t_req + timeout_s and alive():
+            live = self.latest("evaluator", window_s=5.0)
+            if any(hb.served == request for hb in live):
+                return True
+            new = {hb.id for hb in live} - asked
+            idle = not any(hb.status == "evaluating" for hb in live)
+            if last_send < 0 or new or (idle and time.monotonic() - last_send > resend_s):
+                self.bus.send_control(ctl)
+                asked |= new
+                last_send = time.monotonic()
             time.sleep(0.5)
-            with self._lock:
-                got = [(e, t) for e, t in self.evals if t >= t_req and e.split == split]
-                hb = next((v for k, v in self.heartbeats.items() if k[0] == "evaluator"), None)
-            if not got or hb is None:
-                continue
-            last = max(t for _, t in got)
-            if hb[1] > last + 0.5 and hb[0].status != "evaluating" and time.monotonic() - last > 1.5:
-                return [e for e, _ in got]
-        with self._lock:
-            got = [(e, t) for e, t in self.evals if t >= t_req and e.split == split]
-        if not got:
-            print("warning: no final evaluation results arrived (see logs/evaluator.log)", file=sys.stderr)
-        return [e for e, _ in got]
+        print("warning: the final evaluation did not finish (see logs/evaluator.log)", file=sys.stderr)
+        return False

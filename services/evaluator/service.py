@@ -16,6 +16,7 @@ import logging
 import queue
 import threading
 import time
+from pathlib import Path
 
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.telemetry import EvaluatorMetrics
@@ -24,10 +25,10 @@ from saavn_common.errors import UserError
 from saavn_common.rl import eval_envs as envmod
 from saavn_common.rl.episode_sampler import Interrupted
 from saavn_common.rl.eval_results import ResultRow
-from saavn_common.service import Inbox, Service, fetch_run_config
+from saavn_common.service import Inbox, Service
 
 from .options import EvaluatorOptions
-from .runspec import RunSpec
+from .runspec import RunSpec, run_config, weights_from_run_dir
 from .scoring import Request, Scorer
 
 log = logging.getLogger("saavn.evaluator")
@@ -50,6 +51,8 @@ class Evaluator(Service):
         self._final_t = 0.0
         self.last_version: int | None = None
         self.failure: UserError | None = None  # a user mistake met by the evaluation thread (e.g. a bad sound file)
+        self.served = ""  # the request id of the last on-demand evaluation finished (heartbeat `served`)
+        self._request_ids: set[str] = set()  # queued or done: a re-sent request (same id) is not evaluated twice
 
     # --- start-up ----------------------------------------------------------------------------------------------------
     def start(self, heartbeat_s: float = 1.0) -> None:
@@ -57,7 +60,7 @@ class Evaluator(Service):
 
     def setup(self) -> bool:
         """The run's configuration from the learner, then the data, envs and networks to score with."""
-        cfg = fetch_run_config(self.bus, self.stop, timeout_s=self.opts.wait_s if self.opts.once else None)
+        cfg = run_config(self.bus, self.opts, self.stop)
         if cfg is None:
             return False  # stopped while waiting
         self.spec = RunSpec.from_config(cfg)
@@ -99,8 +102,12 @@ class Evaluator(Service):
     def on_command(self, ctl: Control) -> None:
         super().on_command(ctl)
         if ctl.command == "eval":
+            if ctl.request and ctl.request in self._request_ids:
+                return  # the asker re-sent it (it could not know we had it): one request, evaluated once
             try:
                 self._requests.put_nowait(ctl)
+                if ctl.request:
+                    self._request_ids.add(ctl.request)
             except queue.Full:
                 log.warning("dropping an on-demand evaluation request: %d already queued", self._requests.qsize())
         self._wake.set()
@@ -177,11 +184,17 @@ class Evaluator(Service):
         except queue.Empty:
             ctl = None
         if ctl is not None:
+            if w is None:  # nothing on the bus (the learner has finished): its last checkpoint, if we share its dir
+                w = self._current = weights_from_run_dir(Path(self.opts.out), self.bus.run_id)
+                if w is not None:
+                    log.info("no weights on the bus: evaluating the run directory's checkpoint (v%d)", w.version)
             if w is None:
                 log.warning("on-demand evaluation requested before any weights arrived; ignored")
+                self._request_ids.discard(ctl.request)  # a re-sent one may find weights
                 return None
             envs = envmod.parse_env_names(ctl.envs) if ctl.envs else self.env_names
-            return Request(w, ctl.split or self.split, envs, ctl.episodes or self.opts.episodes, "requested")
+            return Request(w, ctl.split or self.split, envs, ctl.episodes or self.opts.episodes, "requested",
+                           request_id=ctl.request)
         if w is not None and self.due(w.version):
             return Request(w, self.split, self.env_names, self.opts.episodes, "scheduled")
         return None
@@ -194,6 +207,8 @@ class Evaluator(Service):
             self.status = "running"
         if req.reason == "scheduled" and (rows is None or req.split == self.split):
             self.last_version = req.weights.version  # weights that do not fit are not retried either
+        if req.request_id:
+            self.served = req.request_id  # done (also when it could not be scored: the asker stops waiting)
         if rows is None:
             return []
         self.evaluations += 1
@@ -203,7 +218,7 @@ class Evaluator(Service):
         version = self._current.version if self._current is not None else -1
         status = self.status if self._current is not None or self.status == "stopping" else "waiting_weights"
         last = self.last_version if self.last_version is not None else -1
-        return {"status": status, "policy_version": version,
+        return {"status": status, "policy_version": version, "served": self.served,
                 "counters": {"evaluations": self.evaluations, "last_evaluated_version": last}}
 
     def once(self, weights_bytes: bytes) -> list[ResultRow]:
