@@ -109,6 +109,16 @@ def cpu_split(pin: bool) -> tuple[tuple[int, ...], tuple[int, ...]]:
     return (allowed[-1],), tuple(allowed[:-1])
 
 
+def check_out_dir(out: Path) -> None:
+    """``--out`` must be (or become) a directory: a regular file at it or at any folder above it is one line."""
+    for p in (out, *out.parents):
+        if p.exists() or p.is_symlink():
+            if not p.is_dir():
+                raise UserError(f"--out {out}: {p} is not a directory" if p != out else
+                                f"--out {out} is a file, not a run directory")
+            return
+
+
 def run_id_for(out: Path) -> str:
     rid = re.sub(r"[^A-Za-z0-9_.-]", "-", Path(out).resolve().name).strip("-._") or "run"
     return rid[:64] if rid[0].isalnum() else ("run-" + rid)[:64]
@@ -160,10 +170,31 @@ class Cluster:
         self.session = self.bus = self.watch = None
 
     # -------------------------------------------------------------------------------------------- processes
+    def _learner_options(self):
+        from services.learner.options import LearnerOptions
+
+        o = self.opts
+        sets = list(o.overrides)
+        if not any(s.split("=", 1)[0].strip() == "dist.chunks_per_update" for s in sets):
+            sets.insert(0, f"dist.chunks_per_update={o.workers}")  # synchronous: one chunk per worker per update
+        return LearnerOptions(run_id=self.run_id, data_root=self.data_root, out=self.out, variant=o.variant,
+                              steps=o.steps, preset=o.preset, seed=o.seed, device=o.device, set=sets,
+                              config=o.config_file, num_envs=o.num_envs, resume=o.resume)
+
+    def preflight(self) -> None:
+        """The user's mistakes a child would meet — ``--out``, the config (preset, ``--config``, ``--set``), the
+        variant, ``--data-root`` — found here, before any child starts or any file is written: one ``error:`` line,
+        exit 2 (not a child's exit code after the router and learner started and certs/ were made)."""
+        check_out_dir(self.out)
+        cfg = self._learner_options().resolve_config()  # ConfigError naming the key, as the learner would
+        if not parse_variant(cfg.variant).trains:
+            raise UserError("variant 'random' has nothing to train; evaluate it with `saavn train --local`")
+        if self.opts.data_root is not None and not self.opts.make_data:
+            ensure_data(self.data_root, self.opts.preset, allow_make=False)  # a typo is an error, not 200 MB
+
     def _children(self) -> None:
         """Each child's command line comes from its own options dataclass (services/<role>/options.py)."""
         from services.evaluator.options import EvaluatorOptions
-        from services.learner.options import LearnerOptions
         from services.sim_worker.options import WorkerOptions
 
         o = self.opts
@@ -173,9 +204,6 @@ class Cluster:
         secure = child_bus_args(self.certs, o.insecure)
         bus = ("--connect", self.endpoint, *secure)
         common = dict(run_id=self.run_id, data_root=self.data_root)
-        sets = list(o.overrides)
-        if not any(s.split("=", 1)[0].strip() == "dist.chunks_per_update" for s in sets):
-            sets.insert(0, f"dist.chunks_per_update={o.workers}")  # synchronous: one chunk per worker per update
 
         learner_cpus, actor_cpus = cpu_split(o.pin_cpus)
 
@@ -187,8 +215,7 @@ class Cluster:
 
         child("router", lambda port: [sys.executable, "-m", "saavn_common.bus.router", "--listen", self.endpoint,
                                       *secure, "--metrics-port", str(port)])
-        learner = LearnerOptions(**common, out=self.out, variant=o.variant, steps=o.steps, preset=o.preset, seed=o.seed,
-                                 device=o.device, set=sets, config=o.config_file, num_envs=o.num_envs, resume=o.resume)
+        learner = self._learner_options()
         lc = child("learner", lambda port: dataclasses.replace(learner, metrics_port=port).command(*bus))
         # a crashed learner continues its checkpoint
         lc.restart_cmd = dataclasses.replace(learner, metrics_port=lc.metrics_port, resume=True).command(*bus)
@@ -262,16 +289,18 @@ class Cluster:
         if not (self.opts.final_eval and hb is not None and hb.done):
             return None
         split = json.loads((self.out / "config.json").read_text()).get("eval_split", "test_telephone")
-        self.sup.poll(("learner",))
-        ev = self.sup.children.get("evaluator")
-        if ev is None or not ev.alive:
+        if "evaluator" not in self.sup.children:
             return None
-        got = self.watch.final_evaluation(split, self.opts.eval_episodes, self.opts.final_eval_timeout_s,
-                                          lambda: ev.alive)
+
+        def supervised() -> bool:  # a crashed evaluator is restarted while we wait (ClusterError: budget spent)
+            self.sup.poll(finished_ok=("learner",))
+            return True
+        got = self.watch.final_evaluation(split, self.opts.eval_episodes, self.opts.final_eval_timeout_s, supervised)
         return split if got else None
 
     def run(self) -> int:
         o = self.opts
+        self.preflight()
         self.out.mkdir(parents=True, exist_ok=True)
         ensure_data(self.data_root, o.preset, allow_make=o.make_data or o.data_root is None)
         self._children()
