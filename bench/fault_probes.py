@@ -125,11 +125,23 @@ sys.exit(service_main(WorkerOptions, Forger, sys.argv[1:], prog="forger", doc="f
 '''
 
 
-def probe_lives(t: Tree, tmp: Path) -> None:
-    ep = f"tcp/127.0.0.1:{free_port()}"
+def duplicates(port: int) -> str:
+    import urllib.request
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5) as r:
+            m = re.search(r'saavn_learner_stale_chunks_total\{action="duplicate"[^}]*\} (\S+)', r.read().decode())
+        return str(int(float(m.group(1)))) if m else "?"
+    except OSError:
+        return "?"
+
+
+def lives_cluster(t: Tree, tmp: Path, fault: str) -> None:
+    """router + learner + workers w0, w1 (2 chunks per update, as `saavn up --workers 2`); 60 s of versions
+    before and after ``fault`` (forged: one chunk as w0 with seq 2**62; restart: w0 kill -9 + the same --id)."""
+    ep, mport = f"tcp/127.0.0.1:{free_port()}", free_port()
     common = ["--connect", ep, "--run-id", "probe", "--data-root", str(t.data), "--no-shm"]
     learner_cmd = ["-m", "services.learner", *common, "--out", str(tmp / "run"), "--variant", "avn", "--preset",
-                   "tiny", "--steps", "10000000", "--num-envs", "2", "--device", "cpu",
+                   "tiny", "--steps", "10000000", "--num-envs", "2", "--device", "cpu", "--metrics-port", str(mport),
                    "--set", "dist.chunks_per_update=2", *[x for s in SETS for x in ("--set", s)]]
     worker_cmd = ["-m", "services.sim_worker", *common, "--id", "w0", "--device", "cpu"]
     other_cmd = ["-m", "services.sim_worker", *common, "--id", "w1", "--device", "cpu"]
@@ -142,26 +154,27 @@ def probe_lives(t: Tree, tmp: Path) -> None:
         procs.append(t.popen(worker_cmd, tmp / "w0.log"))
         procs.append(t.popen(other_cmd, tmp / "w1.log"))
         wait(lambda: version(ll) >= 5, 180)
-        for p in procs[2:4]:  # held, so the forged chunk meets the learner's own version (not dropped as stale)
-            p.send_signal(signal.SIGSTOP)
-        f = t.popen([str(tmp / "forger.py"), *common, "--id", "w0", "--device", "cpu", "--max-chunks", "1"],
-                    tmp / "forger.log")
-        f.wait(180)
-        for p in procs[2:4]:
-            p.send_signal(signal.SIGCONT)
-        v0 = version(ll)
+        v = version(ll)
         time.sleep(60)
-        print(f"forged chunk as w0 with seq 2**62 (worker certificate): learner v{v0} -> v{version(ll)} in the "
-              f"next 60 s", flush=True)
-        wait(lambda: version(ll) >= v0 + 20, 120)
-        procs[2].send_signal(signal.SIGKILL)
-        procs[2].wait(10)
-        v1, t_kill = version(ll), time.monotonic()
-        procs.append(t.popen(worker_cmd, tmp / "w0b.log"))
-        ok = wait(lambda: version(ll) >= v1 + 3, 90)
-        print(f"w0 kill -9 at v{v1}, restarted with the same --id: "
-              + (f"+3 versions {time.monotonic() - t_kill:.0f} s after the kill" if ok else
-                 f"v{version(ll)} after {time.monotonic() - t_kill:.0f} s (stuck)"), flush=True)
+        base = version(ll) - v
+        if fault == "forged":
+            for p in procs[2:4]:  # held, so the forged chunk meets the learner's own version (not dropped as stale)
+                p.send_signal(signal.SIGSTOP)
+            f = t.popen([str(tmp / "forger.py"), *common, "--id", "w0", "--device", "cpu", "--max-chunks", "1"],
+                        tmp / "forger.log")
+            f.wait(180)
+            for p in procs[2:4]:
+                p.send_signal(signal.SIGCONT)
+            what = "one chunk as w0 with seq 2**62 (worker certificate)"
+        else:
+            procs[2].send_signal(signal.SIGKILL)
+            procs[2].wait(10)
+            procs.append(t.popen(worker_cmd, tmp / "w0b.log"))
+            what = "w0 kill -9, restarted with the same --id"
+        v = version(ll)
+        time.sleep(60)
+        print(f"{what}: learner {base} versions in the 60 s before, {version(ll) - v} in the 60 s after; "
+              f"duplicate chunks {duplicates(mport)}", flush=True)
     finally:
         for p in reversed(procs):
             if p.poll() is None:
@@ -170,6 +183,12 @@ def probe_lives(t: Tree, tmp: Path) -> None:
                     p.wait(20)
                 except subprocess.TimeoutExpired:
                     p.kill()
+
+
+def probe_lives(t: Tree, tmp: Path) -> None:
+    for fault in ("forged", "restart"):
+        (tmp / fault).mkdir()
+        lives_cluster(t, tmp / fault, fault)
 
 
 def probe_usererr(t: Tree, tmp: Path) -> None:
