@@ -148,6 +148,8 @@ class WorkerRoster:
     def refresh(self) -> int:
         """Re-count the live workers (logging the ones that went missing) → how many are alive."""
         now = time.time()
+        for w in [w for w, t in self.seen.items() if now - t > 100 * self.timeout_s]:
+            del self.seen[w]  # long dead (a restarted worker has a new id): do not keep every id ever seen
         alive = {w for w, t in self.seen.items() if now - t < self.timeout_s}
         for w in sorted(self.alive - alive):
             if w in self.seen:
