@@ -111,11 +111,12 @@ def test_saavn_up_refuses_a_mistyped_data_root(tmp_path):
 
 
 @pytest.mark.integration
-def test_saavn_up_shows_the_childs_own_error_line(small_tree, tmp_path):  # noqa: F811
+def test_saavn_up_refuses_a_config_mistake_itself_before_any_child(small_tree, tmp_path):  # noqa: F811
+    """(Before issue 22 the learner child met it: rc 1 with its error line relayed, after the router and learner
+    had started and certs/ + cluster.json were written.)"""
     p = _run(["-m", "saavn_common.cli", "up", "--preset", "tiny", "--variant", "avn", "--steps", "10", "--out",
               str(tmp_path / "run"), "--data-root", str(small_tree), "--set", "ppo.no_such_key=1",
               "--no-final-eval"], timeout=180)
-    assert p.returncode != 0 and "Traceback" not in p.stderr
-    err = [ln for ln in p.stderr.splitlines() if ln.startswith("error:")]
-    assert err and "learner exited with code 2 (a user error)" in err[-1] and "no_such_key" in err[-1], p.stderr
-    assert "checkpoint.pt" not in p.stdout  # no list of files that do not exist
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    _one_error_line(p, "no_such_key")
+    assert "learner exited" not in p.stderr and not (tmp_path / "run").exists()
