@@ -189,6 +189,9 @@ class Cluster:
         cfg = self._learner_options().resolve_config()  # ConfigError naming the key, as the learner would
         if not parse_variant(cfg.variant).trains:
             raise UserError("variant 'random' has nothing to train; evaluate it with `saavn train --local`")
+        if self.opts.eval_envs:
+            from .rl.eval_envs import parse_env_names
+            parse_env_names(self.opts.eval_envs)  # the evaluator child would exit 2 on it, after the start
         if self.opts.data_root is not None and not self.opts.make_data:
             ensure_data(self.data_root, self.opts.preset, allow_make=False)  # a typo is an error, not 200 MB
 

@@ -23,6 +23,7 @@ def data(tmp_path):
     (("--set", "ppo.lr=fast"), "ppo.lr"),
     (("--variant", "saavn:XYZ"), "variant"),
     (("--variant", "random"), "nothing to train"),
+    (("--eval-envs", "clean,nosuchenv"), "nosuchenv"),
 ])
 def test_a_bad_config_override_or_variant_is_one_line_and_rc_2_before_anything_starts(tmp_path, data, capsys,
                                                                                       extra, words):
