@@ -27,7 +27,7 @@ from .bus.security import child_bus_args, operator_bus_config, prepare_run_certs
 from .bus.session import close_session, free_port
 from .cluster_watch import BusWatch
 from .errors import UserError
-from .rl.eval_envs import column_label
+from .rl.eval_envs import column_label, parse_env_names
 from .rl.eval_results import ResultsStore
 from .rl.eval_table import render_table
 from .rl.variants import parse_variant
@@ -189,9 +189,8 @@ class Cluster:
         cfg = self._learner_options().resolve_config()  # ConfigError naming the key, as the learner would
         if not parse_variant(cfg.variant).trains:
             raise UserError("variant 'random' has nothing to train; evaluate it with `saavn train --local`")
-        if self.opts.eval_envs:
-            from .rl.eval_envs import parse_env_names
-            parse_env_names(self.opts.eval_envs)  # the evaluator child would exit 2 on it, after the start
+        if self.opts.eval_envs:  # the evaluator child would exit 2 on it, after the start
+            parse_env_names(self.opts.eval_envs)
         if self.opts.data_root is not None and not self.opts.make_data:
             ensure_data(self.data_root, self.opts.preset, allow_make=False)  # a typo is an error, not 200 MB
 
@@ -339,8 +338,8 @@ class Cluster:
         if rc == 0 and split is not None:
             rows = ResultsStore(self.out / "eval").rows
             print(f"final evaluation on {split}, the trained agent against the random baseline:")
-            print(render_table(rows, split, labels={r.env: column_label(r.env, parse_variant(self._variant()))
-                                                    for r in rows}))
+            variant = parse_variant(run_variant(self.out, self.opts.variant))
+            print(render_table(rows, split, labels={r.env: column_label(r.env, variant) for r in rows}))
         table = self.out / "eval" / "table.md"
         if table.is_file():
             print(f"evaluation history: {table}")
@@ -348,8 +347,10 @@ class Cluster:
                 if (self.out / n.rstrip("/")).exists()]
         print(f"run directory: {self.out}" + (f" ({', '.join(have)})" if have else ""))
 
-    def _variant(self) -> str:
-        try:
-            return json.loads((self.out / "config.json").read_text()).get("variant", self.opts.variant)
-        except (OSError, ValueError):
-            return self.opts.variant
+
+def run_variant(out: Path, default: str) -> str:
+    """The variant the run in ``out`` trains (its config.json), else ``default``."""
+    try:
+        return json.loads((out / "config.json").read_text()).get("variant", default)
+    except (OSError, ValueError):
+        return default
