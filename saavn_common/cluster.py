@@ -27,7 +27,7 @@ from .bus.security import child_bus_args, operator_bus_config, prepare_run_certs
 from .bus.session import close_session, free_port
 from .cluster_watch import BusWatch
 from .errors import UserError
-from .rl.eval_envs import column_label
+from .rl.eval_envs import column_label, parse_env_names
 from .rl.eval_results import ResultsStore
 from .rl.eval_table import render_table
 from .rl.variants import parse_variant
@@ -109,6 +109,16 @@ def cpu_split(pin: bool) -> tuple[tuple[int, ...], tuple[int, ...]]:
     return (allowed[-1],), tuple(allowed[:-1])
 
 
+def check_out_dir(out: Path) -> None:
+    """``--out`` must be (or become) a directory: a regular file at it or at any folder above it is one line."""
+    for p in (out, *out.parents):
+        if p.exists() or p.is_symlink():
+            if not p.is_dir():
+                raise UserError(f"--out {out}: {p} is not a directory" if p != out else
+                                f"--out {out} is a file, not a run directory")
+            return
+
+
 def run_id_for(out: Path) -> str:
     rid = re.sub(r"[^A-Za-z0-9_.-]", "-", Path(out).resolve().name).strip("-._") or "run"
     return rid[:64] if rid[0].isalnum() else ("run-" + rid)[:64]
@@ -160,10 +170,33 @@ class Cluster:
         self.session = self.bus = self.watch = None
 
     # -------------------------------------------------------------------------------------------- processes
+    def _learner_options(self):
+        from services.learner.options import LearnerOptions
+
+        o = self.opts
+        sets = list(o.overrides)
+        if not any(s.split("=", 1)[0].strip() == "dist.chunks_per_update" for s in sets):
+            sets.insert(0, f"dist.chunks_per_update={o.workers}")  # synchronous: one chunk per worker per update
+        return LearnerOptions(run_id=self.run_id, data_root=self.data_root, out=self.out, variant=o.variant,
+                              steps=o.steps, preset=o.preset, seed=o.seed, device=o.device, set=sets,
+                              config=o.config_file, num_envs=o.num_envs, resume=o.resume)
+
+    def preflight(self) -> None:
+        """The user's mistakes a child would meet — ``--out``, the config (preset, ``--config``, ``--set``), the
+        variant, ``--data-root`` — found here, before any child starts or any file is written: one ``error:`` line,
+        exit 2 (not a child's exit code after the router and learner started and certs/ were made)."""
+        check_out_dir(self.out)
+        cfg = self._learner_options().resolve_config()  # ConfigError naming the key, as the learner would
+        if not parse_variant(cfg.variant).trains:
+            raise UserError("variant 'random' has nothing to train; evaluate it with `saavn train --local`")
+        if self.opts.eval_envs:  # the evaluator child would exit 2 on it, after the start
+            parse_env_names(self.opts.eval_envs)
+        if self.opts.data_root is not None and not self.opts.make_data:
+            ensure_data(self.data_root, self.opts.preset, allow_make=False)  # a typo is an error, not 200 MB
+
     def _children(self) -> None:
         """Each child's command line comes from its own options dataclass (services/<role>/options.py)."""
         from services.evaluator.options import EvaluatorOptions
-        from services.learner.options import LearnerOptions
         from services.sim_worker.options import WorkerOptions
 
         o = self.opts
@@ -173,9 +206,6 @@ class Cluster:
         secure = child_bus_args(self.certs, o.insecure)
         bus = ("--connect", self.endpoint, *secure)
         common = dict(run_id=self.run_id, data_root=self.data_root)
-        sets = list(o.overrides)
-        if not any(s.split("=", 1)[0].strip() == "dist.chunks_per_update" for s in sets):
-            sets.insert(0, f"dist.chunks_per_update={o.workers}")  # synchronous: one chunk per worker per update
 
         learner_cpus, actor_cpus = cpu_split(o.pin_cpus)
 
@@ -187,8 +217,7 @@ class Cluster:
 
         child("router", lambda port: [sys.executable, "-m", "saavn_common.bus.router", "--listen", self.endpoint,
                                       *secure, "--metrics-port", str(port)])
-        learner = LearnerOptions(**common, out=self.out, variant=o.variant, steps=o.steps, preset=o.preset, seed=o.seed,
-                                 device=o.device, set=sets, config=o.config_file, num_envs=o.num_envs, resume=o.resume)
+        learner = self._learner_options()
         lc = child("learner", lambda port: dataclasses.replace(learner, metrics_port=port).command(*bus))
         # a crashed learner continues its checkpoint
         lc.restart_cmd = dataclasses.replace(learner, metrics_port=lc.metrics_port, resume=True).command(*bus)
@@ -262,16 +291,18 @@ class Cluster:
         if not (self.opts.final_eval and hb is not None and hb.done):
             return None
         split = json.loads((self.out / "config.json").read_text()).get("eval_split", "test_telephone")
-        self.sup.poll(("learner",))
-        ev = self.sup.children.get("evaluator")
-        if ev is None or not ev.alive:
+        if "evaluator" not in self.sup.children:
             return None
-        got = self.watch.final_evaluation(split, self.opts.eval_episodes, self.opts.final_eval_timeout_s,
-                                          lambda: ev.alive)
+
+        def supervised() -> bool:  # a crashed evaluator is restarted while we wait (ClusterError: budget spent)
+            self.sup.poll(finished_ok=("learner",))
+            return True
+        got = self.watch.final_evaluation(split, self.opts.eval_episodes, self.opts.final_eval_timeout_s, supervised)
         return split if got else None
 
     def run(self) -> int:
         o = self.opts
+        self.preflight()
         self.out.mkdir(parents=True, exist_ok=True)
         ensure_data(self.data_root, o.preset, allow_make=o.make_data or o.data_root is None)
         self._children()
@@ -307,8 +338,8 @@ class Cluster:
         if rc == 0 and split is not None:
             rows = ResultsStore(self.out / "eval").rows
             print(f"final evaluation on {split}, the trained agent against the random baseline:")
-            print(render_table(rows, split, labels={r.env: column_label(r.env, parse_variant(self._variant()))
-                                                    for r in rows}))
+            variant = parse_variant(run_variant(self.out, self.opts.variant))
+            print(render_table(rows, split, labels={r.env: column_label(r.env, variant) for r in rows}))
         table = self.out / "eval" / "table.md"
         if table.is_file():
             print(f"evaluation history: {table}")
@@ -316,8 +347,10 @@ class Cluster:
                 if (self.out / n.rstrip("/")).exists()]
         print(f"run directory: {self.out}" + (f" ({', '.join(have)})" if have else ""))
 
-    def _variant(self) -> str:
-        try:
-            return json.loads((self.out / "config.json").read_text()).get("variant", self.opts.variant)
-        except (OSError, ValueError):
-            return self.opts.variant
+
+def run_variant(out: Path, default: str) -> str:
+    """The variant the run in ``out`` trains (its config.json), else ``default``."""
+    try:
+        return json.loads((out / "config.json").read_text()).get("variant", default)
+    except (OSError, ValueError):
+        return default
