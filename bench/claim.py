@@ -197,7 +197,8 @@ def wall_of(out: Path, variant: str, seed: int) -> float | None:
     return float(json.loads(f.read_text())["wall_s"]) if f.is_file() else None
 
 
-def main() -> int:
+def parse_args() -> argparse.Namespace:
+    """The batch's options, with the --preset's defaults filled in (data root, ship/report folders, episodes)."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", choices=list(SETTINGS), default="tiny", help="heldout: unseen test scenes, best "
                     "validation checkpoints; tiny: the earlier table (test episodes in the training houses)")
@@ -228,6 +229,11 @@ def main() -> int:
     args.data_root = args.data_root or Path(st.data_root)
     args.ship, args.report = args.ship or Path(st.ship), args.report or Path(st.report)
     args.episodes = st.episodes if args.episodes is None else args.episodes
+    return args
+
+
+def main() -> int:
+    args = parse_args()
     if not (args.data_root / "manifest.json").is_file():
         subprocess.check_call([sys.executable, "-m", "saavn_common.cli", "data", "make", "--preset", args.preset,
                                "--out", str(args.data_root)])
