@@ -119,6 +119,21 @@ def check_out_dir(out: Path) -> None:
             return
 
 
+def port_picker():
+    """A function giving free TCP ports, never the same one twice. Every port of a run is picked before any child
+    binds one, so the OS may hand out one free port twice: a worker's metrics port once equalled the router's, and
+    that worker exited as a user error."""
+    taken: set[int] = set()
+
+    def pick() -> int:
+        while (port := free_port()) in taken:
+            pass
+        taken.add(port)
+        return port
+
+    return pick
+
+
 def run_id_for(out: Path) -> str:
     rid = re.sub(r"[^A-Za-z0-9_.-]", "-", Path(out).resolve().name).strip("-._") or "run"
     return rid[:64] if rid[0].isalnum() else ("run-" + rid)[:64]
@@ -200,7 +215,8 @@ class Cluster:
         from services.sim_worker.options import WorkerOptions
 
         o = self.opts
-        self.port = free_port()
+        distinct_port = port_picker()
+        self.port = distinct_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.certs = None if o.insecure else prepare_run_certs(self.out)  # reused on --resume
         secure = child_bus_args(self.certs, o.insecure)
@@ -210,7 +226,7 @@ class Cluster:
         learner_cpus, actor_cpus = cpu_split(o.pin_cpus)
 
         def child(name: str, make, nice: int = 0) -> Child:
-            port = free_port()
+            port = distinct_port()
             cpus = learner_cpus if name == "learner" else actor_cpus
             return self.sup.add(Child(name, make(port), self.out / "logs" / f"{name}.log", metrics_port=port,
                                       nice=nice, cpus=cpus))
