@@ -32,9 +32,9 @@ class AttackerState:
         return self.vol / (NUM_VOLUMES - 1)
 
 
-def _pools(cfg: AttackerConfig, sounds) -> tuple[list[int], list[int]]:
-    """(heard, pool) as bank indices: heard = the bank without the goal sound(s) and the held-out sounds; pool =
-    the categories this env's attacker may emit (cfg.cat_pool)."""
+def _pools(cfg: AttackerConfig, sounds) -> tuple[list[int], list[int], list[int]]:
+    """(heard, heard+goal, pool) as bank indices: heard = the bank without the goal sound(s) and the held-out
+    sounds; pool = the categories this env's attacker may emit (cfg.cat_pool)."""
     unheard = list(cfg.unheard) or list(getattr(sounds, "unheard", []))
     bad = [u for u in unheard if u not in sounds.names]
     if bad:
@@ -46,12 +46,12 @@ def _pools(cfg: AttackerConfig, sounds) -> tuple[list[int], list[int]]:
     heard = [i for i in every if i not in unheard_idx and i not in goal_idx]  # the paper's "unseen in training"
     # heard+goal: the paper's A^cat lists 'telephone' itself, the strongest decoy (a second source of the goal's
     # own sound)
-    pool = {"all": every, "heard": heard, "unheard": sorted(unheard_idx),
-            "heard+goal": sorted(set(heard) | goal_idx)}[cfg.cat_pool]
+    decoy = sorted(set(heard) | goal_idx)
+    pool = {"all": every, "heard": heard, "unheard": sorted(unheard_idx), "heard+goal": decoy}[cfg.cat_pool]
     if not pool:
         raise ConfigError(f"config key 'attacker.cat_pool': pool '{cfg.cat_pool}' is empty for this sound bank"
                           " (set attacker.unheard to the held-out sounds)")
-    return heard, pool
+    return heard, decoy, pool
 
 
 class AttackerHeads:
@@ -63,10 +63,9 @@ class AttackerHeads:
 
     def __init__(self, cfg: AttackerConfig, sounds) -> None:
         self.cfg = cfg
-        heard, pool = _pools(cfg, sounds)
+        heard, decoy, pool = _pools(cfg, sounds)
         every = list(range(len(sounds.names)))
-        goal = [sounds.index(g) for g in (getattr(sounds, "goal", None) or ["telephone"]) if g in sounds.names]
-        vocab = {"heard": heard, "all": every, "heard+goal": sorted(set(heard) | set(goal))}[cfg.cat_head]
+        vocab = {"heard": heard, "all": every, "heard+goal": decoy}[cfg.cat_head]
         self.vocab = np.asarray(vocab, dtype=np.int64)
         if not len(self.vocab):
             raise ConfigError("config key 'attacker.cat_head': no heard sound in this bank (set it to 'all')")

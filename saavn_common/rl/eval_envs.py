@@ -181,8 +181,6 @@ def _overrides(name: str, spec: str | None, protocol: Protocol) -> tuple[Protoco
             kw["pos_fix_action"] = int(pos)
         elif k == "pool" and value in _POOLS:
             kw["cat_pool"] = value
-        elif k == "unseen" and not sep:
-            kw["cat_unseen"] = True
         elif k == "motion" and value in ("skipping", "sliding"):
             kw["vol_motion"] = value
         else:
