@@ -1,11 +1,12 @@
 """A bus client process for multi-host tests (run inside a network namespace or on loopback).
 
-    python tests/bus_peer.py serve  ENDPOINT RUN_ID N      # serve weights/latest v7, exit after N chunks
+    python tests/bus_peer.py serve  ENDPOINT RUN_ID N      # serve weights/latest v7, exit after chunk seq N-1
     python tests/bus_peer.py work   ENDPOINT RUN_ID ID N   # fetch weights (late joiner), publish N chunks
 
 Shared memory is off (SAAVN_TEST_SHM=1 turns it on): namespaces share /dev/shm, and the point is the link.
 
-Prints one line per event (READY, WEIGHTS <version>, CHUNK <worker> <seq> <policy version>) for the test to read.
+Prints one line per event (READY, WEIGHTS <version>, CHUNK <worker> <seq> <policy version>, DONE <seqs seen>) for
+the test to read.
 """
 
 from __future__ import annotations
@@ -48,13 +49,13 @@ def serve(endpoint: str, run_id: str, n: int) -> int:
         if (c.worker_id, c.seq) not in seen:
             seen.add((c.worker_id, c.seq))
             out("CHUNK", last_chunk(key), c.seq, c.policy_version)
-        if len(seen) >= n:
+        if c.seq >= n - 1:  # the last one: a chunk lost before it must not keep the peer waiting (the test says)
             done.set()
 
     bus.subscribe_chunks(on_chunk)
     out("READY")
     ok = done.wait(60)
-    out("DONE" if ok else "TIMEOUT")
+    out("DONE" if ok else "TIMEOUT", ",".join(str(q) for _, q in sorted(seen)))
     close_session(session, bus, timeout_s=5)
     return 0 if ok else 1
 

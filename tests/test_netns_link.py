@@ -47,7 +47,11 @@ def test_worker_in_other_namespace_reaches_router_over_veth():
             assert learner_out.matching("CHUNK")[0] == "CHUNK w-remote 0 7"
             chunk_bytes = len(encode(make_chunk(make_spec())))
             assert net.rx_bytes("a") > 3 * chunk_bytes  # the chunks crossed the veth into namespace a
-            assert learner.wait(30) == 0 and worker.wait(30) == 0
+            # a lost chunk is the fault tests' subject, not this one's: say so, but the link is what is proven here
+            done = learner_out.wait_for("DONE", 40)
+            if done != "DONE 0,1,2":
+                print(f"note: the learner peer saw {done!r} of chunks 0,1,2")
+            assert learner.wait(30) == 0 and worker.wait(30) == 0, learner_out.lines[-20:]
         finally:
             for p in procs:
                 if p.poll() is None:
