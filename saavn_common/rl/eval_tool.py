@@ -91,19 +91,19 @@ def _load_into(net: torch.nn.Module, state: dict, what: str) -> None:
 
 
 def build_agent(src: Source, data, split: str, device: torch.device) -> AgentNet:
-    from ..env.vector import VectorEnv
+    from .parts import RunParts
 
     clean, _ = envmod.protocol_env("clean", src.cfg.env, 0)
-    probe = VectorEnv(data, split, 1, clean, seed=0)
-    agent = AgentNet(probe.obs_spec, src.cfg.model).to(device)
-    probe.close()
-    _load_into(agent, src.state["agent"], f"the agent of {src.path}")
-    return agent.eval()
+    parts = RunParts.build(src.cfg, data, device, split=split, seed=0, env_cfg=clean)  # no attacker: clean env
+    parts.close_env()
+    _load_into(parts.agent, src.state["agent"], f"the agent of {src.path}")
+    return parts.agent.eval()
 
 
 def build_attacker(src: Source, agent_env, data, split: str, device: torch.device) -> AttackerPolicy:
     """The learned attacker of ``src``, for observations of the agent's env (``agent_env``: the agent run's
-    EnvConfig: sensors) and this data's sound bank."""
+    EnvConfig: sensors) and this data's sound bank. Not :class:`~.parts.RunParts`: the env mixes two runs (the
+    agent's sensors, the attacker's heads), and only the attacker network is wanted."""
     from ..env.vector import VectorEnv
 
     if not src.has_attacker:

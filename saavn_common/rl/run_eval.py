@@ -15,7 +15,6 @@ import torch
 from .. import config as cfgmod
 from ..env.config import EnvConfig
 from ..errors import UserError
-from .actor import build_models
 from .checkpoint import read_checkpoint
 from .networks import AgentNet, AttackerPolicy
 
@@ -34,9 +33,8 @@ class RunModels:
 
 def load_run(run_dir: Path, data, device: torch.device) -> RunModels:
     """The trained networks of ``run_dir`` (config.json + checkpoint.pt)."""
-    from ..env.vector import VectorEnv
     from ..run_config import ClusterConfig, TrainConfig, saved_config
-    from .variants import parse_variant
+    from .parts import RunParts
 
     run_dir = Path(run_dir)
     try:
@@ -44,9 +42,8 @@ def load_run(run_dir: Path, data, device: torch.device) -> RunModels:
     except (OSError, ValueError) as exc:
         raise UserError(f"{run_dir}: no readable config.json ({exc})") from None
     cfg = cfgmod.from_dict(ClusterConfig if "dist" in raw else TrainConfig, saved_config(raw))
-    env_cfg = parse_variant(cfg.variant).env_config(cfg.env, cfg.num_attackers)
-    probe = VectorEnv(data, cfg.train_split, 1, env_cfg, seed=cfg.seed)
-    models = build_models(probe, cfg.model, device)
+    models = RunParts.build(cfg, data, device)
+    models.close_env()
     st = read_checkpoint(run_dir / "checkpoint.pt", device)
     models.agent.load_state_dict(st["agent"])
     if models.attacker is not None and st.get("attacker") is not None:

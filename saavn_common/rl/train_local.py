@@ -32,14 +32,12 @@ from ..device import resolve_device
 from ..env.config import AttackerConfig, EnvConfig
 from ..errors import ConfigError, UserError
 from ..run_config import TrainConfig
-from .actor import RolloutActor, build_models
 from .curve import Curve, update_row
 from .checkpoint import read_checkpoint, restore_training, rng_state, training_state, write_checkpoint
 from .evaluation import evaluate
 from .networks import HEADS, AttackerPolicy
-from .ppo import PPOLearner
-from .sa_mdp import make_regularizer
-from .trajectory import RolloutStorage, batch_from_chunks, chunk_spec
+from .parts import SA_SEED_OFFSET, RunParts
+from .trajectory import RolloutStorage, batch_from_chunks
 from .variants import Variant, parse_variant
 
 log = logging.getLogger(__name__)
@@ -49,38 +47,29 @@ class LocalTrainer:
     """Owns the env, the nets, the learner and the counters of one run; ``run()`` trains until ``cfg.steps``."""
 
     def __init__(self, data, cfg: TrainConfig, out: Path, threads: int | None = None) -> None:
-        from ..env.vector import VectorEnv
-
         self.cfg, self.out, self.data = cfg, Path(out), data
-        self.variant: Variant = parse_variant(cfg.variant)
-        if not self.variant.trains:
+        if not parse_variant(cfg.variant).trains:
             raise ConfigError("variant 'random' has nothing to train; use it with `saavn train --local --eval-only`")
         torch.set_num_threads(threads or cfg.ppo.threads)
         self.device = resolve_device(cfg.device)
         self._seed_all(cfg.seed)
-        self.env_cfg = self.variant.env_config(cfg.env, cfg.num_attackers)
-        self.venv = VectorEnv(data, cfg.train_split, cfg.num_envs, self.env_cfg, seed=cfg.seed)
-        models = build_models(self.venv, cfg.model, self.device)
-        self.agent, self.attacker = models.agent, models.attacker
+        parts = RunParts.build(cfg, data, self.device, num_envs=cfg.num_envs)
+        self.variant: Variant = parts.variant
+        self.env_cfg, self.venv = parts.env_cfg, parts.venv
+        self.agent, self.attacker = parts.agent, parts.attacker
         self.N = self.venv.num_attackers
         if self.attacker is not None:
-            self.learned = models.learned
-        ppo = cfg.ppo
-        self.sa = self.variant.kind == "sa-mdp"
-        total_updates = max(1, cfg.steps // (ppo.num_steps * cfg.num_envs))
-        self.learner = PPOLearner(self.agent, self.attacker, ppo, mode=self.variant.learner_mode,
-                                  sa_regularizer=make_regularizer(ppo) if self.sa else None, seed=cfg.seed,
-                                  total_updates=total_updates)
-        self.total_updates = total_updates
-        spec = chunk_spec(self.venv.obs_spec, self.venv.head_sizes, self.N, ppo.num_steps, cfg.model.hidden_size)
-        self.storage = RolloutStorage(spec, cfg.num_envs)
+            self.learned = parts.learned
+        self.sa = parts.sa_mdp
+        self.total_updates = max(1, cfg.steps // (cfg.ppo.num_steps * cfg.num_envs))
+        self.learner = parts.ppo_learner(self.total_updates)
+        self.storage = RolloutStorage(parts.chunk_spec(), cfg.num_envs)
         self.step = 0
         self.update = 0
         self.log = Curve(self.out, cfg.variant)
         self.episodes: deque[dict] = deque(maxlen=cfg.window)
-        self.sa_gen = torch.Generator().manual_seed(cfg.seed + 7)
-        self.actor = RolloutActor(self.venv, self.agent, self.attacker, self.device,
-                                  sa=(ppo, self.sa_gen) if self.sa else None)
+        self.actor = parts.actor()
+        self.sa_gen = self.actor.sa[1] if self.sa else torch.Generator().manual_seed(cfg.seed + SA_SEED_OFFSET)
 
     @property
     def curve(self) -> list[dict]:

@@ -9,10 +9,8 @@ from pathlib import Path
 
 import torch
 
-from saavn_common.bus.wire import Weights, WireError
+from saavn_common.bus.wire import Weights
 from saavn_common.errors import ConfigError
-from saavn_common.rl.actor import Models, build_models
-from saavn_common.rl.networks import load_arrays
 from saavn_common.run_config import ClusterConfig
 from saavn_common.rl.variants import Variant, parse_variant
 
@@ -41,23 +39,6 @@ class RunSpec:
 
 def needs_attacker(spec: RunSpec) -> bool:
     return bool(spec.variant.learned_heads)
-
-
-def build_nets(spec: RunSpec, probe_venv, device: torch.device) -> Models:
-    """Agent (+ attacker when the variant learns heads) shaped like the learner's, from a probe env of the
-    'learned' setting (or the clean one)."""
-    return build_models(probe_venv, spec.cfg.model, device)
-
-
-def load_weights(models: Models, weights: Weights) -> None:
-    """Copy a version into the nets; WireError when the tensors do not fit (another architecture)."""
-    if "agent" not in weights.tensors:
-        raise WireError("missing_field", "weights carry no 'agent' network")
-    load_arrays(models.agent, weights.tensors["agent"])
-    if models.attacker is not None:
-        if "attacker" not in weights.tensors:
-            raise WireError("missing_field", "the variant learns attacker heads but the weights carry no 'attacker'")
-        load_arrays(models.attacker, weights.tensors["attacker"])
 
 
 # --- the run directory, for an evaluator that outlives the learner ---------------------------------------------------

@@ -21,7 +21,6 @@ from saavn_common.bus.wire import EvalResult, Weights, WireError
 from saavn_common.config import to_dict
 from saavn_common.data import SoundSpacesData
 from saavn_common.device import resolve_device
-from saavn_common.env.vector import VectorEnv
 from saavn_common.errors import ConfigError
 from saavn_common.rl import eval_envs as envmod
 from saavn_common.rl.checkpoint import write_checkpoint
@@ -29,9 +28,10 @@ from saavn_common.rl.episode_sampler import EpisodeSampler
 from saavn_common.rl.eval_results import BASELINE, BASELINE_VERSION, ResultRow, ResultsStore
 from saavn_common.rl.eval_table import render_report
 from saavn_common.rl.evaluation import evaluate
+from saavn_common.rl.parts import RunParts
 
 from .plot import plot_learning_curve
-from .runspec import RunSpec, build_nets, load_weights, needs_attacker
+from .runspec import RunSpec, needs_attacker
 
 log = logging.getLogger("saavn.evaluator")
 
@@ -73,10 +73,9 @@ class Scorer:
             raise ConfigError("--envs: none of the named evaluation envs applies to this run")
         probe_cfg = envmod.env_config(envmod.LEARNED if needs_attacker(spec) else "clean", cfg.env, spec.variant,
                                       cfg.num_attackers)
-        probe = VectorEnv(self.data, self.split, 1, probe_cfg, seed=cfg.seed)
         self.device = resolve_device(opts.device)
-        self.models = build_nets(spec, probe, self.device)
-        probe.close()
+        self.models = RunParts.build(cfg, self.data, self.device, split=self.split, env_cfg=probe_cfg)
+        self.models.close_env()  # a probe: its spaces shaped the nets; each evaluation steps its own envs
         self.models.agent.eval()
         if self.models.attacker is not None:
             self.models.attacker.eval()
@@ -89,7 +88,7 @@ class Scorer:
         weights do not fit the networks or the split is missing (logged)."""
         w = req.weights
         try:
-            load_weights(self.models, w)
+            self.models.load_weights(w)
         except WireError as exc:
             log.error("weights v%d do not fit this run's networks: %s", w.version, exc)
             return None

@@ -131,7 +131,8 @@ class Evaluator(Service):
     # --- weights -----------------------------------------------------------------------------------------------------
     def _take_pending(self) -> Weights | None:
         for data, _t in self.inbox.take():  # newest first: the newest that decodes
-            w = self.decode(data, Weights, "weights")
+            # the workers' check: weights of another architecture are refused (and counted) when they arrive
+            w = self.decode(data, Weights, "weights", template=self.scorer.models.weights_template())
             if w is not None:
                 break
         else:

@@ -32,13 +32,11 @@ from saavn_common.device import resolve_device
 from saavn_common.errors import UserError
 from saavn_common.fairqueue import FairQueue
 from saavn_common.ratelimit import RateLimitedLog
-from saavn_common.rl.actor import build_models
 from saavn_common.rl.checkpoint import keep_checkpoint, rng_state, training_state, write_checkpoint
 from saavn_common.rl.curve import Curve, update_row
 from saavn_common.rl.networks import module_arrays
-from saavn_common.rl.ppo import PPOLearner
-from saavn_common.rl.sa_mdp import make_regularizer
-from saavn_common.rl.trajectory import batch_from_chunks, chunk_spec, revalue_chunk
+from saavn_common.rl.parts import RunParts
+from saavn_common.rl.trajectory import batch_from_chunks, revalue_chunk
 from saavn_common.rl.variants import parse_variant
 from saavn_common.service import Service
 
@@ -186,7 +184,6 @@ class Learner(Service):
 
     def __init__(self, bus: RunBus, opts: LearnerOptions, stop: threading.Event) -> None:
         from saavn_common.data import SoundSpacesData
-        from saavn_common.env.vector import VectorEnv
 
         super().__init__(bus, opts, stop, LearnerMetrics)
         self.cfg = cfg = opts.resolve_config()
@@ -195,21 +192,16 @@ class Learner(Service):
             seed(cfg.seed)
         np.random.seed(cfg.seed % 2**32)
         self.device = resolve_device(cfg.device)
-        self.variant = parse_variant(cfg.variant)
-        if not self.variant.trains:
+        if not parse_variant(cfg.variant).trains:
             raise UserError("variant 'random' has nothing to train; evaluate it with `saavn train --local`")
-        env_cfg = self.variant.env_config(cfg.env, cfg.num_attackers)
         data = SoundSpacesData(opts.data_root, cfg.dataset)
-        probe = VectorEnv(data, cfg.train_split, 1, env_cfg, seed=cfg.seed)
-        models = build_models(probe, cfg.model, self.device)  # the run's spaces, from a one-env probe
-        self.agent, self.attacker, self.learned = models.agent, models.attacker, models.learned
+        parts = RunParts.build(cfg, data, self.device)  # a one-env probe: the run's spaces
+        self.variant = parts.variant
+        self.agent, self.attacker, self.learned = parts.agent, parts.attacker, parts.learned
         self.T = cfg.ppo.num_steps
-        self.spec = chunk_spec(probe.obs_spec, probe.head_sizes, probe.num_attackers, self.T, cfg.model.hidden_size,
-                               reward_bound=reward_bound(env_cfg, data.grid_size))
+        self.spec = parts.chunk_spec(reward_bound=reward_bound(parts.env_cfg, data.grid_size))
         per_update = cfg.dist.chunks_per_update * cfg.worker_envs() * self.T
-        self.ppo = PPOLearner(self.agent, self.attacker, cfg.ppo, mode=self.variant.learner_mode,
-                              sa_regularizer=make_regularizer(cfg.ppo) if self.variant.kind == "sa-mdp" else None,
-                              seed=cfg.seed, total_updates=max(1, cfg.steps // per_update))
+        self.ppo = parts.ppo_learner(total_updates=cfg.steps // per_update)
         self.version, self.step, self.update = 0, 0, 0
         # this learner life's epoch (wire.Weights.epoch): the start time, and above the checkpoint's, so it grows on
         # every start, also a fresh one in a run dir whose learner died before its first checkpoint

@@ -15,11 +15,9 @@ import torch
 from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.telemetry import WorkerMetrics
-from saavn_common.rl.actor import RolloutActor, build_models
-from saavn_common.rl.networks import load_arrays, template
-from saavn_common.rl.trajectory import RolloutStorage, chunk_spec
 from saavn_common.device import resolve_device
-from saavn_common.rl.variants import parse_variant
+from saavn_common.rl.parts import RunParts
+from saavn_common.rl.trajectory import RolloutStorage
 from saavn_common.service import Inbox, Service, fetch_run_config, wait_for
 
 from .life import WorkerLife
@@ -94,7 +92,6 @@ class SimWorker(Service):
     # -------------------------------------------------------------------------------------------- set-up
     def setup(self) -> bool:
         from saavn_common.data import SoundSpacesData
-        from saavn_common.env.vector import VectorEnv
 
         cfg = fetch_run_config(self.bus, self.stop, self.opts.wait_timeout)
         if cfg is None:
@@ -103,22 +100,14 @@ class SimWorker(Service):
         self.device = resolve_device(self.opts.device)
         seed = self.opts.seed if self.opts.seed is not None else zlib.crc32(self.id.encode()) & 0x7FFFFFFF
         torch.manual_seed(seed)
-        variant = parse_variant(cfg.variant)
         self.K = self.opts.num_envs or cfg.worker_envs()
         data = SoundSpacesData(self.opts.data_root, cfg.dataset)
-        env_cfg = variant.env_config(cfg.env, cfg.num_attackers)
-        venv = VectorEnv(data, cfg.train_split, self.K, env_cfg, seed=seed)
-        self.venv = _TimedEnv(venv, self.metrics.env_step)
-        models = build_models(venv, cfg.model, self.device)
-        self.agent, self.attacker = models.agent, models.attacker
-        self.template = {"agent": template(self.agent)}
-        if self.attacker is not None:
-            self.template["attacker"] = template(self.attacker)
-        sa = (cfg.ppo, torch.Generator().manual_seed(seed + 7)) if variant.kind == "sa-mdp" else None
-        self.actor = RolloutActor(self.venv, self.agent, self.attacker, self.device, sa=sa)
-        N = venv.num_attackers
-        self.storage = RolloutStorage(chunk_spec(venv.obs_spec, venv.head_sizes, N, cfg.ppo.num_steps,
-                                                 cfg.model.hidden_size), self.K)
+        self.parts = parts = RunParts.build(cfg, data, self.device, num_envs=self.K, seed=seed)
+        self.venv = _TimedEnv(parts.venv, self.metrics.env_step)
+        self.agent, self.attacker = parts.agent, parts.attacker
+        self.template = parts.weights_template()
+        self.actor = parts.actor(self.venv, sa_seed=seed)
+        self.storage = RolloutStorage(parts.chunk_spec(), self.K)
         self.publisher = self.bus.chunk_publisher(self.id)
         self.bus.subscribe_weights(self._on_weights)
         self.status = "waiting_weights"
@@ -148,9 +137,7 @@ class SimWorker(Service):
                         self.version)
         if w.epoch != self.epoch:
             self.life.end()  # the new learner life knows none of the old tokens: join it
-        load_arrays(self.agent, w.tensors["agent"])
-        if self.attacker is not None:
-            load_arrays(self.attacker, w.tensors["attacker"])
+        self.parts.load_weights(w)
         latency = max(0.0, time.time() - w.created)
         self.load_latency.append(latency)
         if arrived:  # broadcast (not the start-up query): publish -> arrival on this worker
