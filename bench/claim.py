@@ -112,7 +112,7 @@ def saavn_eval(ckpt: Path, envs: str, args: argparse.Namespace, cache: Path, att
         hit = json.loads(cache.read_text())
         if hit.get("cmd") == key and hit.get("mtime") == stamp:
             return hit["result"]
-    out = subprocess.run([sys.executable, "-m", "saavn_common.cli", *cmd[1:]], capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-m", "services.app.cli", *cmd[1:]], capture_output=True, text=True)
     if out.returncode != 0:
         raise SystemExit(f"error: {key} exited {out.returncode}: {out.stderr.strip().splitlines()[-1:]}")
     result = json.loads(out.stdout)
@@ -235,7 +235,7 @@ def parse_args() -> argparse.Namespace:
 def main() -> int:
     args = parse_args()
     if not (args.data_root / "manifest.json").is_file():
-        subprocess.check_call([sys.executable, "-m", "saavn_common.cli", "data", "make", "--preset", args.preset,
+        subprocess.check_call([sys.executable, "-m", "services.app.cli", "data", "make", "--preset", args.preset,
                                "--out", str(args.data_root)])
     print(f"machine: {describe()}", flush=True)
     if not args.episodes:

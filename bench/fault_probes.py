@@ -70,7 +70,7 @@ def pid(run: Path, name: str) -> int:
 
 def probe_learner(t: Tree, tmp: Path) -> None:
     run = tmp / "run"
-    cmd = ["-m", "saavn_common.cli", "up", "--preset", "tiny", "--variant", "avn", "--workers", "2", "--steps", "2400",
+    cmd = ["-m", "services.app.cli", "up", "--preset", "tiny", "--variant", "avn", "--workers", "2", "--steps", "2400",
            "--out", str(run), "--data-root", str(t.data), "--num-envs", "2", "--device", "cpu", "--eval-every", "3",
            "--eval-episodes", "2"]
     for s in SETS:
@@ -198,7 +198,7 @@ def probe_usererr(t: Tree, tmp: Path) -> None:
              str(tmp / "bad.yaml")], "unknown variant": ["--variant", "saavn:XYZ"], "--out FILE/run": []}
     for name, extra in cases.items():
         out = tmp / "FILE" / "run" if name == "--out FILE/run" else tmp / f"run-{len(extra)}-{abs(hash(name))}"
-        cmd = ["-m", "saavn_common.cli", "up", "--preset", "tiny", "--variant", "avn", "--workers", "1", "--steps",
+        cmd = ["-m", "services.app.cli", "up", "--preset", "tiny", "--variant", "avn", "--workers", "1", "--steps",
                "100", "--out", str(out), "--data-root", str(t.data), "--device", "cpu", *extra]
         t0 = time.monotonic()
         p = subprocess.run([sys.executable, *cmd], cwd=t.root, env=t.env, capture_output=True, text=True,
@@ -218,7 +218,7 @@ def main() -> None:
     a = ap.parse_args()
     t = Tree(a.tree.resolve(), a.data_root.resolve())
     with tempfile.TemporaryDirectory(prefix="probe-certs-") as certs:  # mTLS + ACL, as a deployment runs
-        subprocess.run([sys.executable, "-m", "saavn_common.cli", "certs", "--out", f"{certs}/c"], cwd=t.root,
+        subprocess.run([sys.executable, "-m", "services.app.cli", "certs", "--out", f"{certs}/c"], cwd=t.root,
                        env=t.env, check=True, capture_output=True)
         t.env.update(SAAVN_CERTS=f"{certs}/c")
         t.env.pop("SAAVN_INSECURE", None)

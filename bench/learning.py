@@ -55,7 +55,7 @@ def train_cmd(variant: str, path: str, seed: int, steps: int, d: Path, data_root
               up_args: tuple[str, ...] = ("--eval-every", "100000")) -> list[str]:
     """The training command of one run; ``up_args`` are the `saavn up` evaluator flags (default: no periodic
     evaluation, which keeps the CPU for training; bench/claim.py --preset heldout scores the val split for best.pt)."""
-    saavn = [sys.executable, "-m", "saavn_common.cli"]
+    saavn = [sys.executable, "-m", "services.app.cli"]
     resume = ["--resume"] if (d / "checkpoint.pt").exists() else []
     if path == "local":
         if resume:
@@ -224,7 +224,7 @@ def main() -> int:
                     help="train nothing: evaluate and report the runs of the matrix that reached --steps")
     args = ap.parse_args()
     if not (args.data_root / "manifest.json").is_file():
-        subprocess.check_call([sys.executable, "-m", "saavn_common.cli", "data", "make", "--preset", "tiny", "--out",
+        subprocess.check_call([sys.executable, "-m", "services.app.cli", "data", "make", "--preset", "tiny", "--out",
                                str(args.data_root)])
     print(f"machine: {describe()}", flush=True)
     runs = [(v, p, s) for v in args.variants for p in args.paths for s in args.seeds]

@@ -129,7 +129,7 @@ MODES = {"sync": ([], False),  # the default: one chunk per worker and version (
 
 def cluster_run(args: argparse.Namespace, mode: str, cfg, nets: str, T: int, B: int) -> float | None:
     """One `saavn up` in ``mode``: its steady-state env steps/s (between the first and last update seen)."""
-    from saavn_common.cluster import Cluster, UpOptions
+    from services.app.cluster import Cluster, UpOptions
 
     if mode not in MODES:
         raise SystemExit(f"error: --modes: unknown mode {mode!r} (known: {', '.join(MODES)})")

@@ -61,7 +61,7 @@ def test_random_bytes_checkpoint_on_resume_is_refused_and_kept(tmp_path):
     junk = os.urandom(4096)
     (run / "checkpoint.pt").write_bytes(junk)
     (run / "config.json").write_text("{}")
-    p = _run(["-m", "saavn_common.cli", "train", "--local", "--out", str(run), "--resume", "--data-root",
+    p = _run(["-m", "services.app.cli", "train", "--local", "--out", str(run), "--resume", "--data-root",
               str(ROOT / "tests")])
     assert p.returncode != 0 and "Traceback" not in p.stderr
     from saavn_common.errors import UserError
@@ -76,13 +76,13 @@ def test_read_only_out_dir_is_one_line(small_tree, tmp_path):  # noqa: F811
     ro = tmp_path / "ro"
     ro.mkdir()
     ro.chmod(0o555)
-    p = _run(["-m", "saavn_common.cli", "train", "--local", "--out", str(ro / "run"), "--data-root", str(small_tree),
+    p = _run(["-m", "services.app.cli", "train", "--local", "--out", str(ro / "run"), "--data-root", str(small_tree),
               "--steps", "16"])
     _one_error_line(p, "permission denied")
 
 
 def test_permission_error_becomes_one_line(monkeypatch, capsys):
-    from saavn_common import cli
+    from services.app import cli
 
     def boom(_args):
         raise PermissionError(13, "Permission denied", "/ro/run/config.json")
@@ -104,7 +104,7 @@ def _parser_with(func):
 
 def test_saavn_up_refuses_a_mistyped_data_root(tmp_path):
     typo = tmp_path / "data" / "tinyy"
-    p = _run(["-m", "saavn_common.cli", "up", "--preset", "tiny", "--steps", "10", "--out", str(tmp_path / "run"),
+    p = _run(["-m", "services.app.cli", "up", "--preset", "tiny", "--steps", "10", "--out", str(tmp_path / "run"),
               "--data-root", str(typo)])
     _one_error_line(p, f"--data-root {typo} does not exist")
     assert not typo.exists()
@@ -114,7 +114,7 @@ def test_saavn_up_refuses_a_mistyped_data_root(tmp_path):
 def test_saavn_up_refuses_a_config_mistake_itself_before_any_child(small_tree, tmp_path):  # noqa: F811
     """(Before issue 22 the learner child met it: rc 1 with its error line relayed, after the router and learner
     had started and certs/ + cluster.json were written.)"""
-    p = _run(["-m", "saavn_common.cli", "up", "--preset", "tiny", "--variant", "avn", "--steps", "10", "--out",
+    p = _run(["-m", "services.app.cli", "up", "--preset", "tiny", "--variant", "avn", "--steps", "10", "--out",
               str(tmp_path / "run"), "--data-root", str(small_tree), "--set", "ppo.no_such_key=1",
               "--no-final-eval"], timeout=180)
     assert p.returncode == 2 and "Traceback" not in p.stderr

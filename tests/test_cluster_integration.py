@@ -51,7 +51,7 @@ def _get(port: int) -> str:
 
 def test_saavn_up_trains_broadcasts_and_evaluates(small_tree, tmp_path):
     run = tmp_path / "run"
-    cmd = [sys.executable, "-m", "saavn_common.cli", "up", "--preset", "tiny", "--variant", "saavn:PVC",
+    cmd = [sys.executable, "-m", "services.app.cli", "up", "--preset", "tiny", "--variant", "saavn:PVC",
            "--workers", "2", "--steps", "256", "--out", str(run), "--data-root", str(small_tree), "--num-envs", "2",
            "--eval-every", "2", "--eval-episodes", "2", "--set", "ppo.num_steps=16", "--set", "ppo.epochs=2",
            "--set", "env.max_steps=60"]

@@ -1,6 +1,6 @@
 """`saavn up` picks every child's port before any child binds one: the picker must never hand one out twice."""
 
-from saavn_common import cluster
+from services.app import cluster
 
 
 def test_port_picker_never_repeats_a_port_the_os_offers_twice(monkeypatch):

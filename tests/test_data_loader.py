@@ -132,7 +132,7 @@ def test_check_passes_on_a_good_tree_and_names_each_problem(tmp_path):
 
 
 def test_cli_bad_input_is_one_line_and_nonzero(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "saavn_common.cli", "data", "check", "--data-root",
+    r = subprocess.run([sys.executable, "-m", "services.app.cli", "data", "check", "--data-root",
                         str(tmp_path / "nowhere"), "--dataset", "mp3d"], capture_output=True, text=True)
     assert r.returncode != 0
     assert r.stderr.strip().count("\n") == 0 and "data root not found" in r.stderr

@@ -30,7 +30,7 @@ def skeleton(tmp_path_factory) -> Path:
 
 
 def _rirs(root: Path, shard: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "saavn_common.cli", "data", "rirs", "--data-root", str(root),
+    return subprocess.Popen([sys.executable, "-m", "services.app.cli", "data", "rirs", "--data-root", str(root),
                              "--dataset", DS, "--shard", shard, "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

@@ -81,7 +81,7 @@ def test_lazy_tree_synthesises_missing_rirs_equal_to_the_full_tree(trees):
 
 def test_data_check_cli_prints_summary_and_exits_zero(trees):
     full, _ = trees
-    r = subprocess.run([sys.executable, "-m", "saavn_common.cli", "data", "check", "--data-root", str(full),
+    r = subprocess.run([sys.executable, "-m", "services.app.cli", "data", "check", "--data-root", str(full),
                         "--dataset", "mp3d"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "result: OK" in r.stdout and "scenes: 2" in r.stdout

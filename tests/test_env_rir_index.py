@@ -51,7 +51,7 @@ def test_batched_render_is_bit_identical_to_the_per_env_path(tree):
 
 def test_lazy_index_is_filled_by_the_env_and_changes_nothing(tree):
     want, _ = rollout(tree, 0, False)
-    subprocess.run([sys.executable, "-m", "saavn_common.cli", "env", "rir-index", "--data-root", str(tree),
+    subprocess.run([sys.executable, "-m", "services.app.cli", "env", "rir-index", "--data-root", str(tree),
                     "--dataset", "mp3d", "--lazy"], check=True, capture_output=True)
     path = next(rir_index.index_dir(tree, "mp3d").glob("*.rirspec"))
     assert path.stat().st_blocks * 512 < 64 << 10  # sparse: nothing stored yet
@@ -66,7 +66,7 @@ def test_lazy_index_is_filled_by_the_env_and_changes_nothing(tree):
 
 def test_full_index_concurrent_fill_crc_and_stale_tree(tree, tmp_path):
     want, _ = rollout(tree, 0, False)
-    out = subprocess.run([sys.executable, "-m", "saavn_common.cli", "env", "rir-index", "--data-root", str(tree),
+    out = subprocess.run([sys.executable, "-m", "services.app.cli", "env", "rir-index", "--data-root", str(tree),
                           "--dataset", "mp3d", "--lazy"], check=True, capture_output=True, text=True)
     assert "filled=0" in out.stdout
     # two worker processes fill the same empty index at once
@@ -98,6 +98,6 @@ def test_full_index_concurrent_fill_crc_and_stale_tree(tree, tmp_path):
 
 
 def test_rir_index_cli_bad_scene_is_one_line_error(tree):
-    p = subprocess.run([sys.executable, "-m", "saavn_common.cli", "env", "rir-index", "--data-root", str(tree),
+    p = subprocess.run([sys.executable, "-m", "services.app.cli", "env", "rir-index", "--data-root", str(tree),
                         "--dataset", "mp3d", "--scene", "nope"], capture_output=True, text=True)
     assert p.returncode != 0 and "Traceback" not in p.stderr and "nope" in p.stderr

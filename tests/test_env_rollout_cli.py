@@ -5,7 +5,7 @@ import json
 import pytest
 
 from handmade_tree import write_tree
-from saavn_common.cli import main
+from services.app.cli import main
 
 
 @pytest.fixture(scope="module")

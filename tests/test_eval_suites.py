@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from saavn_common.cli import main
+from services.app.cli import main
 from saavn_common.env.config import EnvConfig
 from saavn_common.env.vector import VectorEnv
 from saavn_common.errors import ConfigError, UserError

@@ -89,7 +89,7 @@ def test_saavn_up_survives_a_worker_and_the_learner_killed_mid_run(small_tree, t
     import json
 
     run = tmp_path / "run"
-    cmd = [PY, "-m", "saavn_common.cli", "up", "--preset", "tiny", "--variant", "avn", "--workers", "2",
+    cmd = [PY, "-m", "services.app.cli", "up", "--preset", "tiny", "--variant", "avn", "--workers", "2",
            "--steps", "1600", "--out", str(run), "--data-root", str(small_tree), "--num-envs", "2",
            "--eval-every", "1000", "--no-final-eval", "--device", "cpu"]
     for s in SETS:

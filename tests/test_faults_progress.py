@@ -32,7 +32,7 @@ CKPT_EVERY_S = 5.0
 
 
 def up(run: Path, tree: Path, steps: int, *extra: str) -> tuple[subprocess.Popen, Lines]:
-    cmd = [PY, "-m", "saavn_common.cli", "up", "--preset", "tiny", "--variant", "avn", "--workers", "2",
+    cmd = [PY, "-m", "services.app.cli", "up", "--preset", "tiny", "--variant", "avn", "--workers", "2",
            "--steps", str(steps), "--out", str(run), "--data-root", str(tree), "--num-envs", "2", "--device", "cpu",
            *extra]
     for s in SETS:

@@ -6,7 +6,7 @@ import threading
 import time
 
 from saavn_common.bus import wire
-from saavn_common.cluster_watch import BusWatch
+from services.app.cluster_watch import BusWatch
 
 
 class StubBus:

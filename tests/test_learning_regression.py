@@ -69,7 +69,7 @@ def test_shipped_checkpoints_reproduce_the_published_cells(fresh_tiny, run):
     pub = json.loads(CLAIM.read_text())
     ship = CLAIM.parents[1] / "checkpoints"
     cells = pub["runs"][run]["cells"]
-    cmd = [sys.executable, "-m", "saavn_common.cli", "eval", "--checkpoint", str(ship / f"{run}.pt"),
+    cmd = [sys.executable, "-m", "services.app.cli", "eval", "--checkpoint", str(ship / f"{run}.pt"),
            "--attacker-from", str(ship / "pvc-s0.pt"), "--data-root", str(fresh_tiny), "--envs",
            "clean,PVC_random[pool=all],PVC_learned[pool=all]", "--episodes", str(pub["episodes"]), "--seeds",
            str(pub["eval_seeds"]), "--json"]

@@ -59,7 +59,7 @@ def test_prometheus_scrapes_real_services_and_answers_every_panel(small_tree, tm
     prometheus, promtool = require_tool("prometheus"), require_tool("promtool")
     run = tmp_path / "run"
     # --steps far beyond what the test waits for: the cluster keeps serving until the test stops it
-    cmd = [sys.executable, "-m", "saavn_common.cli", "up", "--preset", "tiny", "--variant", "saavn:PVC",
+    cmd = [sys.executable, "-m", "services.app.cli", "up", "--preset", "tiny", "--variant", "saavn:PVC",
            "--workers", "2", "--steps", "1000000", "--out", str(run), "--data-root", str(small_tree),
            "--num-envs", "2", "--eval-every", "2", "--eval-episodes", "1", "--no-final-eval",
            "--set", "ppo.num_steps=16", "--set", "ppo.epochs=2", "--set", "env.max_steps=40"]

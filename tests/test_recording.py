@@ -10,7 +10,7 @@ from mcap.reader import make_reader
 
 from saavn_common.bus.recording import (TOPIC_EPISODE, TOPIC_METRICS, TOPIC_SCENE, EpisodeTrace, Recorder,
                                         find_recordings, read_episodes, read_messages, scene_record)
-from saavn_common.cli import main as saavn_main
+from services.app.cli import main as saavn_main
 from saavn_common.env.sim import FORWARD, LEFT, RIGHT, STOP, move
 
 from env_world import make_scene

@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from saavn_common.cli import main
+from services.app.cli import main
 from saavn_common.data import SoundSpacesData
 from saavn_common.rl.config import ModelConfig, PPOConfig
 from saavn_common.rl.eval_results import ResultRow
-from saavn_common.rl.report import build_report
-from saavn_common.rl.report_eval import EvalPlan, record_pairs
-from saavn_common.rl.report_matrix import MAIN, SWEEP, env_group, render_matrix
-from saavn_common.rl.report_sources import load_run
+from services.app.report import build_report
+from services.app.report_eval import EvalPlan, record_pairs
+from services.app.report_matrix import MAIN, SWEEP, env_group, render_matrix
+from services.app.report_sources import load_run
 from saavn_common.rl.train_local import LocalTrainer
 from saavn_common.run_config import TrainConfig
 

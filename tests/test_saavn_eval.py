@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from saavn_common.cli import main
+from services.app.cli import main
 from saavn_common.data import SoundSpacesData
 from saavn_common.rl.checkpoint import read_checkpoint, write_checkpoint
 from saavn_common.rl.config import ModelConfig, PPOConfig

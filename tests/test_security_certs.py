@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def saavn(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "saavn_common.cli", *args], cwd=ROOT, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "services.app.cli", *args], cwd=ROOT, capture_output=True,
                           text=True, timeout=60, env=dict(os.environ, PYTHONPATH=str(ROOT)))
 
 

@@ -1,4 +1,5 @@
-"""Services import saavn_common (and the standard library / third-party packages), never each other."""
+"""Services import saavn_common (and the standard library / third-party packages), never each other nor the
+application (``services/app``: the CLI and launcher above them, which may import their options)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 import pytest
 
 SERVICES = Path(__file__).resolve().parent.parent / "services"
-NAMES = sorted(p.name for p in SERVICES.iterdir() if p.is_dir() and (p / "__init__.py").exists())
+NAMES = sorted(p.name for p in SERVICES.iterdir() if p.is_dir() and (p / "__init__.py").exists() and p.name != "app")
 
 
 def _imports(path: Path) -> list[tuple[str, int]]:

@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from saavn_common.cluster import cpu_split
-from saavn_common.supervisor import Child, ClusterError, RotatingLog, Supervisor, last_error_line
+from services.app.cluster import cpu_split
+from services.app.supervisor import Child, ClusterError, RotatingLog, Supervisor, last_error_line
 
 
 def test_rotating_log_stays_bounded_and_keeps_the_newest_lines(tmp_path):

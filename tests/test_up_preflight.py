@@ -4,7 +4,7 @@ unknown variant, --out under a regular file and a missing --data-root are one `e
 
 import pytest
 
-from saavn_common.cli import main
+from services.app.cli import main
 
 
 def _up(tmp_path, *extra: str, out: str | None = None) -> list[str]:

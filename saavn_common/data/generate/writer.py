@@ -15,7 +15,7 @@ import numpy as np
 from scipy.io import wavfile
 
 from ...atomic import atomic_write_bytes
-from ..rirfile import ulaw_wav_bytes
+from ..rirfile import read_wav_samples, ulaw_wav_bytes
 from .floorplan import FloorPlan, sim_position
 from .presets import Y_OFFSET
 
@@ -79,9 +79,7 @@ def write_rirs(root: Path, dataset: str, scene: str, source: int, rirs: dict, sr
 
 
 def read_rir(path: Path) -> np.ndarray:
-    from ..loader import _read_wav_samples
-
-    _, data = _read_wav_samples(path)
+    _, data = read_wav_samples(path)
     if np.issubdtype(data.dtype, np.integer):
         data = data.astype(np.float32) / float(np.iinfo(data.dtype).max)
     return np.asarray(data, dtype=np.float32).reshape(-1, 2)

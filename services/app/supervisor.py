@@ -153,9 +153,9 @@ class Supervisor:
 
     def spawn(self, c: Child, cmd: list[str] | None = None) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1"))
-        repo = Path(__file__).resolve().parent.parent
-        if (repo / "services").is_dir():  # run from a checkout: make `python -m services.x` importable anywhere
-            env["PYTHONPATH"] = os.pathsep.join(p for p in (str(repo), env.get("PYTHONPATH", "")) if p)
+        # the children run `python -m services.<role>`: the same `services` package as this one, from any cwd
+        repo = str(Path(__file__).resolve().parents[2])
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (repo, env.get("PYTHONPATH", "")) if p)
         if c.name not in self.logs:
             self.logs[c.name] = RotatingLog(c.log_path, self.log_max_bytes, self.log_backups)
         c.proc = subprocess.Popen(cmd or c.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

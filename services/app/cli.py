@@ -7,16 +7,16 @@ import importlib
 import logging
 import sys
 
-from .errors import UserError
+from saavn_common.errors import UserError
 
 # Modules exposing ``register(subparsers)``; imported lazily-enough (at parser build) and in this order.
 COMMAND_MODULES = [
-    "saavn_common.data.cli",
-    "saavn_common.env.cli",
-    "saavn_common.rl.cli",
-    "saavn_common.rl.report",
-    "saavn_common.bus.cli",
-    "saavn_common.cluster_cli",
+    "services.app.data_cli",
+    "services.app.env_cli",
+    "services.app.train_cli",
+    "services.app.report",
+    "services.app.bus_cli",
+    "services.app.cluster_cli",
 ]
 
 

@@ -7,8 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from ..errors import UserError
-from .generate.presets import PRESETS  # the one list of data presets
+from saavn_common.errors import UserError
+from saavn_common.data.generate.presets import PRESETS  # the one list of data presets
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -44,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _make(args: argparse.Namespace) -> int:
-    from .generate.make import make_dataset
+    from saavn_common.data.generate.make import make_dataset
 
     manifest = make_dataset(args.preset, args.out, seed=args.seed, rirs=args.rirs, progress=not args.no_progress)
     counts = manifest.get("counts", {})
@@ -54,7 +54,7 @@ def _make(args: argparse.Namespace) -> int:
 
 
 def _rirs(args: argparse.Namespace) -> int:
-    from .generate.shards import fill_shard, parse_shard
+    from saavn_common.data.generate.shards import fill_shard, parse_shard
 
     if args.workers < 1:
         raise UserError("--workers must be >= 1")
@@ -69,7 +69,7 @@ def _rirs(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from .check import check_tree
+    from saavn_common.data.check import check_tree
 
     if args.rir_sample < 0:
         raise UserError("--rir-sample must be >= 0")

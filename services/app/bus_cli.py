@@ -7,12 +7,12 @@ from pathlib import Path
 
 
 def _router(args: argparse.Namespace) -> int:
-    from .router import run
+    from saavn_common.bus.router import run
     return run(args)
 
 
 def _certs(args: argparse.Namespace) -> int:
-    from .certs import ROLES, make_certs
+    from saavn_common.bus.certs import ROLES, make_certs
     hosts = [h for item in args.hosts or [] for h in item.split(",") if h.strip()]
     out = make_certs(Path(args.out).resolve(), hosts=hosts, days=args.days, overwrite=args.force)
     print(f"{out}: ca.crt and {', '.join(ROLES)} (.crt, .key mode 0600); the CA key is not kept")
@@ -21,7 +21,7 @@ def _certs(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from .recording import render_run
+    from saavn_common.bus.recording import render_run
     paths = render_run(args.run_dir, args.out, limit=args.limit, env=args.env, episode_id=args.episode)
     for p in paths:
         print(p)
@@ -30,7 +30,7 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from .router import add_args
+    from saavn_common.bus.router import add_args
     p = subparsers.add_parser("router", help="run the zenoh router of a run (listens on tcp/0.0.0.0:7447)",
                               description="A zenoh session in router mode; services connect with "
                                           "--connect tcp/HOST:7447. Multicast scouting is off unless --multicast.")

@@ -21,9 +21,9 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import UserError
-from .curve import read_curve
-from .eval_results import BASELINE, ResultRow, ResultsStore
+from saavn_common.errors import UserError
+from saavn_common.rl.curve import read_curve
+from saavn_common.rl.eval_results import BASELINE, ResultRow, ResultsStore
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """The embedded cluster behind ``saavn up``: router, learner, K sim workers and the evaluator as local processes.
 
 * the children are started, restarted after a crash (the learner with ``--resume``) and stopped by
-  :class:`~saavn_common.supervisor.Supervisor`; the run fails only when a child's restart budget is spent;
+  :class:`~services.app.supervisor.Supervisor`; the run fails only when a child's restart budget is spent;
 * each child's stdout/stderr goes to ``RUN_DIR/logs/<name>.log``; ports, pids and logs are in ``RUN_DIR/cluster.json``;
 * one live progress line is built from what the services put on the bus (learner/worker heartbeats, eval results);
 * the run ends when the learner reaches ``--steps`` (it checkpoints and exits), or on Ctrl-C / SIGTERM (the learner
@@ -22,16 +22,16 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .atomic import atomic_write_text
-from .bus.security import child_bus_args, operator_bus_config, prepare_run_certs
-from .bus.session import close_session, free_port
-from .cluster_watch import BusWatch
-from .errors import UserError
-from .rl.eval_envs import column_label, parse_env_names
-from .rl.eval_results import ResultsStore
-from .rl.eval_table import render_table
-from .rl.variants import parse_variant
-from .supervisor import Child, ClusterError, Supervisor
+from saavn_common.atomic import atomic_write_text
+from saavn_common.bus.security import child_bus_args, operator_bus_config, prepare_run_certs
+from saavn_common.bus.session import close_session, free_port
+from services.app.cluster_watch import BusWatch
+from saavn_common.errors import UserError
+from saavn_common.rl.eval_envs import column_label, parse_env_names
+from saavn_common.rl.eval_results import ResultsStore
+from saavn_common.rl.eval_table import render_table
+from saavn_common.rl.variants import parse_variant
+from services.app.supervisor import Child, ClusterError, Supervisor
 
 log = logging.getLogger("saavn.cluster")
 
@@ -152,7 +152,7 @@ def ensure_data(root: Path, preset: str, allow_make: bool = True) -> Path:
             return root
     elif (root / "metadata").is_dir():
         return root  # a real SoundSpaces tree (no manifest)
-    from .data.generate.presets import PRESETS as DATA_PRESETS
+    from saavn_common.data.generate.presets import PRESETS as DATA_PRESETS
     if not allow_make:
         what = "does not exist" if not root.exists() else "holds no complete data set"
         raise UserError(f"--data-root {root} {what}; check the path, or pass --make-data to generate the "
@@ -160,7 +160,7 @@ def ensure_data(root: Path, preset: str, allow_make: bool = True) -> Path:
     if preset not in DATA_PRESETS:
         raise UserError(f"--data-root {root} holds no complete data set and preset {preset!r} cannot be generated; "
                         f"run `saavn data make --preset tiny --out {root}` or point --data-root at a tree")
-    from .data.generate.make import make_dataset
+    from saavn_common.data.generate.make import make_dataset
     print(f"generating the {preset} data set into {root} (resumable) ...", file=sys.stderr, flush=True)
     make_dataset(preset, root)
     return root
@@ -268,8 +268,8 @@ class Cluster:
         atomic_write_text(self.out / "cluster.json", json.dumps(info, indent=1))
 
     def _start(self) -> None:
-        from .bus.channels import RunBus
-        from .bus.session import open_session
+        from saavn_common.bus.channels import RunBus
+        from saavn_common.bus.session import open_session
 
         self.sup.spawn(self.sup["router"])
         self._wait_router(self.sup["router"])

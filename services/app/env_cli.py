@@ -6,10 +6,10 @@ import argparse
 import json
 import logging
 
-from .. import config as cfgmod
-from ..errors import ConfigError, UserError
-from .config import HEADS, AttackerConfig, EnvConfig
-from .metrics import LABELS, METRICS, format_table
+from saavn_common import config as cfgmod
+from saavn_common.errors import ConfigError, UserError
+from saavn_common.env.config import HEADS, AttackerConfig, EnvConfig
+from saavn_common.env.metrics import LABELS, METRICS, format_table
 
 log = logging.getLogger(__name__)
 
@@ -69,8 +69,8 @@ def _env_config(args) -> EnvConfig:
 def cmd_rollout(args) -> int:
     import torch
 
-    from ..data import SoundSpacesData
-    from ..rl.evaluation import evaluate
+    from saavn_common.data import SoundSpacesData
+    from saavn_common.rl.evaluation import evaluate
 
     if args.episodes < 1:
         raise UserError("--episodes must be >= 1")
@@ -99,8 +99,8 @@ def cmd_rollout(args) -> int:
 
 
 def cmd_rir_index(args) -> int:
-    from ..data import SoundSpacesData
-    from . import rir_index
+    from saavn_common.data import SoundSpacesData
+    from saavn_common.env import rir_index
 
     data = SoundSpacesData(args.data_root, args.dataset)
     if args.verify:

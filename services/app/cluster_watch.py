@@ -10,8 +10,8 @@ import uuid
 from collections import deque
 from typing import Callable
 
-from .bus import wire
-from .bus.channels import RunBus
+from saavn_common.bus import wire
+from saavn_common.bus.channels import RunBus
 
 
 HEARTBEAT_TTL_S = 30.0

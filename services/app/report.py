@@ -15,12 +15,12 @@ import logging
 import sys
 from pathlib import Path
 
-from ..atomic import atomic_write_text
-from ..errors import UserError
-from . import report_plots as plots
-from .report_eval import EvalPlan, evaluate_runs, record_pairs, sweep_envs
-from .report_matrix import LOCAL_ENVS, MAIN, SWEEP, grouped_envs, matrix_section
-from .report_sources import RunResults, load_run
+from saavn_common.atomic import atomic_write_text
+from saavn_common.errors import UserError
+from services.app import report_plots as plots
+from services.app.report_eval import EvalPlan, evaluate_runs, record_pairs, sweep_envs
+from services.app.report_matrix import LOCAL_ENVS, MAIN, SWEEP, grouped_envs, matrix_section
+from services.app.report_sources import RunResults, load_run
 
 log = logging.getLogger(__name__)
 
@@ -113,7 +113,7 @@ def build_report(run_dirs: list[str | Path], out: str | Path, plan: EvalPlan | N
 
 
 def _cli(args: argparse.Namespace) -> int:
-    from .eval_envs import parse_env_names
+    from saavn_common.rl.eval_envs import parse_env_names
 
     envs = parse_env_names(args.envs) if args.envs else None
     if args.sweep:

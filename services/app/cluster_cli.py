@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 def _up(args: argparse.Namespace) -> int:
-    from .cluster import Cluster, UpOptions
+    from services.app.cluster import Cluster, UpOptions
 
     opts = UpOptions(out=Path(args.out), preset=args.preset, variant=args.variant, workers=args.workers,
                      steps=args.steps, data_root=Path(args.data_root) if args.data_root else None,

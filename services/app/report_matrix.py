@@ -10,10 +10,10 @@ from collections import OrderedDict
 
 import numpy as np
 
-from .eval_envs import LEARNED, PROTOCOL_ENVS
-from .eval_results import ResultRow
-from .eval_table import cell, env_order
-from .report_sources import RunResults
+from saavn_common.rl.eval_envs import LEARNED, PROTOCOL_ENVS
+from saavn_common.rl.eval_results import ResultRow
+from saavn_common.rl.eval_table import cell, env_order
+from services.app.report_sources import RunResults
 
 MAIN = "attackers (Table 2)"
 SWEEP = "attack-strength sweep (V fixed)"

@@ -7,13 +7,13 @@ import argparse
 import logging
 from pathlib import Path
 
-from ..errors import UserError
+from saavn_common.errors import UserError
 
 log = logging.getLogger(__name__)
 
 
 def _train_gym(args: argparse.Namespace) -> int:
-    from .train_gym import cli_config, train_gym
+    from saavn_common.rl.train_gym import cli_config, train_gym
 
     if args.steps < 1:
         raise UserError("--steps must be >= 1")
@@ -28,14 +28,14 @@ def _train_gym(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from ..data import SoundSpacesData
-    from ..device import resolve_device
-    from ..run_config import build_config
-    from .evaluation import evaluate
-    from .train_local import LocalTrainer, final_evaluation
-    from ..env.config import AttackerConfig
-    from ..env.metrics import format_table
-    from ..atomic import atomic_write_text
+    from saavn_common.data import SoundSpacesData
+    from saavn_common.device import resolve_device
+    from saavn_common.run_config import build_config
+    from saavn_common.rl.evaluation import evaluate
+    from saavn_common.rl.train_local import LocalTrainer, final_evaluation
+    from saavn_common.env.config import AttackerConfig
+    from saavn_common.env.metrics import format_table
+    from saavn_common.atomic import atomic_write_text
     import dataclasses
     import json
 
@@ -53,8 +53,8 @@ def _train(args: argparse.Namespace) -> int:
         cfg_path = out / "config.json"
         if not cfg_path.is_file():
             raise UserError(f"--resume: {cfg_path} not found")
-        from .. import config as cfgmod
-        from ..run_config import TrainConfig, saved_config
+        from saavn_common import config as cfgmod
+        from saavn_common.run_config import TrainConfig, saved_config
         cfg = cfgmod.from_dict(TrainConfig, cfgmod.apply_overrides(saved_config(json.loads(cfg_path.read_text())),
                                                                    args.set))
         if args.steps is not None:
@@ -92,9 +92,9 @@ def _train(args: argparse.Namespace) -> int:
 def _eval(args: argparse.Namespace) -> int:
     import sys
 
-    from . import eval_output
-    from .eval_envs import parse_env_names
-    from .eval_tool import Request, run
+    from saavn_common.rl import eval_output
+    from saavn_common.rl.eval_envs import parse_env_names
+    from saavn_common.rl.eval_tool import Request, run
 
     envs = parse_env_names(args.envs) if args.envs is not None else None  # a bad name: one line before any loading
     if args.threads:
@@ -144,7 +144,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stop-at-target", action="store_true")
     p.set_defaults(func=_train_gym)
 
-    from .eval_envs import PROTOCOL_ENVS
+    from saavn_common.rl.eval_envs import PROTOCOL_ENVS
 
     e = sub.add_parser("eval", help="score a checkpoint in the paper's evaluation environments (docs/evaluation.md)",
                        description="One table (Markdown; --out: eval.md, eval.csv, eval.json) of SPL, SSPL, SR, "

@@ -7,9 +7,9 @@ import math
 import re
 from pathlib import Path
 
-from ..plots import agg_pyplot, save_png, steps_axis
-from .report_matrix import SWEEP, env_group, random_row
-from .report_sources import RunResults
+from saavn_common.plots import agg_pyplot, save_png, steps_axis
+from services.app.report_matrix import SWEEP, env_group, random_row
+from services.app.report_sources import RunResults
 
 _V = re.compile(r"(?:^|[\[,])\s*[vV]\s*=\s*([0-9.]+)")
 MAX_POINTS = 2000
@@ -96,7 +96,7 @@ def plot_sweep(runs: list[RunResults], path: Path) -> Path | None:
 def plot_trajectory_pair(clean, attacked, path: Path, title: str) -> Path:
     """Two top-down maps of the same episode (same start and goal): clean | attacked. ``clean`` / ``attacked``:
     (EpisodeRecord, scene record dict)."""
-    from ..bus.recording import draw_episode
+    from saavn_common.bus.recording import draw_episode
 
     plt = agg_pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
