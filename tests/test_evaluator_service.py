@@ -16,7 +16,8 @@ import pytest
 import torch
 
 from saavn_common.bus.channels import RunBus
-from saavn_common.bus.recording import read_episodes, render_run
+from saavn_common.bus.recording import read_episodes
+from services.app.episode_maps import render_run
 from saavn_common.bus.session import BusConfig, free_port, open_session
 from saavn_common.rl.networks import module_arrays
 from saavn_common.rl.checkpoint import read_checkpoint

@@ -21,7 +21,7 @@ def _certs(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from saavn_common.bus.recording import render_run
+    from services.app.episode_maps import render_run
     paths = render_run(args.run_dir, args.out, limit=args.limit, env=args.env, episode_id=args.episode)
     for p in paths:
         print(p)

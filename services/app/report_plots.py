@@ -96,7 +96,7 @@ def plot_sweep(runs: list[RunResults], path: Path) -> Path | None:
 def plot_trajectory_pair(clean, attacked, path: Path, title: str) -> Path:
     """Two top-down maps of the same episode (same start and goal): clean | attacked. ``clean`` / ``attacked``:
     (EpisodeRecord, scene record dict)."""
-    from saavn_common.bus.recording import draw_episode
+    from services.app.episode_maps import draw_episode
 
     plt = agg_pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
