@@ -61,7 +61,9 @@ def add_options(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: 
                                 metavar=f.name.upper(), help=helptext + " (repeatable)")
         else:
             default = None if required else f.default
-            shown = "" if required or default is None else f" (default {default})"
+            # a docstring that already says its default ("default $SAAVN_RUN_ID or 'default'") is not repeated
+            said = "default" in helptext.lower()
+            shown = "" if required or default is None or said else f" (default {default})"
             parser.add_argument(flag(f.name), dest=f.name, type=_scalar(tp), required=required, default=default,
                                 metavar=f.name.upper(), help=helptext + shown)
 
