@@ -157,7 +157,7 @@ def best_versions(res: dict) -> list[str]:
 
 def validation_curve(d: Path) -> list[tuple[int, float]]:
     """(env steps, clean SPL on the validation split) of every scheduled evaluation of a run."""
-    from saavn_common.rl.eval_results import BASELINE, ResultsStore
+    from saavn_common.evaluation.results import BASELINE, ResultsStore
 
     rows = [r for r in ResultsStore(d / "eval").rows if r.env == "clean" and r.split.startswith("val")
             and r.variant != BASELINE and r.steps >= 0]

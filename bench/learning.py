@@ -100,9 +100,9 @@ def evaluate_all(runs: list[tuple[str, str, int]], out: Path, data_root: Path, e
     import torch
 
     from saavn_common.data import SoundSpacesData
-    from saavn_common.rl.run_eval import evaluate_run
-    from saavn_common.rl.evaluation import evaluate
-    from saavn_common.rl.run_eval import eval_env
+    from saavn_common.evaluation.run_dirs import evaluate_run
+    from saavn_common.evaluation.rollouts import evaluate
+    from saavn_common.evaluation.run_dirs import eval_env
     from saavn_common.env.config import EnvConfig
 
     torch.set_num_threads(1)

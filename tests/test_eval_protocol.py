@@ -1,4 +1,4 @@
-"""The evaluation protocol (rl/eval_envs.py): run-independent environments, the paper's fixed values, the fixed
+"""The evaluation protocol (evaluation/envs.py): run-independent environments, the paper's fixed values, the fixed
 position head's behaviour and the per-env overrides."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import pytest
 from saavn_common.env.config import AttackerConfig, EnvConfig
 from saavn_common.env.vector import VectorEnv
 from saavn_common.errors import ConfigError
-from saavn_common.rl import eval_envs as envmod
+from saavn_common.evaluation import envs as envmod
 from saavn_common.rl.variants import parse_variant
 
 from env_world import source

@@ -1,4 +1,4 @@
-"""The appendix's robustness suites (rl/eval_suites.py) and the observation perturbations behind them: the suites
+"""The appendix's robustness suites (evaluation/suites.py) and the observation perturbations behind them: the suites
 expand to the documented envs, depth noise has the stated statistics and is reproducible per seed, blind zeroes the
 visual input and leaves the audio alone, the strength sweeps differ only in V, bad names are one line."""
 
@@ -14,9 +14,10 @@ from services.app.cli import main
 from saavn_common.env.config import EnvConfig
 from saavn_common.env.vector import VectorEnv
 from saavn_common.errors import ConfigError, UserError
-from saavn_common.rl import eval_envs as envmod
-from saavn_common.rl import eval_output, eval_suites
-from saavn_common.rl.eval_tool import Request, Source, _pick_envs
+from saavn_common.evaluation import envs as envmod
+from saavn_common.evaluation import output as eval_output
+from saavn_common.evaluation import suites as eval_suites
+from saavn_common.evaluation.tool import Request, Source, _pick_envs
 from saavn_common.rl.variants import parse_variant
 from saavn_common.run_config import TrainConfig
 

@@ -13,10 +13,10 @@ from saavn_common.env.config import EnvConfig
 from saavn_common.env.metrics import aggregate
 from saavn_common.errors import ConfigError
 from saavn_common.rl.variants import parse_variant
-from saavn_common.rl import eval_envs as envmod
+from saavn_common.evaluation import envs as envmod
 from services.evaluator.plot import plot_learning_curve
-from saavn_common.rl.eval_results import ResultRow, ResultsStore
-from saavn_common.rl.eval_table import render_report, render_table
+from saavn_common.evaluation.results import ResultRow, ResultsStore
+from saavn_common.evaluation.table import render_report, render_table
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -134,7 +134,7 @@ def test_bad_env_names_are_one_line_config_errors(bad):
 def test_random_baseline_row_stays_on_top_and_is_drawn_as_a_reference(tmp_path):
     import dataclasses
 
-    from saavn_common.rl.eval_results import BASELINE, BASELINE_VERSION
+    from saavn_common.evaluation.results import BASELINE, BASELINE_VERSION
 
     rows = [row(v, "clean", 0.1 * v, float(v)) for v in range(1, 6)]
     base = dataclasses.replace(row(0, "clean", 0.15, 6.5), variant=BASELINE, policy_version=BASELINE_VERSION,
@@ -155,7 +155,7 @@ def test_random_baseline_row_stays_on_top_and_is_drawn_as_a_reference(tmp_path):
 def test_results_are_appended_not_rewritten(tmp_path):
     """A week-long run appends each result (the files are never rewritten whole per result) and a restarted
     evaluator continues the same files."""
-    from saavn_common.rl.eval_results import ResultRow, ResultsStore
+    from saavn_common.evaluation.results import ResultRow, ResultsStore
 
     def row(v: int, **extra) -> ResultRow:
         return ResultRow(time=float(v), run_id="r", variant="avn", policy_version=v, steps=v * 10, split="val",

@@ -28,7 +28,7 @@ from saavn_common.env.vector import VectorEnv
 from saavn_common.rl.actor import build_models
 from saavn_common.run_config import build_cluster_config
 from saavn_common.rl.variants import parse_variant
-from saavn_common.rl.eval_envs import DEFAULT_ENVS
+from saavn_common.evaluation.envs import DEFAULT_ENVS
 from shared_trees import tiny_four_episode_tree
 
 ROOT = Path(__file__).resolve().parents[1]

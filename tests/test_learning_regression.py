@@ -21,7 +21,7 @@ import torch
 from saavn_common.data import SoundSpacesData
 from saavn_common.data.generate.make import make_dataset
 from saavn_common.env.metrics import aggregate
-from saavn_common.rl.run_eval import evaluate_run
+from saavn_common.evaluation.run_dirs import evaluate_run
 from saavn_common.rl.train_local import LocalTrainer
 from saavn_common.run_config import build_config
 

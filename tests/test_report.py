@@ -15,7 +15,7 @@ import pytest
 from services.app.cli import main
 from saavn_common.data import SoundSpacesData
 from saavn_common.rl.config import ModelConfig, PPOConfig
-from saavn_common.rl.eval_results import ResultRow
+from saavn_common.evaluation.results import ResultRow
 from services.app.report import build_report
 from services.app.report_eval import EvalPlan, record_pairs
 from services.app.report_matrix import MAIN, SWEEP, env_group, render_matrix

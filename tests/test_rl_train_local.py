@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from saavn_common.rl.config import ModelConfig, PPOConfig
-from saavn_common.rl.evaluation import evaluate
+from saavn_common.evaluation.rollouts import evaluate
 from saavn_common.rl.train_local import LocalTrainer
 from saavn_common.run_config import TrainConfig
 

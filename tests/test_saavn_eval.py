@@ -16,9 +16,9 @@ from services.app.cli import main
 from saavn_common.data import SoundSpacesData
 from saavn_common.rl.checkpoint import read_checkpoint, write_checkpoint
 from saavn_common.rl.config import ModelConfig, PPOConfig
-from saavn_common.rl import eval_envs as envmod
-from saavn_common.rl.eval_tool import build_attacker, load_source
-from saavn_common.rl.evaluation import evaluate
+from saavn_common.evaluation import envs as envmod
+from saavn_common.evaluation.tool import build_attacker, load_source
+from saavn_common.evaluation.rollouts import evaluate
 from saavn_common.rl.networks import AttackerPolicy
 from saavn_common.rl.train_local import LocalTrainer
 from saavn_common.run_config import TrainConfig
@@ -89,7 +89,7 @@ def test_attacker_from_plays_the_other_runs_attacker(data_root, runs, capsys):
     attacker = build_attacker(pvc, avn.cfg.env, data, SPLIT, dev)
     want_state = read_checkpoint(runs["pvc"], dev)["attacker"]
     assert all(torch.equal(v, want_state[k]) for k, v in attacker.state_dict().items() if k in want_state)
-    from saavn_common.rl.eval_tool import build_agent
+    from saavn_common.evaluation.tool import build_agent
     agent = build_agent(avn, data, SPLIT, dev)
     cfg, _ = envmod.protocol_env("PVC_learned", avn.cfg.env, 1)
     torch.manual_seed(1)

@@ -23,7 +23,7 @@ from saavn_common.data import SoundBank
 from saavn_common.env.attacker import AttackerHeads, AttackerState
 from saavn_common.env.audio import AudioRenderer, Source
 from saavn_common.env.config import AttackerConfig, AudioConfig, EnvConfig
-from saavn_common.rl import eval_envs
+from saavn_common.evaluation import envs as eval_envs
 from saavn_common.rl.config import PPOConfig
 from saavn_common.rl.ppo import BranchTerms, branch_terms
 from saavn_common.run_config import TrainConfig, config_from_json, load_saved, saved_config

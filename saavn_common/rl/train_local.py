@@ -34,7 +34,7 @@ from ..errors import ConfigError, UserError
 from ..run_config import TrainConfig
 from .curve import Curve, update_row
 from .checkpoint import read_checkpoint, restore_training, rng_state, training_state, write_checkpoint
-from .evaluation import evaluate
+from saavn_common.evaluation.rollouts import evaluate
 from .networks import HEADS, AttackerPolicy
 from .parts import SA_SEED_OFFSET, RunParts
 from .trajectory import RolloutStorage, batch_from_chunks

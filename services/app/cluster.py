@@ -27,9 +27,9 @@ from saavn_common.bus.security import child_bus_args, operator_bus_config, prepa
 from saavn_common.bus.session import close_session, free_port
 from services.app.cluster_watch import BusWatch
 from saavn_common.errors import UserError
-from saavn_common.rl.eval_envs import column_label, parse_env_names
-from saavn_common.rl.eval_results import ResultsStore
-from saavn_common.rl.eval_table import render_table
+from saavn_common.evaluation.envs import column_label, parse_env_names
+from saavn_common.evaluation.results import ResultsStore
+from saavn_common.evaluation.table import render_table
 from saavn_common.rl.variants import parse_variant
 from services.app.supervisor import Child, ClusterError, Supervisor
 

@@ -70,7 +70,7 @@ def cmd_rollout(args) -> int:
     import torch
 
     from saavn_common.data import SoundSpacesData
-    from saavn_common.rl.evaluation import evaluate
+    from saavn_common.evaluation.rollouts import evaluate
 
     if args.episodes < 1:
         raise UserError("--episodes must be >= 1")

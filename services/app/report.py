@@ -113,7 +113,7 @@ def build_report(run_dirs: list[str | Path], out: str | Path, plan: EvalPlan | N
 
 
 def _cli(args: argparse.Namespace) -> int:
-    from saavn_common.rl.eval_envs import parse_env_names
+    from saavn_common.evaluation.envs import parse_env_names
 
     envs = parse_env_names(args.envs) if args.envs else None
     if args.sweep:

@@ -10,8 +10,8 @@ from pathlib import Path
 import torch
 
 from saavn_common.errors import UserError
-from saavn_common.rl import eval_output
-from saavn_common.rl.eval_tool import Request, _pick_envs, build_agent, build_attacker, load_source, run
+from saavn_common.evaluation import output as eval_output
+from saavn_common.evaluation.tool import Request, _pick_envs, build_agent, build_attacker, load_source, run
 from services.app.report_sources import RunResults, fill_from_eval_report
 
 log = logging.getLogger(__name__)
@@ -64,12 +64,12 @@ def default_attacked_env(has_attacker: bool) -> str:
 def record_pairs(res: RunResults, plan: EvalPlan, episodes: int, attacked: str | None) -> list[tuple]:
     """[(clean (EpisodeRecord, scene dict), attacked (..))] of the first ``episodes`` episodes of the split, the
     same start/goal pairs in both envs (sequential order, same seed)."""
-    from saavn_common.rl.episode_sampler import EpisodeSampler
+    from saavn_common.evaluation.episode_sampler import EpisodeSampler
 
     from saavn_common.bus.recording import scene_record
     from saavn_common.data import SoundSpacesData
     from saavn_common.device import resolve_device
-    from saavn_common.rl.evaluation import evaluate
+    from saavn_common.evaluation.rollouts import evaluate
 
     device = resolve_device(plan.device)
     src = load_source(res.checkpoint, device)

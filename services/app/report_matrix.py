@@ -10,9 +10,9 @@ from collections import OrderedDict
 
 import numpy as np
 
-from saavn_common.rl.eval_envs import LEARNED, PROTOCOL_ENVS
-from saavn_common.rl.eval_results import ResultRow
-from saavn_common.rl.eval_table import cell, env_order
+from saavn_common.evaluation.envs import LEARNED, PROTOCOL_ENVS
+from saavn_common.evaluation.results import ResultRow
+from saavn_common.evaluation.table import cell, env_order
 from services.app.report_sources import RunResults
 
 MAIN = "attackers (Table 2)"

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from saavn_common.errors import UserError
 from saavn_common.rl.curve import read_curve
-from saavn_common.rl.eval_results import BASELINE, ResultRow, ResultsStore
+from saavn_common.evaluation.results import BASELINE, ResultRow, ResultsStore
 
 
 @dataclass

@@ -31,7 +31,7 @@ def _train(args: argparse.Namespace) -> int:
     from saavn_common.data import SoundSpacesData
     from saavn_common.device import resolve_device
     from saavn_common.run_config import build_config
-    from saavn_common.rl.evaluation import evaluate
+    from saavn_common.evaluation.rollouts import evaluate
     from saavn_common.rl.train_local import LocalTrainer, final_evaluation
     from saavn_common.env.config import AttackerConfig
     from saavn_common.env.metrics import format_table
@@ -92,9 +92,9 @@ def _train(args: argparse.Namespace) -> int:
 def _eval(args: argparse.Namespace) -> int:
     import sys
 
-    from saavn_common.rl import eval_output
-    from saavn_common.rl.eval_envs import parse_env_names
-    from saavn_common.rl.eval_tool import Request, run
+    from saavn_common.evaluation import output as eval_output
+    from saavn_common.evaluation.envs import parse_env_names
+    from saavn_common.evaluation.tool import Request, run
 
     envs = parse_env_names(args.envs) if args.envs is not None else None  # a bad name: one line before any loading
     if args.threads:
@@ -144,7 +144,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stop-at-target", action="store_true")
     p.set_defaults(func=_train_gym)
 
-    from saavn_common.rl.eval_envs import PROTOCOL_ENVS
+    from saavn_common.evaluation.envs import PROTOCOL_ENVS
 
     e = sub.add_parser("eval", help="score a checkpoint in the paper's evaluation environments (docs/evaluation.md)",
                        description="One table (Markdown; --out: eval.md, eval.csv, eval.json) of SPL, SSPL, SR, "

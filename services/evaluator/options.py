@@ -11,7 +11,7 @@ from typing import ClassVar
 from saavn_common.options import to_argv
 from saavn_common.service import ServiceOptions
 
-from saavn_common.rl.eval_envs import DEFAULT_ENVS, parse_env_names
+from saavn_common.evaluation.envs import DEFAULT_ENVS, parse_env_names
 
 MODULE = "services.evaluator"
 

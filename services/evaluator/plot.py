@@ -9,8 +9,8 @@ import numpy as np
 
 from saavn_common.atomic import atomic_write_bytes
 
-from saavn_common.rl.eval_results import BASELINE, ResultRow
-from saavn_common.rl.eval_table import env_order
+from saavn_common.evaluation.results import BASELINE, ResultRow
+from saavn_common.evaluation.table import env_order
 
 
 def plot_learning_curve(rows: list[ResultRow], path: str | Path, split: str, title: str = "") -> Path | None:

@@ -1,4 +1,4 @@
-"""Scoring one weight version: each requested environment evaluated (the shared ``rl/evaluation.py:evaluate``),
+"""Scoring one weight version: each requested environment evaluated (the shared ``evaluation/rollouts.py:evaluate``),
 the random-policy reference once per split and env, results appended to ``RUN_DIR/eval/`` and published on the bus,
 sampled episodes recorded to MCAP, the table and plot redrawn."""
 
@@ -22,12 +22,12 @@ from saavn_common.config import to_dict
 from saavn_common.data import SoundSpacesData
 from saavn_common.device import resolve_device
 from saavn_common.errors import ConfigError
-from saavn_common.rl import eval_envs as envmod
+from saavn_common.evaluation import envs as envmod
 from saavn_common.rl.checkpoint import write_checkpoint
-from saavn_common.rl.episode_sampler import EpisodeSampler
-from saavn_common.rl.eval_results import BASELINE, BASELINE_VERSION, ResultRow, ResultsStore
-from saavn_common.rl.eval_table import render_report
-from saavn_common.rl.evaluation import evaluate
+from saavn_common.evaluation.episode_sampler import EpisodeSampler
+from saavn_common.evaluation.results import BASELINE, BASELINE_VERSION, ResultRow, ResultsStore
+from saavn_common.evaluation.table import render_report
+from saavn_common.evaluation.rollouts import evaluate
 from saavn_common.rl.parts import RunParts
 
 from .plot import plot_learning_curve

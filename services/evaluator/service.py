@@ -22,9 +22,9 @@ from saavn_common.bus.channels import RunBus
 from saavn_common.bus.telemetry import EvaluatorMetrics
 from saavn_common.bus.wire import Control, Heartbeat, Weights
 from saavn_common.errors import UserError
-from saavn_common.rl import eval_envs as envmod
-from saavn_common.rl.episode_sampler import Interrupted
-from saavn_common.rl.eval_results import ResultRow
+from saavn_common.evaluation import envs as envmod
+from saavn_common.evaluation.episode_sampler import Interrupted
+from saavn_common.evaluation.results import ResultRow
 from saavn_common.service import Inbox, Service
 
 from .options import EvaluatorOptions

@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from ..bus.recording import EpisodeRecord, EpisodeTrace
-from ..env.sim import move
+from saavn_common.bus.recording import EpisodeRecord, EpisodeTrace
+from saavn_common.env.sim import move
 
 
 class Interrupted(Exception):

@@ -8,17 +8,17 @@ import dataclasses
 
 import torch
 
-from ..env.config import EnvConfig
-from ..env.metrics import aggregate
-from ..errors import ConfigError
-from .actor import RolloutActor
-from .networks import AgentNet, AttackerPolicy
+from saavn_common.env.config import EnvConfig
+from saavn_common.env.metrics import aggregate
+from saavn_common.errors import ConfigError
+from saavn_common.rl.actor import RolloutActor
+from saavn_common.rl.networks import AgentNet, AttackerPolicy
 
 
 def spread_source(data, split: str, episodes: int):
     """The split's episodes as an EnvSource; fewer wanted than it holds: ``episodes`` of them spread evenly over it
     (a split is stored scene by scene, so its first N would all come from its first scenes)."""
-    from ..env.sim import EnvSource
+    from saavn_common.env.sim import EnvSource
 
     src = data if isinstance(data, EnvSource) else EnvSource.from_data(data, split)
     n = len(src.episodes)
@@ -39,8 +39,8 @@ def evaluate(data, split: str, env_cfg: EnvConfig, agent: AgentNet | None, attac
     episodes as they are played, e.g. to record some of them: ``observer.reset(venv)`` once after the reset and
     ``observer.step(venv, action, reward, done, info)`` after every vector step (an exception it raises aborts).
     """
-    from ..env.random_policy import RandomPolicy
-    from ..env.vector import VectorEnv
+    from saavn_common.env.random_policy import RandomPolicy
+    from saavn_common.env.vector import VectorEnv
 
     cfg = dataclasses.replace(env_cfg, episode_order="sequential")
     venv = VectorEnv(spread_source(data, split, episodes), None, num_envs, cfg, seed=seed)

@@ -18,8 +18,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from ..atomic import atomic_write_text
-from ..env.metrics import AGGREGATED
+from saavn_common.atomic import atomic_write_text
+from saavn_common.env.metrics import AGGREGATED
 
 log = logging.getLogger(__name__)
 

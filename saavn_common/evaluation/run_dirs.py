@@ -12,11 +12,11 @@ from pathlib import Path
 
 import torch
 
-from .. import config as cfgmod
-from ..env.config import EnvConfig
-from ..errors import UserError
-from .checkpoint import read_checkpoint
-from .networks import AgentNet, AttackerPolicy
+from saavn_common import config as cfgmod
+from saavn_common.env.config import EnvConfig
+from saavn_common.errors import UserError
+from saavn_common.rl.checkpoint import read_checkpoint
+from saavn_common.rl.networks import AgentNet, AttackerPolicy
 
 # evaluation environments by name: the env config a run's own env config turns into
 EVAL_ENVS = ("clean", "PVC_random")
@@ -33,8 +33,8 @@ class RunModels:
 
 def load_run(run_dir: Path, data, device: torch.device) -> RunModels:
     """The trained networks of ``run_dir`` (config.json + checkpoint.pt)."""
-    from ..run_config import ClusterConfig, TrainConfig, saved_config
-    from .parts import RunParts
+    from saavn_common.run_config import ClusterConfig, TrainConfig, saved_config
+    from saavn_common.rl.parts import RunParts
 
     run_dir = Path(run_dir)
     try:
@@ -54,7 +54,7 @@ def load_run(run_dir: Path, data, device: torch.device) -> RunModels:
 def eval_env(name: str, base: EnvConfig, num_attackers: int) -> EnvConfig:
     """A protocol env without a learned attacker (``clean``, ``PVC_random``, any ``X_fix`` / ``X_random``; see
     :mod:`.eval_envs`): the same environment for every run, whatever its variant."""
-    from . import eval_envs
+    from saavn_common.evaluation import envs as eval_envs
 
     if name == eval_envs.LEARNED or eval_envs.learned_letters(name):
         raise UserError(f"evaluation environment {name!r} needs a learned attacker: use `saavn eval`")
@@ -68,7 +68,7 @@ def evaluate_run(run_dir: Path, data, split: str, episodes: int = 100, envs: tup
                  seed: int = 1, num_envs: int = 8, device: torch.device | None = None,
                  random_baseline: bool = False) -> dict[str, dict]:
     """{env name: aggregated metrics} for the run's agent (and ``random/<env>`` rows when asked)."""
-    from .evaluation import evaluate
+    from saavn_common.evaluation.rollouts import evaluate
 
     dev = device or torch.device("cpu")
     run = load_run(run_dir, data, dev)

@@ -19,14 +19,14 @@ from pathlib import Path
 
 import torch
 
-from .. import config as cfgmod
-from ..env.metrics import METRICS
-from ..errors import ConfigError, UserError
-from . import eval_envs as envmod
-from . import eval_suites
-from .checkpoint import read_checkpoint
-from .networks import AgentNet, AttackerPolicy
-from .variants import Variant, parse_variant
+from saavn_common import config as cfgmod
+from saavn_common.env.metrics import METRICS
+from saavn_common.errors import ConfigError, UserError
+from saavn_common.evaluation import envs as envmod
+from saavn_common.evaluation import suites as eval_suites
+from saavn_common.rl.checkpoint import read_checkpoint
+from saavn_common.rl.networks import AgentNet, AttackerPolicy
+from saavn_common.rl.variants import Variant, parse_variant
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +66,7 @@ def _config_dict(path: Path, st: dict) -> dict:
 
 def load_source(path: str | Path, device: torch.device) -> Source:
     """Read a checkpoint (one-line UserError when missing or not a saavn checkpoint) and its run config."""
-    from ..run_config import ClusterConfig, TrainConfig, saved_config
+    from saavn_common.run_config import ClusterConfig, TrainConfig, saved_config
 
     path = Path(path)
     if not path.is_file():
@@ -91,7 +91,7 @@ def _load_into(net: torch.nn.Module, state: dict, what: str) -> None:
 
 
 def build_agent(src: Source, data, split: str, device: torch.device) -> AgentNet:
-    from .parts import RunParts
+    from saavn_common.rl.parts import RunParts
 
     clean, _ = envmod.protocol_env("clean", src.cfg.env, 0)
     parts = RunParts.build(src.cfg, data, device, split=split, seed=0, env_cfg=clean)  # no attacker: clean env
@@ -104,7 +104,7 @@ def build_attacker(src: Source, agent_env, data, split: str, device: torch.devic
     """The learned attacker of ``src``, for observations of the agent's env (``agent_env``: the agent run's
     EnvConfig: sensors) and this data's sound bank. Not :class:`~.parts.RunParts`: the env mixes two runs (the
     agent's sensors, the attacker's heads), and only the attacker network is wanted."""
-    from ..env.vector import VectorEnv
+    from saavn_common.env.vector import VectorEnv
 
     if not src.has_attacker:
         raise UserError(f"{src.path}: variant {src.variant.name} has no learned attacker (the *_learned envs need one "
@@ -186,7 +186,7 @@ def _pick_envs(req: Request, agent_src: Source, att_src: Source | None, sounds) 
 def _play(env: envmod.EvalEnv, seeds: list[int], req: Request, data, split: str, agent, attacker, device
           ) -> dict[str, list]:
     """Per-seed aggregates of the agent (and the random baseline when asked) in one env."""
-    from .evaluation import evaluate
+    from saavn_common.evaluation.rollouts import evaluate
 
     res: dict[str, list] = {"agent": [], RANDOM: []}
     att = attacker if env.uses_attacker_net else None
@@ -225,8 +225,8 @@ def _score(envs: list[envmod.EvalEnv], seeds: list[int], req: Request, data, spl
 
 def run(req: Request) -> dict:
     """Evaluate → the report dict (also what ``--json`` prints): metadata, protocol and one entry per env."""
-    from ..data import SoundSpacesData
-    from ..device import resolve_device
+    from saavn_common.data import SoundSpacesData
+    from saavn_common.device import resolve_device
 
     device = resolve_device(req.device)
     if req.episodes < 1 or req.seeds < 1 or req.num_envs < 1 or not 1 <= req.num_attackers <= 16:

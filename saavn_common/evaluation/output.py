@@ -9,8 +9,8 @@ import json
 import math
 from pathlib import Path
 
-from ..atomic import atomic_write_text
-from ..env.metrics import LABELS, METRICS
+from saavn_common.atomic import atomic_write_text
+from saavn_common.env.metrics import LABELS, METRICS
 
 DIGITS = {"spl": 3, "sspl": 3, "success": 3, "reward": 1, "dtg": 2, "ndtg": 3}
 

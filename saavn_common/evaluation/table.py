@@ -6,8 +6,8 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 
-from .eval_envs import DEFAULT_ENVS, column_label
-from .eval_results import BASELINE, ResultRow
+from saavn_common.evaluation.envs import DEFAULT_ENVS, column_label
+from saavn_common.evaluation.results import BASELINE, ResultRow
 
 
 def _num(mean: float, se: float, digits: int) -> str:

@@ -33,9 +33,9 @@ import re
 from dataclasses import dataclass
 from typing import Literal
 
-from ..env.config import HEADS, AttackerConfig, EnvConfig
-from ..errors import ConfigError
-from .variants import HEAD_LETTERS, Variant
+from saavn_common.env.config import HEADS, AttackerConfig, EnvConfig
+from saavn_common.errors import ConfigError
+from saavn_common.rl.variants import HEAD_LETTERS, Variant
 
 DEFAULT_ENVS = ("clean", "P_fix", "P_random", "V_random", "C_random", "PVC_random", "learned")
 """the evaluator service's default --envs (one run following its own attacker)."""
@@ -198,7 +198,7 @@ def _match(name: str):
 def parse_env_names(text: str | list[str] | tuple[str, ...]) -> list[str]:
     """'clean,P_random,suite:blind,learned' → the validated list (suites expanded into
     :class:`~.eval_suites.SuiteEnv` names, order kept, duplicates dropped)."""
-    from . import eval_suites
+    from saavn_common.evaluation import suites as eval_suites
 
     items = split_env_list(text) if isinstance(text, str) else list(text)
     flat: list[str] = []

@@ -8,7 +8,7 @@ it does for its default list. An env named explicitly still has to apply.
 
 from __future__ import annotations
 
-from ..errors import ConfigError
+from saavn_common.errors import ConfigError
 
 STRENGTHS = (0.1, 0.3, 0.5, 0.7, 0.9)
 """the fixed volumes of Fig. 5 (the paper's five sound attackers)."""
