@@ -32,6 +32,7 @@ from .rl.eval_results import ResultsStore
 from .rl.eval_table import render_table
 from .rl.variants import parse_variant
 from .supervisor import Child, ClusterError, Supervisor
+from .tensorboard_log import open_hint
 
 log = logging.getLogger("saavn.cluster")
 
@@ -266,6 +267,7 @@ class Cluster:
         self.watch = BusWatch(self.bus, self.opts.workers, self.opts.steps)
         print(f"saavn up: run {self.run_id}, {self.opts.workers} worker(s), router {self.endpoint}, "
               f"logs in {self.out / 'logs'}", file=sys.stderr, flush=True)
+        print(f"saavn up: TensorBoard: {open_hint(self.out)}", file=sys.stderr, flush=True)
 
     # -------------------------------------------------------------------------------------------- main
     def _follow(self, tty: bool) -> None:
@@ -343,9 +345,11 @@ class Cluster:
         table = self.out / "eval" / "table.md"
         if table.is_file():
             print(f"evaluation history: {table}")
-        have = [n for n in ("checkpoint.pt", "curve.jsonl", "learning_curve.png", "eval/", "recordings/", "logs/")
-                if (self.out / n.rstrip("/")).exists()]
+        have = [n for n in ("checkpoint.pt", "curve.jsonl", "learning_curve.png", "eval/", "tensorboard/",
+                            "recordings/", "logs/") if (self.out / n.rstrip("/")).exists()]
         print(f"run directory: {self.out}" + (f" ({', '.join(have)})" if have else ""))
+        if (self.out / "tensorboard").is_dir():
+            print(f"TensorBoard: {open_hint(self.out)}")
 
 
 def run_variant(out: Path, default: str) -> str:

@@ -110,7 +110,7 @@ def wait_until(pred, timeout_s: float, proc: subprocess.Popen | None = None) -> 
     return pred()
 
 
-def test_once_evaluates_every_env_and_writes_results_table_plot_and_recordings(learner, data_root, tmp_path):
+def test_once_evaluates_every_env_and_writes_results_table_plot_recordings_and_tensorboard(learner, data_root, tmp_path):
     learner.publish(4)
     out = tmp_path / "run"
     proc = subprocess.run(evaluator_cmd(learner, data_root, out, "--once", "--wait-s", "20"), cwd=ROOT,
@@ -141,6 +141,11 @@ def test_once_evaluates_every_env_and_writes_results_table_plot_and_recordings(l
     assert all(len(ep.attackers) == 1 and len(ep.attackers[0]["nodes"]) == len(ep.actions) + 1 for ep in attacked)
     pngs = render_run(out, limit=2)  # what `saavn episodes render RUN_DIR` draws
     assert len(pngs) == 2 and all(p.read_bytes()[:8] == PNG for p in pngs)
+    # and TensorBoard: every metric of every env at the version's step (read back with TensorBoard's reader)
+    from test_tensorboard_events import read_scalars
+    tb = read_scalars(out / "tensorboard" / "eval")
+    assert all(tb[f"eval_val_telephone/{env}/spl"] == [(4000, pytest.approx(r["metrics"]["spl"]))]
+               for env, r in zip(DEFAULT_ENVS, rows))
 
 
 def test_follows_versions_every_e_serves_on_demand_test_eval_metrics_and_stops(learner, data_root, tmp_path):

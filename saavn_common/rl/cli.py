@@ -36,6 +36,7 @@ def _train(args: argparse.Namespace) -> int:
     from ..env.config import AttackerConfig
     from ..env.metrics import format_table
     from ..atomic import atomic_write_text
+    from ..tensorboard_log import RunBoard, open_hint
     import dataclasses
     import json
 
@@ -82,10 +83,16 @@ def _train(args: argparse.Namespace) -> int:
     if cfg.eval_episodes > 0 and not args.no_eval:
         res = final_evaluation(trainer, cfg.eval_episodes)
         atomic_write_text(out / "eval.json", json.dumps(res, indent=1))
+        board = RunBoard(out, "eval")  # the final evaluation beside the curves in TensorBoard
+        for name, agg in res.items():
+            board.eval_result(cfg.eval_split, name, trainer.step, trainer.update,
+                              {k: v["mean"] for k, v in agg.items() if isinstance(v, dict) and "mean" in v})
+        board.close()
         for name, agg in res.items():
             who = "random baseline" if name.startswith("random_") else cfg.variant
             print(format_table(agg, f"{who} on {cfg.eval_split} ({name.removeprefix('random_')})"))
     print(f"run directory: {out} (learning_curve.png, curve.jsonl, checkpoint.pt, eval.json)")
+    print(f"TensorBoard: {open_hint(out)}")
     return 0
 
 

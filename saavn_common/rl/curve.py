@@ -16,6 +16,7 @@ import numpy as np
 
 from ..atomic import atomic_write_text
 from ..plots import plot_curve
+from ..tensorboard_log import RunBoard
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +51,7 @@ def update_row(step: int, update: int, episodes, stats: dict, **extra) -> dict:
     mean = lambda k: float(np.mean([e[k] for e in eps])) if eps else float("nan")  # noqa: E731
     return {"step": step, "update": update, **extra, "return": mean("reward"), "success": mean("success"),
             "spl": mean("spl"), "episodes": len(eps),
-            **{k: v for k, v in stats.items() if k.endswith(("loss", "entropy", "approx_kl", "clipfrac"))}}
+            **{k: v for k, v in stats.items() if k == "lr" or k.endswith(("loss", "entropy", "approx_kl", "clipfrac"))}}
 
 
 class Curve:
@@ -59,6 +60,8 @@ class Curve:
         self.png = Path(out) / "learning_curve.png"
         self.title, self.plot_points = title, plot_points
         self.rows: list[dict] = []
+        # every row also goes to TensorBoard (RUN_DIR/tensorboard/train): the learner and the local trainer alike
+        self.board = RunBoard(out, "train")
 
     def start(self, resume_update: int | None, legacy_rows: list[dict] | None = None) -> None:
         """A fresh run (``None``: an old file is replaced) or a resumed one at ``resume_update``."""
@@ -75,8 +78,10 @@ class Curve:
         self.rows.append(row)
         with open(self.path, "a") as fh:
             fh.write(json.dumps(row) + "\n")
+        self.board.training_row(row)
 
     def plot(self) -> None:
+        self.board.flush()  # at each checkpoint: what the curve PNG shows, TensorBoard has on disk too
         step = max(1, len(self.rows) // self.plot_points)
         plot_curve(self.rows[::step] + ([self.rows[-1]] if self.rows and (len(self.rows) - 1) % step else []),
                    self.png, self.title)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from ..atomic import atomic_write_text
 from ..errors import UserError
+from ..tensorboard_log import board_dir, open_hint
 from . import report_plots as plots
 from .report_eval import EvalPlan, evaluate_runs, record_pairs, sweep_envs
 from .report_matrix import LOCAL_ENVS, MAIN, SWEEP, grouped_envs, matrix_section
@@ -127,6 +128,9 @@ def _cli(args: argparse.Namespace) -> int:
                     Path(args.attacker_from) if args.attacker_from else None, args.device)
     path = build_report(args.run_dirs, args.out, plan, args.evaluate, args.trajectories, args.attacked_env)
     print(f"wrote {path}", file=sys.stderr)
+    for d in args.run_dirs:  # the per-update curves of each run live in its TensorBoard events
+        if board_dir(d).is_dir():
+            print(f"TensorBoard of {d}: {open_hint(d)}", file=sys.stderr)
     return 0
 
 

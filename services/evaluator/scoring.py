@@ -29,6 +29,7 @@ from saavn_common.rl.episode_sampler import EpisodeSampler
 from saavn_common.rl.eval_results import BASELINE, BASELINE_VERSION, ResultRow, ResultsStore
 from saavn_common.rl.eval_table import render_report
 from saavn_common.rl.evaluation import evaluate
+from saavn_common.tensorboard_log import RunBoard
 
 from .plot import plot_learning_curve
 from .runspec import RunSpec, build_nets, load_weights, needs_attacker
@@ -82,6 +83,7 @@ class Scorer:
             self.models.attacker.eval()
         self.eval_dir = Path(opts.out) / "eval"
         self.store = ResultsStore(self.eval_dir)
+        self.board = RunBoard(opts.out, "eval")  # RUN_DIR/tensorboard/eval: every metric per env per version
         self.best = self._read_best()
 
     def score(self, req: Request) -> list[ResultRow] | None:
@@ -156,6 +158,7 @@ class Scorer:
         row = ResultRow.from_aggregate(agg, run_id=self.bus.run_id, policy_version=w.version, split=req.split,
                                        env=env.name, variant=cfg.variant, steps=w.steps, duration_s=dt)
         self.store.add([row])
+        self.board.eval_result(req.split, env.name, w.steps, w.version, row.metrics)
         result = EvalResult(run_id=self.bus.run_id, policy_version=w.version, split=req.split, env=env.name,
                             episodes=row.episodes, metrics={**row.metrics, "steps": w.steps, "duration_s": dt},
                             variant=cfg.variant, evaluator_id=self.id, request=req.request_id)
@@ -189,6 +192,7 @@ class Scorer:
                  row.metric("spl"), row.metric("success"), row.metric("r_mean"))
 
     def write_reports(self) -> None:
+        self.board.flush()
         text = render_report(self.store.rows, self.opts.table_rows, self.spec.variant)
         atomic_write_text(self.eval_dir / "table.md", text)
         plot_learning_curve(self.store.rows, self.eval_dir / "learning_curve.png", self.split,
