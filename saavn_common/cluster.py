@@ -180,7 +180,8 @@ class Cluster:
             sets.insert(0, f"dist.chunks_per_update={o.workers}")  # synchronous: one chunk per worker per update
         return LearnerOptions(run_id=self.run_id, data_root=self.data_root, out=self.out, variant=o.variant,
                               steps=o.steps, preset=o.preset, seed=o.seed, device=o.device, set=sets,
-                              config=o.config_file, num_envs=o.num_envs, resume=o.resume)
+                              config=o.config_file, num_envs=o.num_envs, resume=o.resume,
+                              expect_workers=o.workers)
 
     def preflight(self) -> None:
         """The user's mistakes a child would meet — ``--out``, the config (preset, ``--config``, ``--set``), the

@@ -34,6 +34,9 @@ def main(ports_file: str, seconds: float = 60.0) -> None:
     version, i, end = 0, 0, time.monotonic() + seconds
     rm.transports.set(3)
     lm.workers_alive.set(1)
+    lm.workers_expected.set(1)
+    lm.record_disk_free(Path(ports_file).parent)
+    lm.checkpoint_time.set(time.time())
     while time.monotonic() < end:
         t0 = time.perf_counter()
         chunk = make_chunk(spec, B=2, seed=i)

@@ -27,9 +27,19 @@ sys.path.insert(0, str(DEPLOY / "grafana"))
 import make_dashboard  # noqa: E402
 
 
-def dashboard_queries() -> list[tuple[str, str]]:
+def dashboard_queries(run_id: str = ".+", cuda: bool = False) -> list[tuple[str, str]]:
+    """Every panel query of the committed dashboard with its variables filled in as Grafana fills them for the run
+    ``run_id`` (a regex: ``.+`` = the one run there is); the GPU row only with ``cuda`` (no data on a CPU)."""
     board = json.loads((DEPLOY / "grafana/dashboards/saavn.json").read_text())
-    return [(p["title"], t["expr"]) for p in board["panels"] if p["type"] != "row" for t in p["targets"]]
+    assert [v["name"] for v in board["templating"]["list"]] == ["run"]
+    out, row = [], ""
+    for p in board["panels"]:
+        if p["type"] == "row":
+            row = p["title"]
+        elif cuda or row not in make_dashboard.CUDA_ONLY_ROWS:
+            out += [(p["title"], t["expr"].replace("$run", run_id).replace("$__rate_interval", "1m"))
+                    for t in p["targets"]]
+    return out
 
 
 COMPOSE_ENV = dict(os.environ, SAAVN_GRAFANA_ADMIN_PASSWORD="test-password")

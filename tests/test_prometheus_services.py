@@ -62,7 +62,8 @@ def test_prometheus_scrapes_real_services_and_answers_every_panel(small_tree, tm
     cmd = [sys.executable, "-m", "saavn_common.cli", "up", "--preset", "tiny", "--variant", "saavn:PVC",
            "--workers", "2", "--steps", "1000000", "--out", str(run), "--data-root", str(small_tree),
            "--num-envs", "2", "--eval-every", "2", "--eval-episodes", "1", "--no-final-eval",
-           "--set", "ppo.num_steps=16", "--set", "ppo.epochs=2", "--set", "env.max_steps=40"]
+           "--set", "ppo.num_steps=16", "--set", "ppo.epochs=2", "--set", "env.max_steps=40",
+           "--set", "dist.ckpt_every=1"]   # a checkpoint early: the checkpoint-age panel has data
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
     up = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=tmp_path)
     up_out: list[str] = []

@@ -47,13 +47,13 @@ def test_learner_metrics_content():
     lm = exercised()[0]
     text = lm.exposition().decode()
     for reason in REASONS:  # every rejection reason exists from the start (rate() is 0, not absent)
-        assert f'saavn_learner_chunks_rejected_total{{reason="{reason}"}}' in text
-    assert 'saavn_learner_chunks_rejected_total{reason="shape"} 1.0' in text
-    assert "saavn_learner_weights_version 5.0" in text
-    assert 'saavn_learner_approx_kl{player="agent"} 0.01' in text
+        assert f'saavn_learner_chunks_rejected_total{{reason="{reason}",run_id="r1"}}' in text
+    assert 'saavn_learner_chunks_rejected_total{reason="shape",run_id="r1"} 1.0' in text
+    assert 'saavn_learner_weights_version{run_id="r1"} 5.0' in text
+    assert 'saavn_learner_approx_kl{player="agent",run_id="r1"} 0.01' in text
     assert 'player="attacker"' not in text.split("saavn_learner_approx_kl")[-1].split("\n# HELP")[0]
-    assert "saavn_learner_train_spl_ratio 0.25" in text
-    assert "saavn_learner_steps_trained_total 300.0" in text
+    assert 'saavn_learner_train_spl_ratio{run_id="r1"} 0.25' in text
+    assert 'saavn_learner_steps_trained_total{run_id="r1"} 300.0' in text
     names = metric_names(LearnerMetrics)
     assert {"saavn_learner_policy_lag_versions", "saavn_learner_update_duration_seconds",
             "saavn_learner_queue_depth_chunks"} <= names
@@ -67,8 +67,46 @@ def test_each_service_serves_its_own_registry():
         assert len(set(ports)) == len(ports)
         bodies = [urllib.request.urlopen(f"http://127.0.0.1:{p}/metrics", timeout=5).read().decode() for p in ports]
         assert "saavn_learner_updates_total" in bodies[0] and "saavn_worker_" not in bodies[0]
-        assert "saavn_worker_steps_sampled_total 150.0" in bodies[1] and "saavn_learner_" not in bodies[1]
-        assert 'saavn_eval_spl_ratio{env="clean",split="val_telephone"} 0.4' in bodies[2]
+        assert 'saavn_worker_steps_sampled_total{run_id="r1"} 150.0' in bodies[1] and "saavn_learner_" not in bodies[1]
+        assert 'saavn_eval_spl_ratio{env="clean",run_id="r1",split="val_telephone"} 0.4' in bodies[2]
     finally:
         for m in services:
             m.close()
+
+
+def test_every_exposed_series_carries_the_run_id_and_the_process_collector():
+    from prometheus_client.parser import text_string_to_metric_families
+
+    for m in exercised():
+        fams = list(text_string_to_metric_families(m.exposition().decode()))
+        samples = [s for f in fams for s in f.samples]
+        assert samples and all(s.labels.get("run_id") == "r1" for s in samples), m.ROLE
+        names = {f.name for f in fams}
+        assert {"process_resident_memory_bytes", "process_cpu_seconds", "process_open_fds"} <= names, m.ROLE
+        # saavn_service_info keeps its own run_id label (no duplicate)
+        assert sum(s.name == "saavn_service_info" for s in samples) == 1
+
+
+def test_workers_and_evaluators_expose_rir_counters_read_at_scrape_time():
+    class FakeData:
+        def rir_stats(self):
+            return {"missing": 3, "cache_hits": 90, "cache_misses": 10, "synthesis_requests": 4, "sources_pending": 2}
+
+    wm = WorkerMetrics(run_id="r1", instance_id="w-0")
+    text = wm.exposition().decode()
+    assert 'saavn_data_rir_missing_total{run_id="r1"} 0.0' in text   # the series exist before the data is loaded
+    wm.data.watch(FakeData())
+    text = wm.exposition().decode()
+    for line in ('saavn_data_rir_missing_total{run_id="r1"} 3.0', 'saavn_data_rir_cache_hits_total{run_id="r1"} 90.0',
+                 'saavn_data_rir_cache_misses_total{run_id="r1"} 10.0',
+                 'saavn_data_rir_synthesis_requests_total{run_id="r1"} 4.0',
+                 'saavn_data_rir_sources_pending{run_id="r1"} 2.0'):
+        assert line in text
+
+
+def test_a_cpu_learner_exposes_no_gpu_series():
+    import torch
+
+    lm = LearnerMetrics(run_id="r1")
+    lm.device.watch(torch.device("cpu"))
+    assert "saavn_learner_gpu" not in lm.exposition().decode()

@@ -4,6 +4,10 @@ Names follow Prometheus conventions: ``saavn_<role>_...``, counters end in ``_to
 (``_seconds``, ``_bytes``, ``_ratio``); rates (steps/s) are ``rate()`` over the counters in PromQL, so nothing is
 averaged twice. The Grafana dashboard in ``deploy/grafana`` queries exactly these names; ``METRIC_NAMES`` lists them
 for the tests that keep the dashboard and this module in step.
+
+Every exposed sample carries the service's ``run_id`` label (two runs on one router or one Prometheus stay apart on
+the dashboard's ``run`` variable), and every service exposes the standard process collector (``process_*``: RSS,
+CPU seconds, open fds), which the private registries would otherwise never reach.
 """
 
 from __future__ import annotations
@@ -14,7 +18,9 @@ import os
 import time
 from typing import Any, Iterable, Mapping
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, start_http_server
+from prometheus_client import (CollectorRegistry, Counter, Gauge, Histogram, ProcessCollector, generate_latest,
+                               start_http_server)
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 
 from ..errors import UserError
 from .codec import LIFE_REASONS
@@ -29,13 +35,89 @@ LOSS_TERMS = ("policy", "value", "entropy", "total")
 STALE_ACTIONS = ("dropped", "corrected", "other_epoch", "duplicate")
 
 
+class _WithRunId:
+    """The samples of ``inner`` with a ``run_id`` label added (a label the metric already has wins): one place that
+    labels every series, instead of a ``run_id`` label on each of the ~60 metric declarations."""
+
+    def __init__(self, inner: CollectorRegistry, run_id: str) -> None:
+        self.inner, self.run_id = inner, run_id
+
+    def collect(self):
+        for fam in self.inner.collect():  # fresh Metric objects per scrape: safe to relabel in place
+            if self.run_id:
+                fam.samples = [s._replace(labels={"run_id": self.run_id, **s.labels}) for s in fam.samples]
+            yield fam
+
+
+class _DataCollector:
+    """RIR counters of one ``SoundSpacesData`` read at scrape time (``watch(data)``; zeros until then, so the series
+    exist on every worker and evaluator from its first scrape): missing RIRs served as silence, the byte-LRU's hits
+    and misses, and on a lazy tree the background synthesis requests and the sources ready."""
+
+    def __init__(self) -> None:
+        self.data = None
+
+    def watch(self, data) -> None:
+        self.data = data
+
+    def collect(self):
+        st = self.data.rir_stats() if self.data is not None else {}
+        for name, doc, key in (
+                ("saavn_data_rir_missing_total", "RIR files missing or empty, served as silence", "missing"),
+                ("saavn_data_rir_cache_hits_total", "RIR reads served by the in-memory byte LRU", "cache_hits"),
+                ("saavn_data_rir_cache_misses_total", "RIR reads that went to disk (or synthesis)", "cache_misses"),
+                ("saavn_data_rir_synthesis_requests_total",
+                 "Sources asked of a lazy tree's background synthesis pool (0 on a full tree)", "synthesis_requests")):
+            yield CounterMetricFamily(name, doc, value=float(st.get(key, 0)))
+        yield GaugeMetricFamily("saavn_data_rir_sources_pending",
+                                "Sources asked of the background synthesis and not on disk yet (0 on a full tree)",
+                                value=float(st.get("sources_pending", 0)))
+
+
+class _DeviceCollector:
+    """GPU utilisation and memory of the learner's torch device, read at scrape time; nothing on a CPU learner
+    (the dashboard's GPU panels stay empty there)."""
+
+    def __init__(self) -> None:
+        self.device = None
+
+    def watch(self, device) -> None:
+        self.device = device if getattr(device, "type", None) == "cuda" else None
+
+    def collect(self):
+        if self.device is None:
+            return
+        import torch
+
+        d = self.device
+        free, total = torch.cuda.mem_get_info(d)
+        for name, doc, value in (
+                ("saavn_learner_gpu_memory_allocated_bytes", "Bytes held by torch tensors on the GPU",
+                 torch.cuda.memory_allocated(d)),
+                ("saavn_learner_gpu_memory_reserved_bytes", "Bytes reserved by torch's caching allocator",
+                 torch.cuda.memory_reserved(d)),
+                ("saavn_learner_gpu_memory_used_bytes", "Bytes in use on the whole GPU (all processes)", total - free),
+                ("saavn_learner_gpu_memory_total_bytes", "GPU memory size", total)):
+            yield GaugeMetricFamily(name, doc, value=float(value))
+        try:  # needs NVML (nvidia-ml-py); without it the utilisation panel stays empty, memory still shows
+            util = float(torch.cuda.utilization(d)) / 100.0
+        except Exception:
+            return
+        yield GaugeMetricFamily("saavn_learner_gpu_utilization_ratio",
+                                "Fraction of the last sample period a GPU kernel ran (NVML)", value=util)
+
+
 class ServiceMetrics:
-    """Common part: a private registry, ``saavn_service_info`` and the HTTP exposition."""
+    """Common part: a private registry, ``saavn_service_info``, the process collector and the HTTP exposition
+    (``exposed``: the registry's samples with the ``run_id`` label)."""
 
     ROLE = "service"
 
     def __init__(self, run_id: str = "", instance_id: str = "") -> None:
         self.registry = CollectorRegistry(auto_describe=True)
+        ProcessCollector(registry=self.registry)  # process_resident_memory_bytes, process_cpu_seconds_total, ...
+        self.exposed = CollectorRegistry(auto_describe=False)
+        self.exposed.register(_WithRunId(self.registry, run_id))
         self.run_id = run_id
         self.instance_id = instance_id or f"{self.ROLE}-{os.getpid()}"
         info = Gauge("saavn_service_info", "Service identity (value is always 1)", ["role", "run_id", "instance"],
@@ -62,7 +144,7 @@ class ServiceMetrics:
     def serve(self, port: int, addr: str = "127.0.0.1") -> int:
         """Start the /metrics HTTP server (port 0 picks a free one); returns the bound port."""
         try:
-            self._server, _ = start_http_server(port, addr=addr, registry=self.registry)
+            self._server, _ = start_http_server(port, addr=addr, registry=self.exposed)
         except OSError as exc:
             raise UserError(f"--metrics-port {port}: cannot listen on {addr}:{port} ({exc.strerror or exc}); "
                             "choose another port (0 = any free one)") from None
@@ -71,7 +153,7 @@ class ServiceMetrics:
         return self.port
 
     def exposition(self) -> bytes:
-        return generate_latest(self.registry)
+        return generate_latest(self.exposed)
 
     def close(self) -> None:
         if self._server is not None:
@@ -88,8 +170,14 @@ def _finite(value: Any) -> float | None:
     return v if math.isfinite(v) else None
 
 
+GPU_METRICS = frozenset({"saavn_learner_gpu_memory_allocated_bytes", "saavn_learner_gpu_memory_reserved_bytes",
+                         "saavn_learner_gpu_memory_used_bytes", "saavn_learner_gpu_memory_total_bytes",
+                         "saavn_learner_gpu_utilization_ratio"})
+
+
 class LearnerMetrics(ServiceMetrics):
     ROLE = "learner"
+    CUDA_ONLY = GPU_METRICS  # exposed only while the learner's device is CUDA
 
     def __init__(self, run_id: str = "", instance_id: str = "") -> None:
         super().__init__(run_id, instance_id)
@@ -129,6 +217,10 @@ class LearnerMetrics(ServiceMetrics):
         self.checkpoint_time = g("saavn_learner_last_checkpoint_timestamp_seconds", "Unix time of the last checkpoint")
         self.stalls = c("saavn_learner_stalls_total",
                         "Times the learner went 30 s without a usable chunk (each logged once)")
+        self.workers_expected = g("saavn_learner_workers_expected",
+                                  "Sim workers the deployment asked for (--expect-workers; 0 = not said)")
+        self.device = _DeviceCollector()
+        self.registry.register(self.device)
 
     def record_update(self, duration_s: float, steps: int, version: int, *,
                       losses: Mapping[str, Mapping[str, float]] | None = None,
@@ -195,6 +287,8 @@ class WorkerMetrics(ServiceMetrics):
         self.inference = h("saavn_worker_inference_duration_seconds", "Wall time of one batched forward pass",
                            FAST_BUCKETS)
         self.publish = h("saavn_worker_publish_duration_seconds", "Encode + put time of one chunk", FAST_BUCKETS)
+        self.data = _DataCollector()
+        self.registry.register(self.data)
 
 
 class EvaluatorMetrics(ServiceMetrics):
@@ -210,6 +304,8 @@ class EvaluatorMetrics(ServiceMetrics):
         self.episodes = c("saavn_eval_episodes_total", "Evaluation episodes run", ["env"])
         self.runs = c("saavn_eval_runs_total", "Evaluations completed (one per env and version)")
         self.duration = h("saavn_eval_duration_seconds", "Wall time of one evaluation of one env", SLOW_BUCKETS)
+        self.data = _DataCollector()
+        self.registry.register(self.data)
 
     def record_result(self, env: str, split: str, version: int, episodes: int, metrics: Mapping[str, Any],
                       duration_s: float) -> None:
@@ -237,4 +333,4 @@ SERVICE_METRICS: dict[str, type[ServiceMetrics]] = {
 def metric_names(cls: type[ServiceMetrics]) -> set[str]:
     """Exposed sample-family names of one service class (for dashboard consistency checks)."""
     reg = cls().registry
-    return {m.name + ("_total" if m.type == "counter" else "") for m in reg.collect()}
+    return {m.name + ("_total" if m.type == "counter" else "") for m in reg.collect()} | getattr(cls, "CUDA_ONLY", set())

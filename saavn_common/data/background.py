@@ -20,6 +20,7 @@ class BackgroundRirs:
             self._ready.add(key)
             return True
         if request and self._pool is not None:
+            self._asked.add(key)
             self._pool.request(scene, int(source))
         return False
 

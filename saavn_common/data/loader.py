@@ -310,6 +310,7 @@ class SoundSpacesData(BackgroundRirs):
         self._lock = threading.RLock()
         self._synth = None
         self._ready: set[tuple[str, int]] = set()
+        self._asked: set[tuple[str, int]] = set()  # sources requested of the background pool (for rir_stats)
         self._pool = None
 
     # --- episodes --------------------------------------------------------------------------------------------
@@ -372,6 +373,13 @@ class SoundSpacesData(BackgroundRirs):
         """points.txt rows converted to the simulator frame (index → xyz)."""
         path = layout.metadata_dir(self.root, self.dataset, scene) / "points.txt"
         return read_points(path, self.dataset)
+
+    def rir_stats(self) -> dict[str, int]:
+        """Counters for the services' Prometheus metrics (read at scrape time from another thread, no lock)."""
+        pool = self._pool
+        return {"missing": self.rir_warnings, "cache_hits": self._rir_cache.hits,
+                "cache_misses": self._rir_cache.misses, "synthesis_requests": pool.requested if pool else 0,
+                "sources_pending": sum(k not in self._ready for k in list(self._asked))}  # list(): one C call
 
     def rir(self, scene: str, receiver: int, source: int, azimuth: int) -> np.ndarray:
         key = (scene, receiver, source, azimuth)

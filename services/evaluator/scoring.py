@@ -60,6 +60,7 @@ class Scorer:
         # scores must not depend on how far a lazy tree's background synthesis got: exact, synchronous RIRs here
         os.environ.setdefault("SAAVN_RIR_BACKGROUND", "0")
         self.data = SoundSpacesData(opts.data_root, dataset)
+        metrics.data.watch(self.data)
         splits = self.data.splits()
         self.split = opts.split or spec.default_split(splits)
         if self.split not in splits:

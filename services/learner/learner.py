@@ -195,6 +195,8 @@ class Learner(Service):
             seed(cfg.seed)
         np.random.seed(cfg.seed % 2**32)
         self.device = resolve_device(cfg.device)
+        self.metrics.device.watch(self.device)  # GPU memory / utilisation on /metrics (nothing on a CPU)
+        self.metrics.workers_expected.set(opts.expect_workers)
         self.variant = parse_variant(cfg.variant)
         if not self.variant.trains:
             raise UserError("variant 'random' has nothing to train; evaluate it with `saavn train --local`")

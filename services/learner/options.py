@@ -45,7 +45,11 @@ class LearnerOptions(ServiceOptions):
     """YAML/TOML/JSON config file (ClusterConfig keys)."""
     set: list[str] = field(default_factory=list)
     """config override KEY=VALUE, e.g. --set dist.chunks_per_update=4 --set ppo.lr=5e-4."""
-    _ranges: ClassVar[dict[str, tuple]] = {**ServiceOptions._ranges, "steps": (1, None), "num_envs": (1, 1024)}
+    expect_workers: int = 0
+    """sim workers the deployment starts (saavn up --workers, compose SAAVN_WORKERS): exported as
+    saavn_learner_workers_expected for the alert on fewer live workers; 0 = not said, no alert."""
+    _ranges: ClassVar[dict[str, tuple]] = {**ServiceOptions._ranges, "steps": (1, None), "num_envs": (1, 1024),
+                                           "expect_workers": (0, 100000)}
 
     def resolve_config(self) -> ClusterConfig:
         """preset ← --config file ← --set overrides; a resumed run starts from its own config.json."""

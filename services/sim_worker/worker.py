@@ -106,6 +106,7 @@ class SimWorker(Service):
         variant = parse_variant(cfg.variant)
         self.K = self.opts.num_envs or cfg.worker_envs()
         data = SoundSpacesData(self.opts.data_root, cfg.dataset)
+        self.metrics.data.watch(data)  # missing RIRs, cache hits/misses, lazy synthesis on /metrics
         env_cfg = variant.env_config(cfg.env, cfg.num_attackers)
         venv = VectorEnv(data, cfg.train_split, self.K, env_cfg, seed=seed)
         self.venv = _TimedEnv(venv, self.metrics.env_step)
