@@ -80,6 +80,7 @@ services:
       - --metrics-port=9101
       - --metrics-addr=0.0.0.0  # scraped by the prometheus container (default: loopback only)
       - --set=dist.ckpt_every=${SAAVN_CKPT_EVERY:-20}
+      - --expect-workers=${SAAVN_WORKERS:-0}  # the --scale you run: SaavnWorkersBelowExpected fires below it
       - --resume
     stop_grace_period: 60s   # SIGTERM writes a checkpoint before exit
     # healthy = serving: the metrics port opens as the config and weights queryables are declared
@@ -144,6 +145,23 @@ services:
       - prometheus:/prometheus
     ports:
       - "${SAAVN_PROMETHEUS_PUBLISH:-9090}:9090"
+    depends_on:
+      - alertmanager
+
+  # Notifies someone of what alerts.yml fires: a webhook at SAAVN_ALERT_WEBHOOK_URL (empty: alerts are only listed
+  # at http://localhost:9093); e-mail / Slack receivers: docs/monitoring.md. Offline: deploy/alertmanager/Dockerfile.
+  alertmanager:
+    image: prom/alertmanager:v0.27.0
+    restart: unless-stopped
+    entrypoint: ["/bin/sh", "/etc/alertmanager/start.sh"]
+    environment:
+      SAAVN_ALERT_WEBHOOK_URL: ${SAAVN_ALERT_WEBHOOK_URL:-}
+    volumes:
+      - ./alertmanager/alertmanager.yml:/etc/alertmanager/saavn.yml:ro
+      - ./alertmanager/start.sh:/etc/alertmanager/start.sh:ro
+      - alertmanager:/alertmanager
+    ports:
+      - "${SAAVN_ALERTMANAGER_PUBLISH:-9093}:9093"
 
   grafana:
     image: grafana/grafana:11.1.0
@@ -167,4 +185,5 @@ volumes:
   runs:
   certs:
   prometheus:
+  alertmanager:
   grafana:

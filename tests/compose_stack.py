@@ -23,6 +23,19 @@ BASE_TAG = "saavn-base:bookworm"          # bump the suffix below when the deboo
 BASE_RECIPE = "debootstrap --variant=minbase --include=python3,python3-venv,ca-certificates bookworm"
 IMAGE = "saavn:compose-test"
 PROM_IMAGE = "saavn-prometheus:compose-test"
+AM_IMAGE = "saavn-alertmanager:compose-test"
+# the webhook receiver of the test: prints every notification the Alertmanager POSTs, one JSON line each
+ALERT_SINK = """
+import http.server, sys
+class H(http.server.BaseHTTPRequestHandler):
+    def do_POST(self):
+        body = self.rfile.read(int(self.headers.get('Content-Length', 0)))
+        print('ALERT ' + body.decode(), flush=True)
+        self.send_response(200); self.end_headers()
+    def log_message(self, *a):
+        pass
+http.server.ThreadingHTTPServer(('0.0.0.0', 8080), H).serve_forever()
+"""
 
 
 def run(cmd: list[str], timeout: float = 600, check: bool = True, env: dict | None = None,
@@ -127,16 +140,20 @@ def wheelhouse() -> Path:
     return dest
 
 
-def prometheus_deb() -> Path:
-    """Debian's prometheus package file (``apt-get download``; ``apt-get update`` first if the lists are stale)."""
+def debian_deb(package: str = "prometheus") -> Path:
+    """Debian's package file (``apt-get download``; ``apt-get update`` first if the lists are stale)."""
     dest = CACHE / "debs"
     dest.mkdir(parents=True, exist_ok=True)
-    if not list(dest.glob("prometheus_*.deb")):
-        res = run(["apt-get", "download", "prometheus"], cwd=dest, check=False, timeout=300)
+    if not list(dest.glob(f"{package}_*.deb")):
+        res = run(["apt-get", "download", package], cwd=dest, check=False, timeout=300)
         if res.returncode != 0:
             run(["apt-get", "update", "-qq"], timeout=300)
-            run(["apt-get", "download", "prometheus"], cwd=dest, timeout=300)
-    return sorted(dest.glob("prometheus_*.deb"))[-1]
+            run(["apt-get", "download", package], cwd=dest, timeout=300)
+    return sorted(dest.glob(f"{package}_*.deb"))[-1]
+
+
+def prometheus_deb() -> Path:
+    return debian_deb("prometheus")
 
 
 def _link_tree(src: Path, dst: Path) -> None:
@@ -167,20 +184,30 @@ def build_project_image(docker: str, wheels: Path, work: Path) -> None:
     shutil.rmtree(ctx, ignore_errors=True)
 
 
-def build_prometheus_image(docker: str, deb: Path, work: Path) -> None:
-    ctx = work / "prom-ctx"
+def build_prometheus_image(docker: str, deb: Path, work: Path, folder: str = "prometheus",
+                           tag: str = PROM_IMAGE) -> None:
+    """deploy/<folder>/Dockerfile (Prometheus, or the Alertmanager) offline from its Debian package file."""
+    ctx = work / f"{folder}-ctx"
     shutil.rmtree(ctx, ignore_errors=True)
     (ctx / "debs").mkdir(parents=True)
-    shutil.copy2(DEPLOY / "prometheus" / "Dockerfile", ctx / "Dockerfile")
+    shutil.copy2(DEPLOY / folder / "Dockerfile", ctx / "Dockerfile")
     shutil.copy2(deb, ctx / "debs" / deb.name)
-    run([docker, "build", "-q", "--build-arg", f"BASE_IMAGE={BASE_TAG}", "-t", PROM_IMAGE, str(ctx)], timeout=600)
+    run([docker, "build", "-q", "--build-arg", f"BASE_IMAGE={BASE_TAG}", "-t", tag, str(ctx)], timeout=600)
     shutil.rmtree(ctx, ignore_errors=True)
+
+
+def build_alertmanager_image(docker: str, deb: Path, work: Path) -> None:
+    build_prometheus_image(docker, deb, work, "alertmanager", AM_IMAGE)
 
 
 def override_file(path: Path) -> Path:
-    """The only change to deploy/docker-compose.yml: which images run (the locally built ones)."""
+    """The changes to deploy/docker-compose.yml: which images run (the locally built ones), plus the webhook
+    receiver the test points SAAVN_ALERT_WEBHOOK_URL at."""
     services = {s: {"image": IMAGE} for s in ("certs", "router", "data", "learner", "sim_worker", "evaluator")}
     services["prometheus"] = {"image": PROM_IMAGE}
+    services["alertmanager"] = {"image": AM_IMAGE}
+    # test-only addition: the webhook receiver the Alertmanager notifies (SAAVN_ALERT_WEBHOOK_URL points at it)
+    services["alert_sink"] = {"image": IMAGE, "restart": "no", "entrypoint": ["python", "-u", "-c", ALERT_SINK]}
     path.write_text(json.dumps({"services": services}, indent=1))  # JSON is YAML
     return path
 

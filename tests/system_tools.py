@@ -10,7 +10,7 @@ import subprocess
 import pytest
 
 APT_PACKAGES = {"promtool": "prometheus", "prometheus": "prometheus", "docker-compose": "docker-compose",
-                "ip": "iproute2"}
+                "ip": "iproute2", "amtool": "prometheus-alertmanager", "chromium": "chromium"}
 
 
 def require_tool(name: str) -> str:

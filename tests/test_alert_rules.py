@@ -10,6 +10,7 @@ from pathlib import Path
 from system_tools import require_tool
 
 PROM = Path(__file__).resolve().parents[1] / "deploy" / "prometheus"
+AM = PROM.parent / "alertmanager"
 
 
 def test_alert_rules_pass_promtool_and_their_unit_tests():
@@ -25,3 +26,36 @@ def test_alert_rules_only_use_metrics_the_services_expose():
     rules = "\n".join(ln for ln in (PROM / "alerts.yml").read_text().splitlines() if not ln.lstrip().startswith("#"))
     used = set(re.findall(r"\b(saavn_[a-z_]+)\b", rules))
     assert used and used <= exposed, used - exposed
+
+
+def _render(tmp_path: Path, url: str) -> Path:
+    out = tmp_path / f"am-{len(url)}.yml"
+    env = {"PATH": "/usr/bin:/bin", "SAAVN_AM_TEMPLATE": str(AM / "alertmanager.yml"), "SAAVN_AM_RENDERED": str(out),
+           "SAAVN_ALERT_WEBHOOK_URL": url}
+    p = subprocess.run(["sh", str(AM / "start.sh"), "--render-only"], env=env, capture_output=True, text=True,
+                       timeout=30)
+    assert p.returncode == 0, p.stderr
+    return out
+
+
+def test_alertmanager_config_is_valid_with_a_webhook_url_and_without_one(tmp_path):
+    amtool = require_tool("amtool")
+    hook = _render(tmp_path, "http://alert-sink:8080/hook?token=a&b|c")
+    text = hook.read_text()
+    assert '- url: "http://alert-sink:8080/hook?token=a&b|c"' in text   # the URL as given, & and | included
+    bare = _render(tmp_path, "")
+    assert "webhook_configs" not in bare.read_text()   # no URL: alerts at the API only
+    for f in (hook, bare):
+        p = subprocess.run([amtool, "check-config", str(f)], capture_output=True, text=True, timeout=30)
+        assert p.returncode == 0, p.stdout + p.stderr
+
+
+def test_prometheus_sends_alerts_to_the_compose_alertmanager():
+    import yaml
+
+    cfg = yaml.safe_load((PROM / "prometheus.yml").read_text())
+    [am] = cfg["alerting"]["alertmanagers"]
+    assert am["static_configs"] == [{"targets": ["alertmanager:9093"]}]
+    compose = yaml.safe_load((PROM.parent / "docker-compose.yml").read_text())
+    assert "alertmanager" in compose["services"]
+    assert "SAAVN_ALERT_WEBHOOK_URL" in compose["services"]["alertmanager"]["environment"]

@@ -27,6 +27,7 @@ from pathlib import Path
 import pytest
 
 import compose_stack as cs
+from test_deploy import dashboard_queries
 
 pytestmark = [pytest.mark.compose, pytest.mark.slow, pytest.mark.timeout(2400)]
 
@@ -63,9 +64,6 @@ def get_json(url: str) -> dict:
         return json.loads(r.read())
 
 
-def dashboard_queries() -> list[tuple[str, str]]:
-    board = json.loads((cs.DEPLOY / "grafana/dashboards/saavn.json").read_text())
-    return [(p["title"], t["expr"]) for p in board["panels"] if p["type"] != "row" for t in p["targets"]]
 
 
 class Stages:
@@ -112,18 +110,22 @@ def test_compose_cluster(docker, tmp_path, capsys):
     st.add("build project image (offline)", time.monotonic() - t)
     t = time.monotonic()
     cs.build_prometheus_image(d.docker, deb, tmp_path)
-    st.add("build prometheus image (offline)", time.monotonic() - t)
+    cs.build_alertmanager_image(d.docker, cs.debian_deb("prometheus-alertmanager"), tmp_path)
+    st.add("build prometheus + alertmanager images (offline)", time.monotonic() - t)
 
-    ports = {"router": free_port(), "prometheus": free_port(), "grafana": free_port()}
+    ports = {"router": free_port(), "prometheus": free_port(), "grafana": free_port(), "alertmanager": free_port()}
     env = {"SAAVN_RUN_ID": RUN_ID, "SAAVN_STEPS": "10000000", "SAAVN_ENVS_PER_WORKER": str(ENVS),
            "SAAVN_CKPT_EVERY": "2", "SAAVN_EVAL_EPISODES": "2", "SAAVN_EVAL_EVERY": "1",
            "SAAVN_ROUTER_PUBLISH": f"127.0.0.1:{ports['router']}",
            "SAAVN_PROMETHEUS_PUBLISH": f"127.0.0.1:{ports['prometheus']}",
-           "SAAVN_GRAFANA_PUBLISH": f"127.0.0.1:{ports['grafana']}", "SAAVN_GRAFANA_ADMIN_PASSWORD": "compose-test"}
+           "SAAVN_GRAFANA_PUBLISH": f"127.0.0.1:{ports['grafana']}", "SAAVN_GRAFANA_ADMIN_PASSWORD": "compose-test",
+           "SAAVN_ALERTMANAGER_PUBLISH": f"127.0.0.1:{ports['alertmanager']}", "SAAVN_WORKERS": "2",
+           "SAAVN_ALERT_WEBHOOK_URL": "http://alert_sink:8080/saavn-alerts"}
     p = cs.Project(d.docker, compose, "saavnct", cs.override_file(tmp_path / "images.yml"), env)
     p.compose("down", "-v", "--remove-orphans", timeout=300)   # leftovers of an interrupted run
     # grafana: no image here; `certs` first (the bus is mTLS + ACL, the router and services wait for it)
-    services = ["certs", "router", "data", "learner", "sim_worker", "evaluator", "prometheus"]
+    services = ["certs", "router", "data", "learner", "sim_worker", "evaluator", "prometheus", "alertmanager",
+                "alert_sink"]
     try:
         # ---- 1. up with 2 workers: training advances, the evaluator writes results into the runs volume
         t = time.monotonic()
@@ -189,7 +191,9 @@ def test_compose_cluster(docker, tmp_path, capsys):
             return jobs if ok and jobs.get("sim_worker") == ["up"] * 4 else None
         wait_for("Prometheus to scrape router, learner, evaluator and 4 workers", targets_up, every_s=2)
         st.add("Prometheus: 4 worker replicas found by DNS, all up", time.monotonic() - t)
-        queries = dashboard_queries()
+        queries = dashboard_queries(RUN_ID)   # the dashboard's `run` variable set to this run
+        runs = get_json(f"{prom}/api/v1/label/run_id/values?match[]=saavn_service_info")["data"]
+        assert runs == [RUN_ID], runs   # what the `run` variable offers
         assert len(queries) >= 20
 
         def missing() -> list[str]:
@@ -240,6 +244,39 @@ def test_compose_cluster(docker, tmp_path, capsys):
         assert after[0][0] == resumed[0] + 1, (after[0], resumed)   # the counter goes on from the checkpoint
         wait_for("the version to pass the one before the crash",
                  lambda: learner_updates(p.logs(learner))[-1][0] > v_kill)
+
+        # ---- 4b. the learner is down for longer than SaavnLearnerDown's `for:` (1m): the alert is active at the
+        # Alertmanager's API and the webhook receiver got the notification; started again, it resumes and trains on
+        am = f"http://127.0.0.1:{ports['alertmanager']}"
+        t = time.monotonic()
+        p.compose("stop", "learner", timeout=120)   # a manual stop: no restart policy brings it back
+
+        def am_alert() -> list[dict] | None:
+            try:
+                alerts = get_json(f"{am}/api/v2/alerts?" + urllib.parse.urlencode(
+                    {"filter": 'alertname="SaavnLearnerDown"'}))
+            except OSError:
+                return None
+            return [a for a in alerts if a["status"]["state"] == "active"] or None
+        fired = wait_for("SaavnLearnerDown active at the Alertmanager", am_alert, every_s=3)
+        st.add("learner stopped -> SaavnLearnerDown at the Alertmanager API", time.monotonic() - t)
+        assert fired[0]["labels"]["job"] == "learner" and fired[0]["labels"]["severity"] == "critical", fired
+        [sink] = p.containers("alert_sink")
+
+        def notified() -> dict | None:
+            for ln in p.logs(sink):
+                if "ALERT {" in ln:
+                    msg = json.loads(ln.split("ALERT ", 1)[1])
+                    if msg["status"] == "firing" and any(a["labels"]["alertname"] == "SaavnLearnerDown"
+                                                         for a in msg["alerts"]):
+                        return msg
+            return None
+        msg = wait_for("the SaavnLearnerDown notification at the webhook receiver", notified, every_s=2)
+        st.add("learner stopped -> notification at the webhook", time.monotonic() - t)
+        assert msg["receiver"] == "saavn" and msg["groupLabels"]["alertname"] == "SaavnLearnerDown", msg
+        n_log = len(p.logs(learner))
+        p.compose("start", "learner", timeout=120)
+        wait_for("an update after the learner came back", lambda: learner_updates(p.logs(learner)[n_log:]))
 
         # ---- 6. the run reaches --steps: learner, workers and evaluator exit 0 and `compose up` returns
         step_now = learner_updates(p.logs(learner))[-1][1]

@@ -1,6 +1,7 @@
-# Alerting rules for a long saavn run (metric names: saavn_common/bus/telemetry.py). Load them by adding
-#   rule_files: ["alerts.yml"]
-# to prometheus.yml (with this file next to it); tests: alerts_test.yml (`promtool test rules alerts_test.yml`).
+# Alerting rules for a long saavn run (metric names: saavn_common/bus/telemetry.py). prometheus.yml loads them
+# (`rule_files`) and sends what fires to the Alertmanager (`alerting:`; deploy/alertmanager: who is notified).
+# Tests: alerts_test.yml (`promtool test rules alerts_test.yml`, run by tests/test_alert_rules.py). Every saavn
+# series carries run_id, so the alerts say which run.
 groups:
   - name: saavn
     rules:
@@ -36,3 +37,45 @@ groups:
         labels: {severity: warning}
         annotations:
           summary: "less than 5 GB free under the learner's run directory ({{ $value | humanize1024 }}B)"
+      # a service that cannot be scraped is down (crashed and not restarted, or its host is gone); absent(): the
+      # target is not even configured/resolvable any more. It also fires after the run ended: `docker compose down`
+      # the stack or silence it in the Alertmanager.
+      - alert: SaavnLearnerDown
+        expr: up{job="learner"} == 0 or absent(up{job="learner"})
+        for: 1m
+        labels: {severity: critical}
+        annotations:
+          summary: "the learner ({{ $labels.instance }}) has not answered a scrape for 1 minute"
+          description: "no updates, no weights, no checkpoints: see the learner's log; a crash restarts it with --resume"
+      - alert: SaavnEvaluatorDown
+        expr: up{job="evaluator"} == 0 or absent(up{job="evaluator"})
+        for: 5m
+        labels: {severity: warning}
+        annotations:
+          summary: "the evaluator ({{ $labels.instance }}) has not answered a scrape for 5 minutes"
+          description: "training goes on, but no validation results (and no best checkpoint) are written"
+      # the learner checkpoints every dist.ckpt_every updates: 30 minutes without one means a crash now would lose
+      # them (a stalled learner, or checkpoints failing to write); also when none was written 30 min after start
+      - alert: SaavnCheckpointStale
+        expr: >
+          (time() - saavn_learner_last_checkpoint_timestamp_seconds > 1800
+           and saavn_learner_last_checkpoint_timestamp_seconds > 0)
+          or (saavn_learner_last_checkpoint_timestamp_seconds == 0
+              and on (job, instance) time() - saavn_service_start_time_seconds > 1800)
+        for: 5m
+        labels: {severity: warning}
+        annotations:
+          summary: "learner {{ $labels.instance }}: no checkpoint for over 30 minutes"
+      # a missing RIR is played as silence (one log warning): the agent trains on deaf episodes
+      - alert: SaavnRirMissing
+        expr: rate(saavn_data_rir_missing_total[5m]) > 0
+        labels: {severity: warning}
+        annotations:
+          summary: "{{ $labels.job }} {{ $labels.instance }} plays missing RIRs as silence ({{ $value | humanize }}/s)"
+          description: "the data tree is incomplete: `saavn data check --data-root ...` lists what is missing"
+      - alert: SaavnWorkersBelowExpected
+        expr: saavn_learner_workers_alive < saavn_learner_workers_expected
+        for: 5m
+        labels: {severity: warning}
+        annotations:
+          summary: "{{ $value }} sim worker(s) alive, fewer than the deployment's --expect-workers for 5 minutes"

@@ -3,8 +3,15 @@ global:
   scrape_interval: 5s
   evaluation_interval: 5s
 
-# learner stalled, no workers, NaN loss, eval regression, disk nearly full (unit-tested: tests/test_alert_rules.py)
+# learner stalled/down, evaluator down, no or too few workers, NaN loss, eval regression, stale checkpoint, missing
+# RIRs, disk nearly full (unit-tested: tests/test_alert_rules.py)
 rule_files: ["alerts.yml"]
+
+# firing alerts go to the compose stack's Alertmanager (deploy/alertmanager: who is notified, SAAVN_ALERT_WEBHOOK_URL)
+alerting:
+  alertmanagers:
+    - static_configs:
+        - targets: ["alertmanager:9093"]
 
 scrape_configs:
   - job_name: router
