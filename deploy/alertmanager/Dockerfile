@@ -8,9 +8,11 @@ ARG BASE_IMAGE=debian:bookworm-slim
 FROM ${BASE_IMAGE}
 # debs/ may be missing or empty: `Dockerfile` keeps the COPY valid, the RUN then installs from the archive.
 COPY Dockerfile debs* /tmp/debs/
-# Offline, only the binaries are unpacked: they are static (Go); adduser/tzdata are for the Debian service unit.
+# Offline, only the package's files are unpacked: the binaries are static (Go) and read their notification
+# templates from /usr/share/prometheus/alertmanager; adduser/tzdata are for the Debian service unit.
 RUN set -e; deb=$(ls /tmp/debs/prometheus-alertmanager_*.deb 2>/dev/null | head -n1); \
     if [ -n "$deb" ]; then dpkg-deb -x "$deb" /tmp/pkg && cp -a /tmp/pkg/usr/bin/prometheus-alertmanager /tmp/pkg/usr/bin/amtool /usr/bin/ \
+      && mkdir -p /usr/share/prometheus && cp -a /tmp/pkg/usr/share/prometheus/alertmanager /usr/share/prometheus/ \
       && rm -rf /tmp/pkg; \
     else apt-get update && apt-get install -y --no-install-recommends prometheus-alertmanager && rm -rf /var/lib/apt/lists/*; fi; \
     rm -rf /tmp/debs; ln -s /usr/bin/prometheus-alertmanager /bin/alertmanager; /bin/alertmanager --version; \
