@@ -83,8 +83,8 @@ def _train(args: argparse.Namespace) -> int:
     if cfg.eval_episodes > 0 and not args.no_eval:
         res = final_evaluation(trainer, cfg.eval_episodes)
         atomic_write_text(out / "eval.json", json.dumps(res, indent=1))
-        board = RunBoard(out, "eval")  # the final evaluation beside the curves in TensorBoard
-        for name, agg in res.items():
+        board = RunBoard(out, "eval")  # the final evaluation beside the curves in TensorBoard (the agent's only)
+        for name, agg in ((n, a) for n, a in res.items() if not n.startswith("random_")):
             board.eval_result(cfg.eval_split, name, trainer.step, trainer.update,
                               {k: v["mean"] for k, v in agg.items() if isinstance(v, dict) and "mean" in v})
         board.close()
