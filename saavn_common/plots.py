@@ -57,6 +57,21 @@ def steps_axis(ax, label: str = "environment steps", nbins: int = 6) -> None:
     ax.set_xlabel(label)
 
 
+def save_figure(fig, path: Path, dpi: int = 200) -> Path:
+    """``path`` (a .png, ``dpi`` ≥ 150 for print) and the same figure as vector PDF beside it (``.pdf``), both
+    atomically; closes the figure. Returns the PNG's path."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    try:
+        for p, fmt in ((path, "png"), (path.with_suffix(".pdf"), "pdf")):
+            with atomic_open(p, "wb") as fh:
+                fig.savefig(fh, format=fmt, dpi=dpi, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    return path
+
+
 def save_png(fig, path: Path, dpi: int = 100) -> Path:
     """Write ``fig`` as a PNG atomically (readers never see a half-written image) and close it."""
     import matplotlib.pyplot as plt

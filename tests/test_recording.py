@@ -73,8 +73,11 @@ def test_round_trip_and_render(tmp_path, capsys):
     assert len(pngs) == 2 and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
     import matplotlib.image as mpimg
     img = mpimg.imread(pngs[0])[..., :3]
-    agent_blue = np.array([0x1F, 0x77, 0xB4]) / 255
-    assert (np.abs(img - agent_blue).sum(-1) < 0.05).sum() > 50  # the agent path is drawn
+    # the agent path is drawn in the time colour map (early steps dark violet, late ones green-yellow)
+    from matplotlib import colormaps
+    early, late = (np.array(colormaps["viridis"](t)[:3]) for t in (0.1, 0.9))
+    for colour in (early, late):
+        assert (np.abs(img - colour).sum(-1) < 0.15).sum() > 20
     assert saavn_main(["episodes", "render", str(run), "--env", "clean"]) == 0
     assert len(list((run / "renders").glob("*clean*.png"))) == 1
     assert "trajectory map(s) written" in capsys.readouterr().out

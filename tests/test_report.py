@@ -92,6 +92,11 @@ def test_report_from_the_runs_own_results(data_root, runs, tmp_path):
     assert len(maps) == 2 and all(f"]({p.name})" in md for p in maps)  # one episode for each of the two variants
     for p in maps:
         _png_ok(p, 300)
+    # fit for a paper: every figure also as vector PDF, PNGs at >= 150 dpi
+    from PIL import Image
+    for p in [tmp_path / "rep" / "learning_curves.png", *maps]:
+        assert p.with_suffix(".pdf").read_bytes()[:5] == b"%PDF-", p
+        assert min(Image.open(p).info["dpi"]) >= 150, p
 
 
 def test_evaluate_fills_the_matrix_and_the_sweep(data_root, runs, tmp_path, capsys):

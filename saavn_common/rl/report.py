@@ -29,7 +29,8 @@ log = logging.getLogger(__name__)
 def _figures(runs: list[RunResults], out: Path) -> list[str]:
     lines: list[str] = ["## Learning curves", ""]
     png = plots.plot_learning_curves(runs, out / "learning_curves.png")
-    lines += [f"![learning curves]({png.name})" if png else "(no run has a curve.jsonl yet)", ""]
+    lines += [f"![learning curves]({png.name}) ([PDF]({png.with_suffix('.pdf').name}))" if png
+              else "(no run has a curve.jsonl yet)", ""]
     png = plots.plot_sweep(runs, out / "attack_sweep.png")
     if png:
         lines += ["## Attack-strength sweep", "", "SPL against the fixed attacker volume V (mean ± s.e.).", "",
@@ -46,8 +47,9 @@ def _trajectories(runs: list[RunResults], plan: EvalPlan | None, n: int, attacke
         return lines + [f"(not drawn: they need the data tree for test rollouts; "
                         f"{'--data-root ' + str(plan.data_root) + ' does not exist' if plan else 'pass --data-root'})",
                         ""]
-    lines += ["Floor plan = the scene's navigation graph (grey); agent path blue, attacker dashed (marker size = its "
-              "volume), goal = star. Left: clean; right: attacked (the same episode, start and goal).", ""]
+    lines += ["Free space (light) and walls (dark) from the scene's navigation graph; the agent's path coloured by time "
+              "(colour bar: step), the attacker's positions as dots sized by its volume (legend), goal = star. Left: "
+              "clean; right: attacked (the same episode, start and goal). Each figure also as PDF beside the PNG.", ""]
     seen: set[str] = set()
     for i, res in enumerate(runs):
         if res.variant in seen:  # the first seed of each variant

@@ -1,5 +1,6 @@
-"""The figures of ``saavn report`` (Agg backend, PNGs written atomically next to report.md): every run's learning
-curve on one figure, the attack-strength sweep, and clean-vs-attacked trajectory maps."""
+"""The figures of ``saavn report`` (Agg backend, PNG at 200 dpi + PDF, written atomically next to report.md): the
+learning curves of every variant (mean over seeds, 95 % bootstrap band) on one figure, the attack-strength sweep,
+and clean-vs-attacked trajectory maps."""
 
 from __future__ import annotations
 
@@ -7,47 +8,46 @@ import math
 import re
 from pathlib import Path
 
-from ..plots import agg_pyplot, save_png, steps_axis
+from ..plots import agg_pyplot, save_figure, steps_axis
 from .report_matrix import SWEEP, env_group, random_row
 from .report_sources import RunResults
 
 _V = re.compile(r"(?:^|[\[,])\s*[vV]\s*=\s*([0-9.]+)")
-MAX_POINTS = 2000
-
-
-def _thin(rows: list[dict]) -> list[dict]:
-    step = max(1, len(rows) // MAX_POINTS)
-    return rows[::step] + ([rows[-1]] if rows and (len(rows) - 1) % step else [])
-
-
 def plot_learning_curves(runs: list[RunResults], path: Path) -> Path | None:
-    """Training SR and SPL (running means over the recent training episodes) against environment steps, a line per
-    run; None when no run has a curve."""
-    runs = [r for r in runs if r.curve]
-    if not runs:
+    """SR and SPL against environment steps: per variant the mean over its seeds with a 95 % bootstrap band
+    (:mod:`.curve_stats`), the same quantity on every line (validation on held-out episodes when every run has it,
+    else training episodes), legend outside the data; PNG (200 dpi) and PDF. None when no run has a curve."""
+    from .curve_stats import curve_quantity, variant_bands
+
+    runs = [r for r in runs if r.curve or (r.run_dir / "eval" / "results.jsonl").is_file()]
+    quantity = curve_quantity(runs)
+    bands = {m: variant_bands(runs, quantity, m) for m in ("success", "spl")}
+    if not any(bands.values()):
         return None
     plt = agg_pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharex=True)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharex=True)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     variants = list(dict.fromkeys(r.variant for r in runs))
-    styles = ("-", "--", ":", "-.")
-    for i, run in enumerate(runs):
-        rows = _thin(run.curve)
-        x = [int(r.get("step", 0)) for r in rows]
-        color = colors[variants.index(run.variant) % len(colors)]
-        style = styles[sum(r.variant == run.variant for r in runs[:i]) % len(styles)]
-        for ax, key in zip(axes, ("success", "spl")):
-            ax.plot(x, [float(r.get(key, math.nan)) for r in rows], style, color=color, lw=1.4, label=run.label,
-                    marker="o" if len(rows) < 30 else None, ms=3)  # a short run: its few points stay visible
-    for ax, name in zip(axes, ("success rate (SR)", "SPL")):
+    for ax, metric in zip(axes, ("success", "spl")):
+        for b in bands[metric]:
+            c = colors[variants.index(b.label) % len(colors)]
+            few = len(b.steps) < 30  # a short run: its few points stay visible
+            ax.plot(b.steps, b.mean, color=c, lw=1.8, marker="o" if few else None, ms=3,
+                    label=f"{b.label} (n={b.seeds})")
+            if b.seeds > 1:
+                ax.fill_between(b.steps, b.lo, b.hi, color=c, alpha=0.2, lw=0)
         steps_axis(ax)
-        ax.set_ylabel(f"training {name}, running mean (0–1)")
+        name = "SR" if metric == "success" else "SPL"
+        ax.set_ylabel(f"{'validation' if quantity == 'validation' else 'training'} {name} (0–1)")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
-    axes[1].legend(fontsize=8, loc="best")
-    fig.suptitle("learning curves (training episodes)")
+    axes[1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False,
+                   title="variant (seeds)", title_fontsize=8)
+    what = ("clean env, evaluator's held-out episodes" if quantity == "validation"
+            else "training episodes, running mean")
+    fig.suptitle(f"learning curves: mean over seeds, 95 % bootstrap CI ({what})", fontsize=10)
     fig.tight_layout()
-    return save_png(fig, path)
+    return save_figure(fig, path)
 
 
 def sweep_points(runs: list[RunResults]) -> dict[str, dict[str, list[tuple[float, float, float]]]]:
@@ -87,21 +87,21 @@ def plot_sweep(runs: list[RunResults], path: Path) -> Path | None:
     ax.set_xlim(0.0, 1.0)
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
     ax.set_title(f"attack-strength sweep ({', '.join(bases)}[V=…])")
     fig.tight_layout()
-    return save_png(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_trajectory_pair(clean, attacked, path: Path, title: str) -> Path:
     """Two top-down maps of the same episode (same start and goal): clean | attacked. ``clean`` / ``attacked``:
     (EpisodeRecord, scene record dict)."""
-    from ..bus.recording import draw_episode
+    from ..episode_map import draw_map
 
     plt = agg_pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.4))
     for ax, (ep, scene) in zip(axes, (clean, attacked)):
-        draw_episode(ax, ep, scene)
+        draw_map(ax, ep, scene)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    return save_png(fig, path, dpi=90)
+    return save_figure(fig, path)
