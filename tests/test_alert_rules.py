@@ -38,14 +38,14 @@ def _render(tmp_path: Path, url: str) -> Path:
     return out
 
 
-def test_alertmanager_config_is_valid_with_a_webhook_url_and_without_one(tmp_path):
+def test_alertmanager_configs_are_valid_with_a_webhook_url_without_one_and_for_mail_and_slack(tmp_path):
     amtool = require_tool("amtool")
     hook = _render(tmp_path, "http://alert-sink:8080/hook?token=a&b|c")
     text = hook.read_text()
     assert '- url: "http://alert-sink:8080/hook?token=a&b|c"' in text   # the URL as given, & and | included
     bare = _render(tmp_path, "")
     assert "webhook_configs" not in bare.read_text()   # no URL: alerts at the API only
-    for f in (hook, bare):
+    for f in (hook, bare, AM / "examples" / "email-and-slack.yml"):   # and the documented e-mail / Slack one
         p = subprocess.run([amtool, "check-config", str(f)], capture_output=True, text=True, timeout=30)
         assert p.returncode == 0, p.stdout + p.stderr
 
