@@ -94,10 +94,8 @@ def draw_map(ax: Any, ep: Any, scene: Mapping[str, Any], colorbar: bool = True) 
         ax.plot(p[:, 0], p[:, 1], ":", color=color, lw=1.0, zorder=3)
         ax.scatter(p[:, 0], p[:, 1], s=_size(vol), c=color, alpha=0.45, edgecolors=color, linewidths=0.5, zorder=3)
         handles.append(Line2D([], [], ls=":", marker="o", color=color, alpha=0.7, label=f"attacker {i} positions"))
-    if ep.attackers:  # what the marker size means
-        for v in (0, VOLUME_LEVELS // 2, VOLUME_LEVELS):
-            handles.append(Line2D([], [], ls="", marker="o", color="#777777", alpha=0.5,
-                                  ms=float(np.sqrt(_size(np.array([v]))[0])), label=f"volume V={v / VOLUME_LEVELS:.1f}"))
+    if ep.attackers:
+        handles += volume_legend()
     g = np.asarray(ep.goal_position, dtype=float)
     ax.scatter(g[0], g[2], s=260, marker="*", c="gold", edgecolors="k", zorder=7)
     handles.append(Line2D([], [], ls="", marker="*", mfc="gold", mec="k", ms=13, label="goal (sound source)"))
@@ -112,6 +110,14 @@ def draw_map(ax: Any, ep: Any, scene: Mapping[str, Any], colorbar: bool = True) 
     score = "  ".join(f"{k} {float(m[k]):.2f}" for k in ("success", "spl") if m.get(k) is not None)
     ax.set_title(f"{ep.env}: {score}", fontsize=9)
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=7, frameon=False)
+
+
+def volume_legend() -> list:
+    """Legend entries saying what the attacker's marker size means (quiet, half, full volume)."""
+    from matplotlib.lines import Line2D
+
+    return [Line2D([], [], ls="", marker="o", color="#777777", alpha=0.5, ms=float(np.sqrt(_size(np.array([v]))[0])),
+                   label=f"volume V={v / VOLUME_LEVELS:.1f}") for v in (0, VOLUME_LEVELS // 2, VOLUME_LEVELS)]
 
 
 def _size(vol_index: np.ndarray) -> np.ndarray:

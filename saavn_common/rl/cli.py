@@ -32,11 +32,9 @@ def _train(args: argparse.Namespace) -> int:
     from ..device import resolve_device
     from ..run_config import build_config
     from .evaluation import evaluate
-    from .train_local import LocalTrainer, final_evaluation
     from ..env.config import AttackerConfig
     from ..env.metrics import format_table
     from ..atomic import atomic_write_text
-    from ..tensorboard_log import RunBoard, open_hint
     import dataclasses
     import json
 
@@ -78,6 +76,18 @@ def _train(args: argparse.Namespace) -> int:
             print(format_table(res[name], f"random on {cfg.eval_split} ({name})"))
         atomic_write_text(out / "eval.json", json.dumps(res, indent=1))
         return 0
+    return _train_local(data, cfg, out, args)
+
+
+def _train_local(data, cfg, out: Path, args: argparse.Namespace) -> int:
+    """Train, then the final evaluation (eval.json, the tables, TensorBoard's eval writer) and where things are."""
+    import json
+
+    from ..atomic import atomic_write_text
+    from ..env.metrics import format_table
+    from ..tensorboard_log import RunBoard, open_hint
+    from .train_local import LocalTrainer, final_evaluation
+
     trainer = LocalTrainer(data, cfg, out, threads=args.threads)
     trainer.run(resume=args.resume)
     if cfg.eval_episodes > 0 and not args.no_eval:
