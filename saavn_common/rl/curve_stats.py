@@ -83,8 +83,8 @@ def bootstrap_band(curves: np.ndarray, confidence: float = 0.95, resamples: int 
 
 
 def variant_bands(runs: list[RunResults], quantity: str, metric: str) -> list[Band]:
-    """One band per variant (in first-seen order): each seed's curve interpolated onto a common step grid up to
-    the shortest seed's last step (no extrapolation past a seed's data)."""
+    """One band per variant (in first-seen order): each seed's curve interpolated onto a common step grid (the
+    seeds' steps) up to the shortest seed's last step (no extrapolation past a seed's data)."""
     out = []
     for variant in dict.fromkeys(r.variant for r in runs):
         series = [p for r in runs if r.variant == variant and len(p := points(r, quantity, metric)) >= 1]
@@ -92,10 +92,11 @@ def variant_bands(runs: list[RunResults], quantity: str, metric: str) -> list[Ba
             continue
         start = max(p[0][0] for p in series)
         end = min(p[-1][0] for p in series)
-        if end <= start:
-            grid = np.array([end], dtype=float)
-        else:
-            grid = np.linspace(start, end, min(GRID_POINTS, max(len(p) for p in series)))
+        # the seeds' own steps in the common range (synchronous runs share them: no interpolated points), thinned
+        grid = np.unique([st for p in series for st, _ in p if start <= st <= end]).astype(float)
+        if not len(grid):  # seeds with disjoint step ranges: one point, at the shortest seed's end
+            grid = np.array([float(end)])
+        grid = grid[np.linspace(0, len(grid) - 1, min(GRID_POINTS, len(grid))).round().astype(int)]
         curves = np.stack([np.interp(grid, [s for s, _ in p], [v for _, v in p]) for p in series])
         mean, lo, hi = bootstrap_band(curves)
         out.append(Band(variant, grid, mean, lo, hi, len(series)))
