@@ -32,6 +32,7 @@ from saavn_common.evaluation.results import ResultsStore
 from saavn_common.evaluation.table import render_table
 from saavn_common.rl.variants import parse_variant
 from services.app.supervisor import Child, ClusterError, Supervisor
+from saavn_common.tensorboard_log import open_hint
 
 log = logging.getLogger("saavn.cluster")
 
@@ -194,7 +195,8 @@ class Cluster:
             sets.insert(0, f"dist.chunks_per_update={o.workers}")  # synchronous: one chunk per worker per update
         return LearnerOptions(run_id=self.run_id, data_root=self.data_root, out=self.out, variant=o.variant,
                               steps=o.steps, preset=o.preset, seed=o.seed, device=o.device, set=sets,
-                              config=o.config_file, num_envs=o.num_envs, resume=o.resume)
+                              config=o.config_file, num_envs=o.num_envs, resume=o.resume,
+                              expect_workers=o.workers)
 
     def preflight(self) -> None:
         """The user's mistakes a child would meet — ``--out``, the config (preset, ``--config``, ``--set``), the
@@ -282,6 +284,7 @@ class Cluster:
         self.watch = BusWatch(self.bus, self.opts.workers, self.opts.steps)
         print(f"saavn up: run {self.run_id}, {self.opts.workers} worker(s), router {self.endpoint}, "
               f"logs in {self.out / 'logs'}", file=sys.stderr, flush=True)
+        print(f"saavn up: TensorBoard: {open_hint(self.out)}", file=sys.stderr, flush=True)
 
     # -------------------------------------------------------------------------------------------- main
     def _follow(self, tty: bool) -> None:
@@ -359,9 +362,11 @@ class Cluster:
         table = self.out / "eval" / "table.md"
         if table.is_file():
             print(f"evaluation history: {table}")
-        have = [n for n in ("checkpoint.pt", "curve.jsonl", "learning_curve.png", "eval/", "recordings/", "logs/")
-                if (self.out / n.rstrip("/")).exists()]
+        have = [n for n in ("checkpoint.pt", "curve.jsonl", "learning_curve.png", "eval/", "tensorboard/",
+                            "recordings/", "logs/") if (self.out / n.rstrip("/")).exists()]
         print(f"run directory: {self.out}" + (f" ({', '.join(have)})" if have else ""))
+        if (self.out / "tensorboard").is_dir():
+            print(f"TensorBoard: {open_hint(self.out)}")
 
 
 def run_variant(out: Path, default: str) -> str:

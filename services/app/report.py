@@ -17,6 +17,7 @@ from pathlib import Path
 
 from saavn_common.atomic import atomic_write_text
 from saavn_common.errors import UserError
+from saavn_common.tensorboard_log import board_dir, open_hint
 from services.app import report_plots as plots
 from services.app.report_eval import EvalPlan, evaluate_runs, record_pairs, sweep_envs
 from services.app.report_matrix import LOCAL_ENVS, MAIN, SWEEP, grouped_envs, matrix_section
@@ -28,7 +29,8 @@ log = logging.getLogger(__name__)
 def _figures(runs: list[RunResults], out: Path) -> list[str]:
     lines: list[str] = ["## Learning curves", ""]
     png = plots.plot_learning_curves(runs, out / "learning_curves.png")
-    lines += [f"![learning curves]({png.name})" if png else "(no run has a curve.jsonl yet)", ""]
+    lines += [f"![learning curves]({png.name}) ([PDF]({png.with_suffix('.pdf').name}))" if png
+              else "(no run has a curve.jsonl yet)", ""]
     png = plots.plot_sweep(runs, out / "attack_sweep.png")
     if png:
         lines += ["## Attack-strength sweep", "", "SPL against the fixed attacker volume V (mean ± s.e.).", "",
@@ -45,8 +47,9 @@ def _trajectories(runs: list[RunResults], plan: EvalPlan | None, n: int, attacke
         return lines + [f"(not drawn: they need the data tree for test rollouts; "
                         f"{'--data-root ' + str(plan.data_root) + ' does not exist' if plan else 'pass --data-root'})",
                         ""]
-    lines += ["Floor plan = the scene's navigation graph (grey); agent path blue, attacker dashed (marker size = its "
-              "volume), goal = star. Left: clean; right: attacked (the same episode, start and goal).", ""]
+    lines += ["Free space (light) and walls (dark) from the scene's navigation graph; the agent's path coloured by time "
+              "(colour bar: step), the attacker's positions as dots sized by its volume (legend), goal = star. Left: "
+              "clean; right: attacked (the same episode, start and goal). Each figure also as PDF beside the PNG.", ""]
     seen: set[str] = set()
     for i, res in enumerate(runs):
         if res.variant in seen:  # the first seed of each variant
@@ -127,6 +130,9 @@ def _cli(args: argparse.Namespace) -> int:
                     Path(args.attacker_from) if args.attacker_from else None, args.device)
     path = build_report(args.run_dirs, args.out, plan, args.evaluate, args.trajectories, args.attacked_env)
     print(f"wrote {path}", file=sys.stderr)
+    for d in args.run_dirs:  # the per-update curves of each run live in its TensorBoard events
+        if board_dir(d).is_dir():
+            print(f"TensorBoard of {d}: {open_hint(d)}", file=sys.stderr)
     return 0
 
 

@@ -32,7 +32,6 @@ def _train(args: argparse.Namespace) -> int:
     from saavn_common.device import resolve_device
     from saavn_common.run_config import build_config
     from saavn_common.evaluation.rollouts import evaluate
-    from saavn_common.rl.train_local import LocalTrainer, final_evaluation
     from saavn_common.env.config import AttackerConfig
     from saavn_common.env.metrics import format_table
     from saavn_common.atomic import atomic_write_text
@@ -77,15 +76,33 @@ def _train(args: argparse.Namespace) -> int:
             print(format_table(res[name], f"random on {cfg.eval_split} ({name})"))
         atomic_write_text(out / "eval.json", json.dumps(res, indent=1))
         return 0
+    return _train_local(data, cfg, out, args)
+
+
+def _train_local(data, cfg, out: Path, args: argparse.Namespace) -> int:
+    """Train, then the final evaluation (eval.json, the tables, TensorBoard's eval writer) and where things are."""
+    import json
+
+    from saavn_common.atomic import atomic_write_text
+    from saavn_common.env.metrics import format_table
+    from saavn_common.rl.train_local import LocalTrainer, final_evaluation
+    from saavn_common.tensorboard_log import RunBoard, open_hint
+
     trainer = LocalTrainer(data, cfg, out, threads=args.threads)
     trainer.run(resume=args.resume)
     if cfg.eval_episodes > 0 and not args.no_eval:
         res = final_evaluation(trainer, cfg.eval_episodes)
         atomic_write_text(out / "eval.json", json.dumps(res, indent=1))
+        board = RunBoard(out, "eval")  # the final evaluation beside the curves in TensorBoard (the agent's only)
+        for name, agg in ((n, a) for n, a in res.items() if not n.startswith("random_")):
+            board.eval_result(cfg.eval_split, name, trainer.step, trainer.update,
+                              {k: v["mean"] for k, v in agg.items() if isinstance(v, dict) and "mean" in v})
+        board.close()
         for name, agg in res.items():
             who = "random baseline" if name.startswith("random_") else cfg.variant
             print(format_table(agg, f"{who} on {cfg.eval_split} ({name.removeprefix('random_')})"))
     print(f"run directory: {out} (learning_curve.png, curve.jsonl, checkpoint.pt, eval.json)")
+    print(f"TensorBoard: {open_hint(out)}")
     return 0
 
 

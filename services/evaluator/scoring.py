@@ -29,6 +29,7 @@ from saavn_common.evaluation.results import BASELINE, BASELINE_VERSION, ResultRo
 from saavn_common.evaluation.table import render_report
 from saavn_common.evaluation.rollouts import evaluate
 from saavn_common.rl.parts import RunParts
+from saavn_common.tensorboard_log import RunBoard
 
 from .plot import plot_learning_curve
 from .runspec import RunSpec, needs_attacker
@@ -59,6 +60,7 @@ class Scorer:
         # scores must not depend on how far a lazy tree's background synthesis got: exact, synchronous RIRs here
         os.environ.setdefault("SAAVN_RIR_BACKGROUND", "0")
         self.data = SoundSpacesData(opts.data_root, dataset)
+        metrics.data.watch(self.data)
         splits = self.data.splits()
         self.split = opts.split or spec.default_split(splits)
         if self.split not in splits:
@@ -81,6 +83,7 @@ class Scorer:
             self.models.attacker.eval()
         self.eval_dir = Path(opts.out) / "eval"
         self.store = ResultsStore(self.eval_dir)
+        self.board = RunBoard(opts.out, "eval")  # RUN_DIR/tensorboard/eval: every metric per env per version
         self.best = self._read_best()
 
     def score(self, req: Request) -> list[ResultRow] | None:
@@ -155,6 +158,7 @@ class Scorer:
         row = ResultRow.from_aggregate(agg, run_id=self.bus.run_id, policy_version=w.version, split=req.split,
                                        env=env.name, variant=cfg.variant, steps=w.steps, duration_s=dt)
         self.store.add([row])
+        self.board.eval_result(req.split, env.name, w.steps, w.version, row.metrics)
         result = EvalResult(run_id=self.bus.run_id, policy_version=w.version, split=req.split, env=env.name,
                             episodes=row.episodes, metrics={**row.metrics, "steps": w.steps, "duration_s": dt},
                             variant=cfg.variant, evaluator_id=self.id, request=req.request_id)
@@ -188,6 +192,7 @@ class Scorer:
                  row.metric("spl"), row.metric("success"), row.metric("r_mean"))
 
     def write_reports(self) -> None:
+        self.board.flush()
         text = render_report(self.store.rows, self.opts.table_rows, self.spec.variant)
         atomic_write_text(self.eval_dir / "table.md", text)
         plot_learning_curve(self.store.rows, self.eval_dir / "learning_curve.png", self.split,

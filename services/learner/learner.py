@@ -192,6 +192,8 @@ class Learner(Service):
             seed(cfg.seed)
         np.random.seed(cfg.seed % 2**32)
         self.device = resolve_device(cfg.device)
+        self.metrics.device.watch(self.device)  # GPU memory / utilisation on /metrics (nothing on a CPU)
+        self.metrics.workers_expected.set(opts.expect_workers)
         if not parse_variant(cfg.variant).trains:
             raise UserError("variant 'random' has nothing to train; evaluate it with `saavn train --local`")
         data = SoundSpacesData(opts.data_root, cfg.dataset)

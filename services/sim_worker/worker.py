@@ -102,6 +102,7 @@ class SimWorker(Service):
         torch.manual_seed(seed)
         self.K = self.opts.num_envs or cfg.worker_envs()
         data = SoundSpacesData(self.opts.data_root, cfg.dataset)
+        self.metrics.data.watch(data)  # missing RIRs, cache hits/misses, lazy synthesis on /metrics
         self.parts = parts = RunParts.build(cfg, data, self.device, num_envs=self.K, seed=seed)
         self.venv = _TimedEnv(parts.venv, self.metrics.env_step)
         self.agent, self.attacker = parts.agent, parts.attacker
