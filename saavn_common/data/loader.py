@@ -272,7 +272,7 @@ class SoundSpacesData(BackgroundRirs):
     """A data root in the SoundSpaces 1.0 layout for one dataset (``replica`` or ``mp3d``)."""
 
     def __init__(self, root: str | Path, dataset: str, rir_cache_bytes: int = 512 << 20,
-                 version: str | None = None) -> None:
+                 version: str | None = None, background_rirs: bool | None = None) -> None:
         layout.check_dataset(dataset)
         self.root = Path(root)
         self.dataset = dataset
@@ -294,10 +294,12 @@ class SoundSpacesData(BackgroundRirs):
         # a lazy tree whose RIRs were all precomputed (`saavn data rirs`) behaves exactly like a full one
         self.lazy_rirs = dmeta.get("rirs") == "lazy" and not dmeta.get("rirs_complete", False)
         # environments on it never wait for synthesis (a background pool; play where RIRs exist): the manifest of a
-        # large preset asks for it, SAAVN_RIR_BACKGROUND=0/1 overrides (0: exact, synchronous lazy synthesis)
+        # large preset asks for it; the caller's ``background_rirs`` replaces that (the evaluator: False, scores must
+        # not depend on how far synthesis got); the operator's SAAVN_RIR_BACKGROUND=0/1 overrides both (0: exact,
+        # synchronous lazy synthesis)
         env = os.environ.get("SAAVN_RIR_BACKGROUND", "")
-        self.background_rirs = self.lazy_rirs and (env == "1" if env in ("0", "1")
-                                                   else bool(dmeta.get("rir_background", False)))
+        wanted = bool(dmeta.get("rir_background", False)) if background_rirs is None else background_rirs
+        self.background_rirs = self.lazy_rirs and (env == "1" if env in ("0", "1") else wanted)
         self.scene_names = sorted(p.name for p in meta.iterdir() if (p / "graph.pkl").is_file())
         if not self.scene_names:
             raise DataError(f"{meta}: no scenes (no <scene>/graph.pkl)")

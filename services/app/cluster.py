@@ -191,12 +191,16 @@ class Cluster:
 
         o = self.opts
         sets = list(o.overrides)
-        if not any(s.split("=", 1)[0].strip() == "dist.chunks_per_update" for s in sets):
+        keys = {s.split("=", 1)[0].strip() for s in sets}
+        if "dist.chunks_per_update" not in keys:
             sets.insert(0, f"dist.chunks_per_update={o.workers}")  # synchronous: one chunk per worker per update
+        if o.num_envs is not None and "dist.envs_per_worker" not in keys:
+            # --num-envs is environments per worker: the run config's one owner of that number is
+            # dist.envs_per_worker, which the learner counts updates with and serves to the workers (their K)
+            sets.insert(0, f"dist.envs_per_worker={o.num_envs}")
         return LearnerOptions(run_id=self.run_id, data_root=self.data_root, out=self.out, variant=o.variant,
                               steps=o.steps, preset=o.preset, seed=o.seed, device=o.device, set=sets,
-                              config=o.config_file, num_envs=o.num_envs, resume=o.resume,
-                              expect_workers=o.workers)
+                              config=o.config_file, resume=o.resume, expect_workers=o.workers)
 
     def preflight(self) -> None:
         """The user's mistakes a child would meet — ``--out``, the config (preset, ``--config``, ``--set``), the
@@ -243,7 +247,7 @@ class Cluster:
             # seeds derived from the run's seed (not the random worker ids), so a rerun samples the same envs; the
             # rest of a distributed run's randomness is timing (which version a chunk meets), not reproducible
             child(f"sim_worker-{i + 1}", lambda port, i=i: WorkerOptions(
-                **common, seed=o.seed * 1000 + i + 1, num_envs=o.num_envs, metrics_port=port).command(*bus),
+                **common, seed=o.seed * 1000 + i + 1, metrics_port=port).command(*bus),  # K: the served config's
                   nice=o.actor_nice)
         child("evaluator", lambda port: EvaluatorOptions(
             **common, out=self.out, every=o.eval_every, episodes=o.eval_episodes, metrics_port=port,

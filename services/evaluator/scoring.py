@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import threading
 import time
 from dataclasses import dataclass
@@ -58,8 +57,7 @@ class Scorer:
         cfg = spec.cfg
         dataset = opts.dataset or cfg.dataset
         # scores must not depend on how far a lazy tree's background synthesis got: exact, synchronous RIRs here
-        os.environ.setdefault("SAAVN_RIR_BACKGROUND", "0")
-        self.data = SoundSpacesData(opts.data_root, dataset)
+        self.data = SoundSpacesData(opts.data_root, dataset, background_rirs=False)
         metrics.data.watch(self.data)
         splits = self.data.splits()
         self.split = opts.split or spec.default_split(splits)
