@@ -98,6 +98,8 @@ def test_saavn_up_trains_broadcasts_and_evaluates(small_tree, tmp_path):
     assert learner_v >= 4, text
     ckpt = __import__("torch").load(run / "checkpoint.pt", weights_only=False)
     assert ckpt["version"] == learner_v and ckpt["step"] >= 256
+    # --num-envs is per worker, and the run config says so in one place (the learner counts updates with it)
+    assert json.loads((run / "config.json").read_text())["dist"]["envs_per_worker"] == 2
     # both workers (unique ids) reported a version newer than the initial one in their heartbeats
     workers = {b.id for b in beats if b.role == "sim_worker"}
     assert len(workers) == 2
