@@ -238,6 +238,7 @@ class Service(abc.ABC):
         if self.heart is None:
             self.heart = Heartbeater(self.bus, self.ROLE, self.id, self.heartbeat_fields, heartbeat_s, self.port)
             self.bus.subscribe_control(self._on_control)
+            self.bus.declare_alive(self.ROLE, self.id)  # membership: withdrawn by zenoh when this session ends
 
     def run(self) -> int:
         self.start()

@@ -195,3 +195,27 @@ def test_forged_rewards_beyond_the_reward_definition_are_rejected_and_counted():
     assert ing.accept(forged.encode(), 0) is None
     assert ing.rejected == {"value_range": 1}
     assert _sample(m, "saavn_learner_chunks_rejected_total", reason="value_range") == 1
+
+
+def test_worker_roster_drops_a_worker_when_its_token_is_withdrawn_and_ignores_its_late_heartbeat():
+    from saavn_common.bus import wire
+    from saavn_common.bus.telemetry import LearnerMetrics
+    from services.learner.learner import WorkerRoster
+
+    m = LearnerMetrics()
+    roster = WorkerRoster(m, timeout_s=10.0)
+    hb = wire.Heartbeat(run_id="r", role="sim_worker", id="w1", seq=0, status="running")
+    roster.on_alive("w1", True)
+    roster.on_heartbeat(hb, 0, 0)
+    assert roster.refresh() == 1
+    roster.on_alive("w1", False)  # kill -9: zenoh withdrew its token
+    assert roster.alive == set() and _count(m.workers_lost) == 1
+    roster.on_heartbeat(hb, 0, 0)  # a heartbeat that was in flight
+    assert roster.refresh() == 0
+    roster.on_alive("w1", True)  # the same id back with a new session
+    roster.on_heartbeat(hb, 0, 0)
+    assert roster.refresh() == 1
+
+
+def _count(metric) -> float:
+    return sum(s.value for fam in metric.collect() for s in fam.samples if s.name.endswith("_total"))

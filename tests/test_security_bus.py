@@ -283,3 +283,47 @@ def test_endpoints_under_mtls_and_flag_conflicts(tmp_path):
     assert acl["enabled"] and acl["default_permission"] == "deny"
     tls = json.loads(z.get_json("transport/link/tls"))
     assert tls["enable_mtls"] and tls["listen_certificate"].endswith("router.crt")
+
+
+@pytest.mark.timeout(90)
+def test_the_learner_sees_a_killed_workers_token_withdrawn_at_once_and_no_forged_token(router, tmp_path):
+    """Membership by zenoh liveliness under the ACL: a worker process's token reaches the learner's watch, its
+    kill -9 withdraws it within seconds (the heartbeat timeout is 10 s), and the learner may watch the workers'
+    tokens only (a watch of every role's is refused whole)."""
+    learner = client(router.endpoint, "learner")
+    events: list[tuple[str, bool, float]] = []
+    try:
+        RunBus(learner, RUN).watch_alive("sim_worker", lambda wid, up: events.append((wid, up, time.monotonic())))
+        code = ("import sys, time; from saavn_common.bus.channels import RunBus; "
+                "from saavn_common.bus.session import BusConfig, open_session; "
+                f"s = open_session(BusConfig(connect=[{router.endpoint!r}], role='sim_worker', certs={CERTS!r})); "
+                f"b = RunBus(s, {RUN!r}); b.declare_alive('sim_worker', 'w-live'); "
+                "print('READY', flush=True); time.sleep(120)")
+        proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        out = Lines(proc)
+        try:
+            out.wait_for("READY", 30)
+            assert wait_until(lambda: ("w-live", True) in [(w, u) for w, u, _ in events], 15), events
+            watch_all = []
+            ops = client(router.endpoint, "learner")
+            try:  # the learner may watch only workers: a watch of every role is refused whole
+                RunBus(ops, RUN).session.liveliness().declare_subscriber(f"saavn/{RUN}/alive/**",
+                                                                         lambda s: watch_all.append(str(s.key_expr)),
+                                                                         history=True)
+                time.sleep(1.0)
+            finally:
+                ops.close()
+            assert watch_all == [], watch_all
+            t_kill = time.monotonic()
+            proc.kill()
+            assert wait_until(lambda: ("w-live", False) in [(w, u) for w, u, _ in events], 15), events
+            seen_after = next(t for w, u, t in events if w == "w-live" and not u) - t_kill
+            print(f"token withdrawn {seen_after:.2f} s after kill -9")
+            assert seen_after < 5.0  # the transport's close, not the 10 s heartbeat timeout
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait(10)
+    finally:
+        learner.close()

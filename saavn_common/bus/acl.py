@@ -13,7 +13,9 @@ as a table): the learner puts weights and its heartbeats, receives chunks, heart
 ``config`` and ``weights/latest``; a sim worker puts chunks and its heartbeats, receives weights, the learner's
 heartbeats and Control, and asks ``config`` / ``weights/latest``; the evaluator the same but puts ``eval/*``
 instead of chunks; the operator puts Control, receives heartbeats and eval results, and may ask; the router's own
-certificate (and any other common name) may do nothing.
+certificate (and any other common name) may do nothing. Each service declares its liveliness token under
+``alive/<its role>/*`` (``token``), and the learner watches the workers' (``watch``: the liveliness subscriber,
+its history query, and the tokens and replies handed to it).
 
 A role that puts must also be *told* about the subscriptions its puts are for (``announce``: the router's egress of
 ``declare_subscriber``): a zenoh client drops a put locally when it believes nobody subscribes, so without it
@@ -45,6 +47,8 @@ POLICY: dict[str, dict[str, tuple[str, ...]]] = {
         "receive": ("chunks/*", "heartbeat/**", "control/*"),
         "serve": ("config", "weights/latest", "join"),
         "ask": (),
+        "token": ("alive/learner/*",),
+        "watch": ("alive/sim_worker/*",),
     },
     "sim_worker": {
         "put": ("chunks/*", "heartbeat/sim_worker/*"),
@@ -53,6 +57,7 @@ POLICY: dict[str, dict[str, tuple[str, ...]]] = {
         "receive": ("weights", "heartbeat/learner/*", "control/*"),
         "serve": (),
         "ask": ("config", "weights/latest", "join"),
+        "token": ("alive/sim_worker/*",),
     },
     "evaluator": {
         "put": ("eval/*", "heartbeat/evaluator/*"),
@@ -61,6 +66,7 @@ POLICY: dict[str, dict[str, tuple[str, ...]]] = {
         "receive": ("weights", "heartbeat/learner/*", "control/*"),
         "serve": (),
         "ask": ("config", "weights/latest"),
+        "token": ("alive/evaluator/*",),
     },
     "operator": {
         "put": ("control/*",),
@@ -83,6 +89,11 @@ _GRANTS = (
     ("serve", "reply", "ingress"),
     ("ask", "query", "ingress"),
     ("ask", "reply", "egress"),
+    ("token", "liveliness_token", "ingress"),
+    ("watch", "declare_liveliness_subscriber", "ingress"),
+    ("watch", "liveliness_query", "ingress"),
+    ("watch", "liveliness_token", "egress"),
+    ("watch", "reply", "egress"),
 )
 
 

@@ -139,6 +139,23 @@ class RunBus:
     def subscribe_heartbeats(self, callback: Payload) -> zenoh.Subscriber:
         return self._keep(self.session.declare_subscriber(keys.heartbeat_all(self.run_id), _raw(callback)))
 
+    # ---------------------------------------------------------------- membership (zenoh liveliness)
+    def declare_alive(self, role: str, instance_id: str) -> object:
+        """This instance's liveliness token: zenoh withdraws it when the session ends, also by kill -9 or a cut
+        link (the router sees the transport close), so watchers learn of a loss at once, not after a timeout."""
+        return self._keep(self.session.liveliness().declare_token(keys.alive(self.run_id, role, instance_id)))
+
+    def watch_alive(self, role: str, callback: Callable[[str, bool], None]) -> zenoh.Subscriber:
+        """``callback(instance_id, alive)`` for every token of ``role``: the ones present now (history), then
+        each arrival (True) and withdrawal (False)."""
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                callback(keys.last_chunk(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+            except Exception:
+                log.exception("liveliness callback failed for %s", sample.key_expr)
+        return self._keep(self.session.liveliness().declare_subscriber(keys.alive_of(self.run_id, role), on_sample,
+                                                                       history=True))
+
     def publish_eval(self, result: EvalResult) -> None:
         self.session.put(keys.eval_result(self.run_id, result.env), encode(result),
                          priority=zenoh.Priority.INTERACTIVE_LOW, congestion_control=zenoh.CongestionControl.BLOCK)

@@ -75,6 +75,15 @@ def heartbeat_all(run_id: str) -> str:
     return f"{root(run_id)}/heartbeat/**"
 
 
+def alive(run_id: str, role: str, instance_id: str) -> str:
+    """A liveliness token: present while the instance's session is (zenoh drops it the moment the session ends)."""
+    return f"{root(run_id)}/alive/{check_id(role, 'role')}/{check_id(instance_id, 'instance id')}"
+
+
+def alive_of(run_id: str, role: str) -> str:
+    return f"{root(run_id)}/alive/{check_id(role, 'role')}/*"
+
+
 def eval_result(run_id: str, env: str) -> str:
     return f"{root(run_id)}/eval/{check_id(env, 'eval env name')}"
 

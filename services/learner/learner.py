@@ -121,41 +121,68 @@ class ChunkIngest:
 
 
 class WorkerRoster:
-    """Which sim workers are alive, from their heartbeats: joins, leaves and losses are logged and counted, and a
-    worker on other weights (another learner epoch, or ahead of us after a resume) asks for a re-publish."""
+    """Which sim workers are alive: joins, leaves and losses are logged and counted, and a worker on other weights
+    (another learner epoch, or ahead of us after a resume) asks for a re-publish.
+
+    Membership is zenoh's liveliness (``on_alive``): a worker's token is withdrawn the moment its session ends (a
+    clean exit, kill -9, a cut link), so a loss is seen at once. The heartbeat timeout stays for what liveliness
+    cannot see: a process whose session is up but which no longer works (wedged, paused by a debugger, starved),
+    and it carries the worker's epoch/version for the re-publish rule."""
 
     def __init__(self, metrics: LearnerMetrics, timeout_s: float) -> None:
         self.m, self.timeout_s = metrics, timeout_s
         self.seen: dict[str, float] = {}
         self.alive: set[str] = set()
+        self.withdrawn: dict[str, float] = {}  # ids whose token zenoh withdrew: a heartbeat still in flight is void
         self.republish = threading.Event()
+        self._lock = threading.Lock()
+
+    def on_alive(self, worker_id: str, alive: bool) -> None:
+        """A worker's liveliness token appeared (history included) or was withdrawn (zenoh thread)."""
+        with self._lock:
+            if alive:
+                self.withdrawn.pop(worker_id, None)  # the same id back with a session (a reconnect)
+                return
+            self.withdrawn[worker_id] = time.time()
+            self.seen.pop(worker_id, None)
+            if worker_id in self.alive:
+                log.warning("worker %s lost: its session ended (liveliness token withdrawn)", worker_id)
+                self.m.workers_lost.inc()
+                self.alive.discard(worker_id)
+                self.m.workers_alive.set(len(self.alive))
 
     def on_heartbeat(self, hb: wire.Heartbeat, epoch: int, version: int) -> None:
-        if hb.status == "stopping":
-            if self.seen.pop(hb.id, None) is not None:
-                log.info("worker %s left (stopping)", hb.id)
-            self.alive.discard(hb.id)
-            return
-        if hb.id not in self.seen:
-            log.info("worker %s joined (v%d)", hb.id, hb.policy_version)
-        self.seen[hb.id] = time.time()
-        # (a worker that missed a broadcast re-queries weights/latest by itself, see SimWorker._resync)
-        if hb.status != "starting" and (hb.epoch != epoch or hb.policy_version > version):
-            self.republish.set()
+        with self._lock:
+            if hb.id in self.withdrawn:
+                return  # sent before its session ended, delivered after the token's withdrawal
+            if hb.status == "stopping":
+                if self.seen.pop(hb.id, None) is not None:
+                    log.info("worker %s left (stopping)", hb.id)
+                self.alive.discard(hb.id)
+                return
+            if hb.id not in self.seen:
+                log.info("worker %s joined (v%d)", hb.id, hb.policy_version)
+            self.seen[hb.id] = time.time()
+            # (a worker that missed a broadcast re-queries weights/latest by itself, see SimWorker._resync)
+            if hb.status != "starting" and (hb.epoch != epoch or hb.policy_version > version):
+                self.republish.set()
 
     def refresh(self) -> int:
-        """Re-count the live workers (logging the ones that went missing) → how many are alive."""
-        now = time.time()
-        for w in [w for w, t in self.seen.items() if now - t > 100 * self.timeout_s]:
-            del self.seen[w]  # long dead (a restarted worker has a new id): do not keep every id ever seen
-        alive = {w for w, t in self.seen.items() if now - t < self.timeout_s}
-        for w in sorted(self.alive - alive):
-            if w in self.seen:
-                log.warning("worker %s missing: no heartbeat for %.0f s", w, now - self.seen[w])
-                self.m.workers_lost.inc()
-        self.alive = alive
-        self.m.workers_alive.set(len(alive))
-        return len(alive)
+        """Re-count the live workers (logging the ones that went missing) → how many are alive: a heartbeat within
+        ``timeout_s`` and no withdrawn token."""
+        with self._lock:
+            now = time.time()
+            for d in (self.seen, self.withdrawn):
+                for w in [w for w, t in d.items() if now - t > 100 * self.timeout_s]:
+                    del d[w]  # long dead (a restarted worker has a new id): do not keep every id ever seen
+            alive = {w for w, t in self.seen.items() if now - t < self.timeout_s}
+            for w in sorted(self.alive - alive):
+                if w in self.seen:
+                    log.warning("worker %s missing: no heartbeat for %.0f s", w, now - self.seen[w])
+                    self.m.workers_lost.inc()
+            self.alive = alive
+            self.m.workers_alive.set(len(alive))
+            return len(alive)
 
     def why_no_chunks(self, ingest: ChunkIngest) -> str:
         self.refresh()
@@ -231,6 +258,7 @@ class Learner(Service):
         self.bus.serve_join(self.lives.grant)
         self._publish()
         self.bus.subscribe_heartbeats(self._on_heartbeat)
+        self.bus.watch_alive("sim_worker", self.roster.on_alive)
         self.bus.subscribe_chunks(self.ingest.on_payload)
         super().start(self.cfg.dist.heartbeat_s)
 
