@@ -17,6 +17,7 @@ COMMAND_MODULES = [
     "services.app.report",
     "services.app.bus_cli",
     "services.app.cluster_cli",
+    "services.app.join",
     "services.app.config_cli",
 ]
 

@@ -31,6 +31,7 @@ from saavn_common.evaluation.envs import column_label, parse_env_names
 from saavn_common.evaluation.results import ResultsStore
 from saavn_common.evaluation.table import render_table
 from saavn_common.rl.variants import parse_variant
+from services.app.join_bundle import parse_listen, write_bundle
 from services.app.supervisor import Child, ClusterError, Supervisor
 from saavn_common.tensorboard_log import open_hint
 
@@ -90,6 +91,9 @@ class UpOptions:
     learner ceiling against 0.80-0.81 unpinned, docs/results.md 'Speed: distributed system')."""
     restart_budget: int = 5
     """restarts allowed per child after crashes (backoff 1 s, 2 s, 4 s ... 30 s) before the run fails."""
+    listen: str | None = None
+    """HOST:PORT: the router also listens there, for sim workers on other machines (mutual TLS as always; the
+    router certificate carries HOST); RUN_DIR/join.json is their bundle for `saavn join`."""
     insecure: bool = False
     """plain TCP without certificates or access control (default: the run's own throwaway CA in RUN_DIR/certs,
     mutual TLS on every link, the router's deny-by-default ACL)."""
@@ -207,6 +211,8 @@ class Cluster:
         variant, ``--data-root`` — found here, before any child starts or any file is written: one ``error:`` line,
         exit 2 (not a child's exit code after the router and learner started and certs/ were made)."""
         check_out_dir(self.out)
+        if self.opts.listen:
+            parse_listen(self.opts.listen)
         cfg = self._learner_options().resolve_config()  # ConfigError naming the key, as the learner would
         if not parse_variant(cfg.variant).trains:
             raise UserError("variant 'random' has nothing to train; evaluate it with `saavn train --local`")
@@ -224,7 +230,14 @@ class Cluster:
         distinct_port = port_picker()
         self.port = distinct_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        self.certs = None if o.insecure else prepare_run_certs(self.out)  # reused on --resume
+        hosts: tuple[str, ...] = ()
+        extra_listen: list[str] = []
+        if o.listen:
+            host, lport = parse_listen(o.listen)
+            hosts, extra_listen = (host,), ["--listen", f"tcp/{host}:{lport}"]
+        self.certs = None if o.insecure else prepare_run_certs(self.out, hosts=hosts)  # reused on --resume
+        if o.listen:
+            self.join_bundle = write_bundle(self.out, self.run_id, extra_listen[1], self.certs, o.preset)
         secure = child_bus_args(self.certs, o.insecure)
         bus = ("--connect", self.endpoint, *secure)
         common = dict(run_id=self.run_id, data_root=self.data_root)
@@ -238,7 +251,7 @@ class Cluster:
                                       nice=nice, cpus=cpus))
 
         child("router", lambda port: [sys.executable, "-m", "saavn_common.bus.router", "--listen", self.endpoint,
-                                      *secure, "--metrics-port", str(port)])
+                                      *extra_listen, *secure, "--metrics-port", str(port)])
         learner = self._learner_options()
         lc = child("learner", lambda port: dataclasses.replace(learner, metrics_port=port).command(*bus))
         # a crashed learner continues its checkpoint
@@ -289,6 +302,10 @@ class Cluster:
         print(f"saavn up: run {self.run_id}, {self.opts.workers} worker(s), router {self.endpoint}, "
               f"logs in {self.out / 'logs'}", file=sys.stderr, flush=True)
         print(f"saavn up: TensorBoard: {open_hint(self.out)}", file=sys.stderr, flush=True)
+        if self.opts.listen:
+            print(f"saavn up: workers on other machines join with `saavn join {self.join_bundle} --data-root DIR` "
+                  f"(router on {self.opts.listen}; the bundle holds the worker key: copy it privately)",
+                  file=sys.stderr, flush=True)
 
     # -------------------------------------------------------------------------------------------- main
     def _follow(self, tty: bool) -> None:

@@ -15,7 +15,7 @@ def _up(args: argparse.Namespace) -> int:
                      eval_every=args.eval_every, eval_episodes=args.eval_episodes, eval_envs=args.eval_envs, final_eval=not args.no_final_eval,
                      device=args.device, seed=args.seed, run_id=args.run_id, resume=args.resume,
                      actor_nice=args.actor_nice, pin_cpus=args.pin_cpus, restart_budget=args.restart_budget, make_data=args.make_data,
-                     insecure=args.insecure)
+                     insecure=args.insecure, listen=args.listen)
     return Cluster(opts).run()
 
 
@@ -54,6 +54,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="generate the data preset at --data-root when it is missing or incomplete")
     p.add_argument("--restart-budget", type=int, default=5,
                    help="restarts per child after a crash (backoff 1 s ... 30 s) before the run fails (default 5)")
+    p.add_argument("--listen", default=None, metavar="HOST:PORT",
+                   help="also expose the router at HOST:PORT (an address other machines reach) and write "
+                        "RUN_DIR/join.json for `saavn join` there (mutual TLS; the bundle holds the worker key)")
     p.add_argument("--insecure", action="store_true",
                    help="plain TCP, no certificates or access control (default: mutual TLS with the run's own "
                         "throwaway CA in RUN_DIR/certs and the router's deny-by-default access list)")
