@@ -171,6 +171,24 @@ def ensure_data(root: Path, preset: str, allow_make: bool = True) -> Path:
     return root
 
 
+def learner_options(o: UpOptions, run_id: str, data_root: Path, out: Path):
+    """The learner child's options from `saavn up`'s: its --set gains chunks_per_update = --workers (synchronous:
+    one chunk per worker per update) and envs_per_worker = --num-envs, unless the user set them."""
+    from services.learner.options import LearnerOptions
+
+    sets = list(o.overrides)
+    keys = {s.split("=", 1)[0].strip() for s in sets}
+    if "dist.chunks_per_update" not in keys:
+        sets.insert(0, f"dist.chunks_per_update={o.workers}")
+    if o.num_envs is not None and "dist.envs_per_worker" not in keys:
+        # --num-envs is environments per worker: the run config's one owner of that number is
+        # dist.envs_per_worker, which the learner counts updates with and serves to the workers (their K)
+        sets.insert(0, f"dist.envs_per_worker={o.num_envs}")
+    return LearnerOptions(run_id=run_id, data_root=data_root, out=out, variant=o.variant, steps=o.steps,
+                          preset=o.preset, seed=o.seed, device=o.device, set=sets, config=o.config_file,
+                          resume=o.resume, expect_workers=o.workers)
+
+
 class Cluster:
     """Starts the run's processes under a :class:`Supervisor`, watches the bus (:class:`BusWatch`), and prints the
     progress line and the final table."""
@@ -191,20 +209,7 @@ class Cluster:
 
     # -------------------------------------------------------------------------------------------- processes
     def _learner_options(self):
-        from services.learner.options import LearnerOptions
-
-        o = self.opts
-        sets = list(o.overrides)
-        keys = {s.split("=", 1)[0].strip() for s in sets}
-        if "dist.chunks_per_update" not in keys:
-            sets.insert(0, f"dist.chunks_per_update={o.workers}")  # synchronous: one chunk per worker per update
-        if o.num_envs is not None and "dist.envs_per_worker" not in keys:
-            # --num-envs is environments per worker: the run config's one owner of that number is
-            # dist.envs_per_worker, which the learner counts updates with and serves to the workers (their K)
-            sets.insert(0, f"dist.envs_per_worker={o.num_envs}")
-        return LearnerOptions(run_id=self.run_id, data_root=self.data_root, out=self.out, variant=o.variant,
-                              steps=o.steps, preset=o.preset, seed=o.seed, device=o.device, set=sets,
-                              config=o.config_file, resume=o.resume, expect_workers=o.workers)
+        return learner_options(self.opts, self.run_id, self.data_root, self.out)
 
     def preflight(self) -> None:
         """The user's mistakes a child would meet — ``--out``, the config (preset, ``--config``, ``--set``), the
