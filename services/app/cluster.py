@@ -31,7 +31,7 @@ from saavn_common.evaluation.envs import column_label, parse_env_names
 from saavn_common.evaluation.results import ResultsStore
 from saavn_common.evaluation.table import render_table
 from saavn_common.rl.variants import parse_variant
-from services.app.join_bundle import parse_listen, write_bundle
+from services.app.join_bundle import parse_listen, router_listen, write_bundle
 from services.app.supervisor import Child, ClusterError, Supervisor
 from saavn_common.tensorboard_log import open_hint
 
@@ -235,11 +235,7 @@ class Cluster:
         distinct_port = port_picker()
         self.port = distinct_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        hosts: tuple[str, ...] = ()
-        extra_listen: list[str] = []
-        if o.listen:
-            host, lport = parse_listen(o.listen)
-            hosts, extra_listen = (host,), ["--listen", f"tcp/{host}:{lport}"]
+        hosts, extra_listen = router_listen(o.listen)
         self.certs = None if o.insecure else prepare_run_certs(self.out, hosts=hosts)  # reused on --resume
         if o.listen:
             self.join_bundle = write_bundle(self.out, self.run_id, extra_listen[1], self.certs, o.preset)

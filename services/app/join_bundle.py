@@ -32,6 +32,14 @@ def parse_listen(value: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def router_listen(listen: str | None) -> tuple[tuple[str, ...], list[str]]:
+    """(extra router-certificate hosts, extra router flags) for `saavn up --listen` (nothing without it)."""
+    if not listen:
+        return (), []
+    host, port = parse_listen(listen)
+    return (host,), ["--listen", f"tcp/{host}:{port}"]
+
+
 def write_bundle(run_dir: Path, run_id: str, endpoint: str, certs: Path | None, data_preset: str) -> Path:
     """``RUN_DIR/join.json`` (owner-only) for ``saavn join``."""
     bundle = {"format": FORMAT, "run_id": run_id, "endpoint": endpoint, "data_preset": data_preset,
