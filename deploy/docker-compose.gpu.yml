@@ -1,4 +1,5 @@
-# Learner on the CUDA image with one GPU (needs the NVIDIA container toolkit):
+# Learner on the CUDA image with one GPU (needs the NVIDIA container toolkit). Compose replaces a list-valued
+# `command` whole: this one is the base file's learner command plus --device=cuda (tests/test_deploy.py checks it).
 #   docker compose -f deploy/docker-compose.yml -f deploy/docker-compose.gpu.yml up --build --scale sim_worker=8
 services:
   learner:
@@ -17,7 +18,9 @@ services:
       - --steps=${SAAVN_STEPS:-1000000}
       - --out=/runs/${SAAVN_RUN_ID:-compose}
       - --metrics-port=9101
+      - --metrics-addr=0.0.0.0  # as the base file: Prometheus scrapes the learner from its own container
       - --set=dist.ckpt_every=${SAAVN_CKPT_EVERY:-20}
+      - --expect-workers=${SAAVN_WORKERS:-0}
       - --device=cuda
       - --resume
     deploy:

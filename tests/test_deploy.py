@@ -78,6 +78,13 @@ def test_compose_config_validates():
         assert grafana["GF_AUTH_ANONYMOUS_ENABLED"] == "false"
         assert grafana["GF_SECURITY_ADMIN_PASSWORD"] == "test-password"
     assert services["learner"]["build"]["dockerfile"] == "deploy/Dockerfile.cuda"
+    # the override replaces the learner's command whole: it must keep every flag of the base file's (a GPU learner
+    # without --metrics-addr=0.0.0.0 was unreachable for Prometheus: every learner panel and alert went silent)
+    res = subprocess.run([tool, "-f", "docker-compose.yml", "config"], cwd=DEPLOY, capture_output=True, text=True,
+                         timeout=60, env=COMPOSE_ENV)
+    base = yaml.safe_load(res.stdout)["services"]["learner"]["command"]
+    assert set(base) <= set(services["learner"]["command"]), set(base) - set(services["learner"]["command"])
+    assert "--device=cuda" in services["learner"]["command"]
     assert "--device=cuda" in services["learner"]["command"]
 
 
