@@ -40,6 +40,10 @@ class TrainConfig:
     """seed of torch, numpy, python and the environments."""
     dataset: str = "mp3d"
     """dataset folder of the data root (the tiny preset generates mp3d)."""
+    missing_rirs: Literal["silence", "error"] = "silence"
+    """an RIR file that is missing, empty or unreadable: silence with a counted warning (SoundSpaces' behaviour;
+    ``saavn_data_rirs_missing_total``), or error: the service stops with one line naming the file (a real
+    SoundSpaces tree copied incompletely must not train on silence)."""
     train_split: str = "train_telephone"
     """episodes used for training."""
     eval_split: str = "test_telephone"

@@ -97,6 +97,18 @@ def test_missing_and_empty_rirs_are_counted_silence(tmp_path):
     assert data.rir_warnings == 2
 
 
+def test_missing_rirs_error_stops_with_the_file_named_instead_of_silence(tmp_path):
+    info = write_tree(tmp_path, skip_rirs=frozenset({(1, 2, 90)}))
+    data = SoundSpacesData(tmp_path, "mp3d", missing_rirs="error")
+    scene = data.scene(info["scene"])
+    assert np.abs(scene.rir(1, 2, 0)).sum() > 0  # present files play as before
+    with pytest.raises(DataError, match=r"RIR .*/90/1_2\.wav is missing, empty or unreadable \(missing_rirs=error"):
+        scene.rir(1, 2, 90)
+    assert data.rir_warnings == 0
+    with pytest.raises(DataError, match="must be silence or error"):
+        SoundSpacesData(tmp_path, "mp3d", missing_rirs="ignore")
+
+
 def test_sounds_episodes_and_observations(tmp_path):
     info = write_tree(tmp_path)
     data = SoundSpacesData(tmp_path, "mp3d")

@@ -272,7 +272,8 @@ class SoundSpacesData(BackgroundRirs):
     """A data root in the SoundSpaces 1.0 layout for one dataset (``replica`` or ``mp3d``)."""
 
     def __init__(self, root: str | Path, dataset: str, rir_cache_bytes: int = 512 << 20,
-                 version: str | None = None, background_rirs: bool | None = None) -> None:
+                 version: str | None = None, background_rirs: bool | None = None,
+                 missing_rirs: str = "silence") -> None:
         layout.check_dataset(dataset)
         self.root = Path(root)
         self.dataset = dataset
@@ -305,6 +306,9 @@ class SoundSpacesData(BackgroundRirs):
             raise DataError(f"{meta}: no scenes (no <scene>/graph.pkl)")
         self.version = version or self._detect_version()
         self.rir_warnings = 0
+        if missing_rirs not in ("silence", "error"):
+            raise DataError(f"missing_rirs {missing_rirs!r} must be silence or error")
+        self.missing_rirs = missing_rirs
         self._rir_cache: ByteLRU[np.ndarray] = ByteLRU(rir_cache_bytes)
         self._rir_dirs: dict[str, str] = {}
         self._scenes: dict[str, Scene] = {}
@@ -396,6 +400,9 @@ class SoundSpacesData(BackgroundRirs):
         if rir is None and self.lazy_rirs:
             rir = self._synthesizer().synthesize(scene, receiver, source, azimuth)
         if rir is None:
+            if self.missing_rirs == "error":
+                raise DataError(f"RIR {path} is missing, empty or unreadable (missing_rirs=error: the data root is "
+                                "incomplete; `saavn data check` lists what is missing)")
             with self._lock:
                 self.rir_warnings += 1
                 n = self.rir_warnings

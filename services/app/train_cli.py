@@ -63,7 +63,7 @@ def _train(args: argparse.Namespace) -> int:
             raise UserError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
         cfg = build_config(args.preset, args.variant, args.steps or 100_000, args.set, args.seed, args.device,
                            args.num_envs)
-    data = SoundSpacesData(root, cfg.dataset)
+    data = SoundSpacesData(root, cfg.dataset, missing_rirs=cfg.missing_rirs)
     if cfg.variant.strip().lower() == "random":
         # the random baseline trains nothing: evaluate it (clean and PVC_random-attacked)
         dev = resolve_device(cfg.device)

@@ -57,7 +57,7 @@ class Scorer:
         cfg = spec.cfg
         dataset = opts.dataset or cfg.dataset
         # scores must not depend on how far a lazy tree's background synthesis got: exact, synchronous RIRs here
-        self.data = SoundSpacesData(opts.data_root, dataset, background_rirs=False)
+        self.data = SoundSpacesData(opts.data_root, dataset, background_rirs=False, missing_rirs=cfg.missing_rirs)
         metrics.data.watch(self.data)
         splits = self.data.splits()
         self.split = opts.split or spec.default_split(splits)

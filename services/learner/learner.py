@@ -223,7 +223,7 @@ class Learner(Service):
         self.metrics.workers_expected.set(opts.expect_workers)
         if not parse_variant(cfg.variant).trains:
             raise UserError("variant 'random' has nothing to train; evaluate it with `saavn train --local`")
-        data = SoundSpacesData(opts.data_root, cfg.dataset)
+        data = SoundSpacesData(opts.data_root, cfg.dataset, missing_rirs=cfg.missing_rirs)
         parts = RunParts.build(cfg, data, self.device)  # a one-env probe: the run's spaces
         self.variant = parts.variant
         self.agent, self.attacker, self.learned = parts.agent, parts.attacker, parts.learned

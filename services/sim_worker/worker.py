@@ -101,7 +101,7 @@ class SimWorker(Service):
         seed = self.opts.seed if self.opts.seed is not None else zlib.crc32(self.id.encode()) & 0x7FFFFFFF
         torch.manual_seed(seed)
         self.K = self.opts.num_envs or cfg.worker_envs()
-        data = SoundSpacesData(self.opts.data_root, cfg.dataset)
+        data = SoundSpacesData(self.opts.data_root, cfg.dataset, missing_rirs=cfg.missing_rirs)
         self.metrics.data.watch(data)  # missing RIRs, cache hits/misses, lazy synthesis on /metrics
         self.parts = parts = RunParts.build(cfg, data, self.device, num_envs=self.K, seed=seed)
         self.venv = _TimedEnv(parts.venv, self.metrics.env_step)
