@@ -50,11 +50,22 @@ def test_a_worker_on_another_host_joins_a_saavn_up_run_with_its_bundle(small_tre
             assert info["endpoint"] == f"tcp/{listen}" and info["secure"] and "PRIVATE KEY" in info["key"]
             procs["join"] = net.popen("b", [PY, "-m", "services.app.cli", "join", str(bundle), "--data-root",
                                             str(small_tree), "--id-prefix", "remote", "--num-envs", "2",
+                                            "--metrics", "--metrics-addr", "0.0.0.0",
                                             "--state-dir", str(tmp_path / "joiner")], cwd=tmp_path, env=ENV)
             join = Lines(procs["join"])
             join.wait_for("saavn join: run", 60)
+            seen_targets: list[dict] = []  # RUN_DIR/prometheus_targets.json as Prometheus would read it, while running
             try:
-                rc_up = procs["up"].wait(300)
+                end = time.monotonic() + 300
+                while procs["up"].poll() is None:
+                    if time.monotonic() > end:
+                        raise subprocess.TimeoutExpired("saavn up", 300)
+                    try:
+                        seen_targets += json.loads((run / "prometheus_targets.json").read_text())
+                    except (OSError, ValueError):
+                        pass
+                    time.sleep(0.5)
+                rc_up = procs["up"].returncode
             except subprocess.TimeoutExpired:
                 raise AssertionError("saavn up did not finish:\n" + "\n".join(up.lines[-30:]) + "\n--- join:\n"
                                      + "\n".join(join.lines[-20:])
@@ -67,6 +78,10 @@ def test_a_worker_on_another_host_joins_a_saavn_up_run_with_its_bundle(small_tre
                 if p.poll() is None:
                     p.kill()
                     p.wait(10)
+    # saavn up wrote Prometheus file-based discovery from the heartbeats: the joined worker's endpoint is in it
+    remote = [t for t in seen_targets if t["labels"]["saavn_instance"] == "remote-1"]
+    assert {t["labels"]["job"] for t in seen_targets} >= {"learner", "sim_worker", "evaluator"}
+    assert remote and remote[0]["labels"]["job"] == "sim_worker" and remote[0]["targets"][0].split(":")[1] != "0"
     updates = [m for _t, _ns, m in read_messages(find_recordings(run / "recordings"), ["/train/metrics"])]
     used = {w: sum(w in u["workers"] for u in updates) for w in ("remote-1",)}
     assert used["remote-1"] >= 3, (used, [u["workers"] for u in updates])  # the joiner's chunks were trained on
@@ -86,3 +101,30 @@ def test_join_refuses_a_file_that_is_not_a_bundle_and_a_wildcard_listen(tmp_path
     assert len(err) == 1 and "lacks ca, cert, key" in err[0]
     assert cli.main(["up", "--steps", "10", "--out", str(tmp_path / "r"), "--listen", "0.0.0.0:7447"]) == 2
     assert "not a wildcard" in capsys.readouterr().err
+
+
+def test_scrape_targets_list_live_instances_with_metrics_from_their_heartbeats():
+    import socket
+
+    from saavn_common.bus import wire
+    from services.app.cluster_watch import BusWatch
+
+    class Bus:  # what BusWatch subscribes with; the heartbeats are fed below as the bus would deliver them
+        run_id = "r1"
+
+        def subscribe_heartbeats(self, cb):
+            self.hb = cb
+
+        def subscribe_eval(self, cb):
+            pass
+
+    bus = Bus()
+    watch = BusWatch(bus, workers=1, steps=10)
+    for role, iid, host, port, status in (("sim_worker", "far-1", "gpu-node-7", 9102, "running"),
+                                          ("sim_worker", "near-1", socket.gethostname(), 9150, "running"),
+                                          ("sim_worker", "quiet", "x", 0, "running"),
+                                          ("evaluator", "gone", "y", 9103, "stopping")):
+        bus.hb("k", wire.encode(wire.Heartbeat(run_id="r1", role=role, id=iid, seq=1, status=status, host=host,
+                                               metrics_port=port)))
+    got = {t["labels"]["saavn_instance"]: t["targets"][0] for t in watch.scrape_targets()}
+    assert got == {"far-1": "gpu-node-7:9102", "near-1": "127.0.0.1:9150"}  # no port: not scraped; stopping: gone

@@ -304,9 +304,8 @@ class Cluster:
               f"logs in {self.out / 'logs'}", file=sys.stderr, flush=True)
         print(f"saavn up: TensorBoard: {open_hint(self.out)}", file=sys.stderr, flush=True)
         if self.opts.listen:
-            print(f"saavn up: workers on other machines join with `saavn join {self.join_bundle} --data-root DIR` "
-                  f"(router on {self.opts.listen}; the bundle holds the worker key: copy it privately)",
-                  file=sys.stderr, flush=True)
+            print(f"saavn up: other machines join with `saavn join {self.join_bundle} --data-root DIR` (router on "
+                  f"{self.opts.listen}; the bundle holds the worker key: copy it privately)", file=sys.stderr, flush=True)
 
     # -------------------------------------------------------------------------------------------- main
     def _follow(self, tty: bool) -> None:
@@ -317,6 +316,7 @@ class Cluster:
             self.sup.poll(finished_ok=("learner",))
             if learner.done:
                 break
+            self.watch.write_targets(self.out / "prometheus_targets.json")
             if tty:
                 print("\r\033[K" + self.watch.progress_line(), end="", file=sys.stderr, flush=True)
             elif time.monotonic() - last_print >= self.opts.progress_every_s:

@@ -3,13 +3,17 @@ learner's state, and the final evaluation on the test split (requested from the 
 
 from __future__ import annotations
 
+import json
+import socket
 import sys
 import threading
 import time
 import uuid
 from collections import deque
+from pathlib import Path
 from typing import Callable
 
+from saavn_common.atomic import atomic_write_text
 from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
 
@@ -51,6 +55,26 @@ class BusWatch:
             return
         with self._lock:
             self.evals.append((res, time.monotonic()))
+
+    def scrape_targets(self, window_s: float = 10.0) -> list[dict]:
+        """Prometheus file-based service discovery (``file_sd_configs``) of every live instance that serves
+        metrics, from its heartbeat (host, metrics port): workers that joined from other machines included, so no
+        hand-edited ``static_configs``. An instance on this host is scraped on loopback (children bind it)."""
+        here = socket.gethostname()[:255]
+        now = time.monotonic()
+        with self._lock:
+            live = [hb for hb, t in self.heartbeats.values() if now - t < window_s and hb.status != "stopping"]
+        return [{"targets": [f"{'127.0.0.1' if hb.host == here else hb.host}:{hb.metrics_port}"],
+                 "labels": {"job": hb.role, "saavn_instance": hb.id, "saavn_host": hb.host,
+                            "run_id": self.bus.run_id}}
+                for hb in sorted(live, key=lambda h: (h.role, h.id)) if hb.metrics_port > 0]
+
+    def write_targets(self, path: Path) -> None:
+        """:meth:`scrape_targets` to ``path`` (atomically), when the set changed."""
+        targets = self.scrape_targets()
+        if targets != getattr(self, "_targets", None):
+            self._targets = targets
+            atomic_write_text(path, json.dumps(targets, indent=1))
 
     def latest(self, role: str, window_s: float = 10.0) -> list[wire.Heartbeat]:
         now = time.monotonic()
