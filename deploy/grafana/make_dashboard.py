@@ -10,7 +10,11 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run from a checkout: the registry's package
+from saavn_common.env.metrics import REGISTRY  # noqa: E402
 
 DS = {"type": "prometheus", "uid": "saavn-prometheus"}
 OUT = Path(__file__).resolve().parent / "dashboards" / "saavn.json"
@@ -81,13 +85,9 @@ ROWS: list[tuple[str, list[tuple[str, str, list[tuple[str, str]]]]]] = [
         ("Training episodes (0-1)", "ratio", [
             (sel("saavn_learner_train_spl_ratio"), "SPL"), (sel("saavn_learner_train_success_ratio"), "SR")]),
     ]),
-    ("Evaluation", [
-        # SPL and SR are ratios in [0, 1] as the paper reports them, not percentages
-        ("Eval SPL per environment (0-1)", "ratio", [(sel("saavn_eval_spl_ratio"), "{{env}} ({{split}})")]),
-        ("Eval success rate per environment (0-1)", "ratio",
-         [(sel("saavn_eval_success_ratio"), "{{env}} ({{split}})")]),
-        ("Eval R_mean per environment", "short", [(sel("saavn_eval_reward_mean"), "{{env}} ({{split}})")]),
-    ]),
+    # one panel per exported metric of the registry (saavn_common/env/metrics.py)
+    ("Evaluation", [(m.panel[0], m.panel[1], [(sel(f"saavn_eval_{m.prometheus}"), "{{env}} ({{split}})")])
+                    for m in REGISTRY if m.prometheus and m.panel]),
     ("Health (days)", [
         ("Checkpoint age", "s", [
             (f"time() - ({sel('saavn_learner_last_checkpoint_timestamp_seconds')} > 0)", "since the last checkpoint")]),

@@ -22,6 +22,7 @@ from prometheus_client import (CollectorRegistry, Counter, Gauge, Histogram, Pro
                                start_http_server)
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 
+from ..env.metrics import REGISTRY
 from ..errors import UserError
 from .codec import LIFE_REASONS
 from .wire import REASONS
@@ -297,9 +298,8 @@ class EvaluatorMetrics(ServiceMetrics):
     def __init__(self, run_id: str = "", instance_id: str = "") -> None:
         super().__init__(run_id, instance_id)
         c, g, h = self.counter, self.gauge, self.histogram
-        self.spl = g("saavn_eval_spl_ratio", "Mean SPL of the last evaluation", ["env", "split"])
-        self.success = g("saavn_eval_success_ratio", "Success rate of the last evaluation", ["env", "split"])
-        self.reward = g("saavn_eval_reward_mean", "Mean episode return of the last evaluation", ["env", "split"])
+        # one gauge per exported metric of the registry (env/metrics.py), keyed by its stored name
+        self.scores = {m.key: g(f"saavn_eval_{m.prometheus}", m.doc, ["env", "split"]) for m in REGISTRY if m.prometheus}
         self.policy_version = g("saavn_eval_policy_version", "Policy version of the last evaluation")
         self.episodes = c("saavn_eval_episodes_total", "Evaluation episodes run", ["env"])
         self.runs = c("saavn_eval_runs_total", "Evaluations completed (one per env and version)")
@@ -313,7 +313,7 @@ class EvaluatorMetrics(ServiceMetrics):
         self.episodes.labels(env=env).inc(episodes)
         self.runs.inc()
         self.duration.observe(duration_s)
-        for gauge, key in ((self.spl, "spl"), (self.success, "success"), (self.reward, "r_mean")):
+        for key, gauge in self.scores.items():
             if (f := _finite(metrics.get(key))) is not None:
                 gauge.labels(env=env, split=split).set(f)
 

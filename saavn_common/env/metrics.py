@@ -9,12 +9,56 @@ d_a the geodesic distance to the goal at the end and d the one at the start.  Ag
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Iterable
 
-METRICS = ("spl", "sspl", "success", "reward", "dtg", "ndtg")
-LABELS = {"spl": "SPL", "sspl": "SSPL", "success": "SR", "reward": "R_mean", "dtg": "DTG", "ndtg": "NDTG",
-          "length": "length", "collisions": "collisions"}
-AGGREGATED = METRICS + ("length", "collisions")
+@dataclass(frozen=True)
+class Metric:
+    """One navigation metric: every place that shows, stores or exports it reads this entry (adding a metric is
+    its entry here and its formula in :func:`episode_metrics`)."""
+
+    name: str
+    """key in the episode dicts and aggregates."""
+    label: str
+    """column header in tables (the paper's symbol)."""
+    digits: int
+    """decimals in tables."""
+    table: bool = True
+    """a column of the evaluation tables (saavn eval, saavn env rollout, the evaluator's table)."""
+    stored: str = ""
+    """key in EvalResult.metrics and RUN_DIR/eval/results.jsonl (default ``name``; mean return is stored as the
+    paper's ``r_mean``, and existing result files keep that name)."""
+    prometheus: str = ""
+    """the evaluator's gauge (``saavn_eval_<this>``, labels env and split; empty: not exported)."""
+    doc: str = ""
+    """the gauge's help text."""
+    panel: tuple[str, str] = ()
+    """(title, Grafana unit) of its panel on the dashboard's Evaluation row (deploy/grafana/make_dashboard.py)."""
+
+    @property
+    def key(self) -> str:
+        return self.stored or self.name
+
+
+REGISTRY: tuple[Metric, ...] = (
+    # SPL and SR are ratios in [0, 1] as the paper reports them, not percentages
+    Metric("spl", "SPL", 3, prometheus="spl_ratio", doc="Mean SPL of the last evaluation",
+           panel=("Eval SPL per environment (0-1)", "ratio")),
+    Metric("sspl", "SSPL", 3),
+    Metric("success", "SR", 3, prometheus="success_ratio", doc="Success rate of the last evaluation",
+           panel=("Eval success rate per environment (0-1)", "ratio")),
+    Metric("reward", "R_mean", 1, stored="r_mean", prometheus="reward_mean",
+           doc="Mean episode return of the last evaluation", panel=("Eval R_mean per environment", "short")),
+    Metric("dtg", "DTG", 2),
+    Metric("ndtg", "NDTG", 3),
+    Metric("length", "length", 1, table=False),
+    Metric("collisions", "collisions", 1, table=False),
+)
+BY_NAME = {m.name: m for m in REGISTRY}
+METRICS = tuple(m.name for m in REGISTRY if m.table)
+"""the table columns, in order."""
+LABELS = {m.name: m.label for m in REGISTRY}
+AGGREGATED = tuple(m.name for m in REGISTRY)
 
 
 def episode_metrics(success: bool, shortest: float, path: float, start_distance: float, final_distance: float,

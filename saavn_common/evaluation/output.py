@@ -10,9 +10,9 @@ import math
 from pathlib import Path
 
 from saavn_common.atomic import atomic_write_text
-from saavn_common.env.metrics import LABELS, METRICS
+from saavn_common.env.metrics import BY_NAME, LABELS, METRICS
 
-DIGITS = {"spl": 3, "sspl": 3, "success": 3, "reward": 1, "dtg": 2, "ndtg": 3}
+DIGITS = {m: BY_NAME[m].digits for m in METRICS}
 
 
 def _num(v: float, digits: int) -> str:

@@ -19,12 +19,12 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from saavn_common.atomic import atomic_write_text
-from saavn_common.env.metrics import AGGREGATED
+from saavn_common.env.metrics import REGISTRY
 
 log = logging.getLogger(__name__)
 
 # aggregate() key -> row/EvalResult key (R_mean is the paper's name for the mean episode reward)
-METRIC_KEYS = {k: ("r_mean" if k == "reward" else k) for k in AGGREGATED}
+METRIC_KEYS = {m.name: m.key for m in REGISTRY}
 
 
 @dataclass
