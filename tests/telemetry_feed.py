@@ -18,6 +18,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from saavn_common.env.metrics import REGISTRY
 from saavn_common.atomic import atomic_write_text  # noqa: E402
 from saavn_common.bus.telemetry import EvaluatorMetrics, LearnerMetrics, RouterMetrics, WorkerMetrics  # noqa: E402
 from saavn_common.bus.wire import TrajectoryChunk, WireError, decode, encode  # noqa: E402
@@ -74,8 +75,9 @@ def main(ports_file: str, seconds: float = 60.0) -> None:
             wm.weight_loads.inc()
             wm.weight_latency.observe(0.005)
             for env in ("clean", "P_random"):
-                em.record_result(env, "val_telephone", version, 4,
-                                 {"spl": 0.1 * (version % 10), "success": 0.5, "r_mean": 1.0}, 0.05)
+                em.record_result(env, "val_telephone", version, 4,  # every exported metric of the registry
+                                 {**{m.key: 0.5 for m in REGISTRY if m.prometheus}, "spl": 0.1 * (version % 10),
+                                  "success": 0.5, "r_mean": 1.0}, 0.05)
         i += 1
         time.sleep(0.05)
     for m in (lm, wm, em, rm):
