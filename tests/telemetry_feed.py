@@ -18,7 +18,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from saavn_common.env.metrics import REGISTRY
+from saavn_common.env.metrics import REGISTRY  # noqa: E402
 from saavn_common.atomic import atomic_write_text  # noqa: E402
 from saavn_common.bus.telemetry import EvaluatorMetrics, LearnerMetrics, RouterMetrics, WorkerMetrics  # noqa: E402
 from saavn_common.bus.wire import TrajectoryChunk, WireError, decode, encode  # noqa: E402
