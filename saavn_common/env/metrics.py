@@ -87,9 +87,13 @@ def mean_se(values: Iterable[float]) -> tuple[float, float]:
 
 
 def aggregate(episodes: list[dict]) -> dict[str, dict[str, float]]:
-    """{metric: {"mean": m, "se": standard error}} over episodes, plus {"episodes": {"n": n}}."""
-    out: dict[str, dict[str, float]] = {k: dict(zip(("mean", "se"), mean_se(e[k] for e in episodes)))
-                                        for k in AGGREGATED}
+    """{metric: {"mean": m, "se": standard error}} over episodes, plus {"episodes": {"n": n}}. A metric some
+    episode lacks (recorded before the metric existed) is NaN, never a mean over the episodes that have it."""
+    def stat(k: str) -> dict[str, float]:
+        vals = [e.get(k) for e in episodes]
+        return dict(zip(("mean", "se"), (math.nan, math.nan) if None in vals else mean_se(vals)))
+
+    out: dict[str, dict[str, float]] = {k: stat(k) for k in AGGREGATED}
     out["episodes"] = {"n": len(episodes)}
     return out
 
