@@ -21,8 +21,15 @@ def test_alert_rules_pass_promtool_and_their_unit_tests():
 
 
 def test_alert_rules_only_use_metrics_the_services_expose():
-    telemetry = (Path(__file__).resolve().parents[1] / "saavn_common" / "bus" / "telemetry.py").read_text()
-    exposed = set(re.findall(r'"(saavn_[a-z_]+)"', telemetry))
+    from saavn_common.bus.telemetry import SERVICE_METRICS
+
+    exposed: set[str] = set()  # every series name the services' registries can expose (metric families as declared)
+    for cls in SERVICE_METRICS.values():
+        m = cls("r", "i")
+        for fam in m.registry.collect():
+            suffixes = {"counter": ("_total",), "histogram": ("_bucket", "_sum", "_count")}.get(fam.type, ())
+            exposed |= {fam.name, *(fam.name + x for x in suffixes)}
+        m.close()
     rules = "\n".join(ln for ln in (PROM / "alerts.yml").read_text().splitlines() if not ln.lstrip().startswith("#"))
     used = set(re.findall(r"\b(saavn_[a-z_]+)\b", rules))
     assert used and used <= exposed, used - exposed

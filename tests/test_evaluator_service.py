@@ -166,8 +166,9 @@ def test_follows_versions_every_e_serves_on_demand_test_eval_metrics_and_stops(l
         assert wait_until(lambda: any(h.metrics_port for h in learner.heartbeats), 10, proc)
         port = next(h.metrics_port for h in learner.heartbeats if h.metrics_port)
         text = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read().decode()
-        assert 'saavn_eval_spl_ratio{env="learned",split="val_telephone"}' in text
-        assert "saavn_eval_policy_version 3.0" in text
+        rid = learner.run_id  # every series carries the run_id label (exposition sorts the labels)
+        assert f'saavn_eval_spl_ratio{{env="learned",run_id="{rid}",split="val_telephone"}}' in text
+        assert f'saavn_eval_policy_version{{run_id="{rid}"}} 3.0' in text
         learner.bus.send_control(Control(run_id=learner.run_id, command="stop"))
         assert proc.wait(30) == 0
     finally:

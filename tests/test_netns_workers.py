@@ -31,7 +31,7 @@ SETS = ["dist.chunks_per_update=2", "ppo.num_steps=16", "ppo.epochs=2", "env.max
 
 
 def _metric(text: str, name: str) -> float:
-    m = re.search(rf"^{name} (\S+)$", text, re.M)
+    m = re.search(rf"^{name}(?:{{run_id=\"[^\"]*\"}})? (\S+)$", text, re.M)  # every series carries run_id
     assert m, f"{name} not exposed"
     return float(m.group(1))
 

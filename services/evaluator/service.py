@@ -131,8 +131,11 @@ class Evaluator(Service):
     # --- weights -----------------------------------------------------------------------------------------------------
     def _take_pending(self) -> Weights | None:
         for data, _t in self.inbox.take():  # newest first: the newest that decodes
-            # the workers' check: weights of another architecture are refused (and counted) when they arrive
-            w = self.decode(data, Weights, "weights", template=self.scorer.models.weights_template())
+            # the workers' check: weights of another architecture are refused (and counted) when they arrive (once
+            # set up: the template is the networks')
+            scorer = getattr(self, "scorer", None)
+            w = self.decode(data, Weights, "weights",
+                            template=scorer.models.weights_template() if scorer is not None else None)
             if w is not None:
                 break
         else:
