@@ -52,6 +52,9 @@ REGISTRY: tuple[Metric, ...] = (
     Metric("dtg", "DTG", 2),
     Metric("ndtg", "NDTG", 3),
     Metric("length", "length", 1, table=False),
+    Metric("path", "path (m)", 2, table=False, prometheus="path_length_meters",
+           doc="Mean executed path length p of the last evaluation (m)",
+           panel=("Eval path length per environment (m)", "lengthm")),
     Metric("collisions", "collisions", 1, table=False),
 )
 BY_NAME = {m.name: m for m in REGISTRY}
@@ -70,7 +73,7 @@ def episode_metrics(success: bool, shortest: float, path: float, start_distance:
         "success": float(success), "spl": float(success) * ratio,
         "sspl": max(0.0, 1.0 - da / d0) * ratio if d0 > 0 else float(success),
         "reward": float(reward), "dtg": da, "ndtg": da / d0 if d0 > 0 else 0.0,
-        "length": length, "collisions": collisions,
+        "length": length, "collisions": collisions, "path": path,
     }
 
 
