@@ -1,0 +1,249 @@
+"""saavn against the library a user would pick instead, on saavn's own environment, back to back in one run
+(issue 25): the same tiny-preset AudioGoal env (agent alone: AVN, no attacker), the same observation encoders, the
+same env-step budget and cores.
+
+    python bench/peers.py --data-root data/tiny                    # throughput budget (minutes)
+    python bench/peers.py --data-root data/tiny --steps 200000     # long enough for training SR 0.9
+
+Systems:
+* ``saavn local``: ``saavn train --local`` (LocalTrainer: VectorEnv, batched inference, joint PPO update), the
+  tiny preset's nets (visual + audio CNN encoders, GRU core).
+* ``sb3 PPO``: Stable-Baselines3's PPO on ``SaavnGymEnv`` × the same env count in a DummyVecEnv, with saavn's own
+  ``ObsEncoder`` (the same CNNs) as its features extractor and SB3's MLP heads; **no GRU** (SB3's PPO has no
+  recurrent core; sb3-contrib's RecurrentPPO has an LSTM). Rollout length, epochs, minibatches, learning rate, γ, λ,
+  clip and entropy coefficient are the preset's.
+  Installed by this bench (``pip install stable-baselines3``) when missing: it is not a runtime dependency.
+Not included yet: Sample Factory (APPO), which the issue also names.
+
+For each: env steps/s (median over the run's updates), wall-clock until the training SR over the last 100
+episodes first reaches 0.9 (or "not reached"), and test SR / SPL of the final policy on the same test episodes,
+scored for every system through the gymnasium API by the same loop (``score_gym``). Prints the machine line, one
+table, and ``ratio saavn / fastest peer: env steps/s X, time to SR 0.9 Y``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from machine_info import describe as machine_line  # noqa: E402
+from saavn_common.data import SoundSpacesData  # noqa: E402
+from saavn_common.env.gym_env import SaavnGymEnv  # noqa: E402
+from saavn_common.env.metrics import aggregate  # noqa: E402
+from saavn_common.run_config import build_config  # noqa: E402
+
+SR_WINDOW, SR_TARGET = 100, 0.9
+
+
+def ensure_sb3():
+    try:
+        return importlib.import_module("stable_baselines3")
+    except ImportError:
+        print("installing stable-baselines3 (bench only) ...", file=sys.stderr, flush=True)
+        subprocess.run([sys.executable, "-m", "pip", "install", "-q", "stable-baselines3>=2.3"], check=True)
+        return importlib.import_module("stable_baselines3")
+
+
+class Progress:
+    """Update times, steps, and the running training SR of one system's run."""
+
+    def __init__(self) -> None:
+        self.t0 = time.perf_counter()
+        self.marks: list[tuple[float, int]] = [(self.t0, 0)]
+        self.successes: deque[float] = deque(maxlen=SR_WINDOW)
+        self.t_sr: float | None = None
+
+    def episode(self, success: float) -> None:
+        self.successes.append(float(success))
+        if (self.t_sr is None and len(self.successes) == SR_WINDOW
+                and sum(self.successes) / SR_WINDOW >= SR_TARGET):
+            self.t_sr = time.perf_counter() - self.t0
+
+    def update(self, steps: int) -> None:
+        self.marks.append((time.perf_counter(), steps))
+
+    def median_sps(self) -> float:
+        rates = [(s1 - s0) / (t1 - t0) for (t0, s0), (t1, s1) in zip(self.marks, self.marks[1:]) if t1 > t0]
+        return statistics.median(rates) if rates else float("nan")
+
+
+# --- scoring: every system's final policy through the gymnasium API, the same episodes -----------------------------
+def score_gym(data, split: str, env_cfg, act, reset_policy, episodes: int, seed: int = 1) -> dict:
+    """``episodes`` episodes of ``SaavnGymEnv(split)`` reset with seeds seed, seed+1, ...; ``act(obs) -> action``,
+    ``reset_policy()`` at each episode start → aggregate metrics."""
+    env = SaavnGymEnv(data, split, env_cfg, seed=seed)
+    got = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        reset_policy()
+        while True:
+            obs, _r, term, trunc, info = env.step(act(obs))
+            if term or trunc:
+                got.append(info["episode_metrics"])
+                break
+    return aggregate(got)
+
+
+def run_saavn_local(data, cfg, steps: int, out: Path) -> tuple[Progress, dict]:
+    from saavn_common.rl.actor import act_agent
+    from saavn_common.rl.train_local import LocalTrainer
+
+    cfg.steps = steps
+    trainer = LocalTrainer(data, cfg, out, threads=torch.get_num_threads())
+    prog = Progress()
+    append = trainer.log.append
+
+    def on_row(row: dict) -> None:  # each PPO update's curve row: the update's time and steps
+        append(row)
+        prog.update(row["step"])
+    trainer.log.append = on_row
+    real_rollout = trainer._rollout
+
+    def rollout() -> None:  # the episodes this rollout finished, in order, for the SR window
+        before = trainer.actor.rollout
+        finished: list[dict] = []
+
+        def capture(storage):
+            eps = before(storage)
+            finished.extend(eps)
+            return eps
+        trainer.actor.rollout = capture
+        try:
+            real_rollout()
+        finally:
+            trainer.actor.rollout = before
+        for e in finished:
+            prog.episode(e["success"])
+    trainer._rollout = rollout
+    trainer.run()
+    agent = trainer.agent.eval()
+    state = {}
+
+    def reset() -> None:
+        state["h"] = agent.initial_hidden(1)
+        state["m"] = torch.zeros(1)
+
+    @torch.no_grad()
+    def act(obs) -> int:
+        o = {k: torch.from_numpy(np.asarray(v)[None]) for k, v in obs.items()}
+        r = act_agent(agent, o, state["h"], state["m"])
+        state["h"], state["m"] = r["hidden"], torch.ones(1)
+        return int(r["action"][0])
+    return prog, {"act": act, "reset": reset}
+
+
+def run_sb3(data, cfg, steps: int, seed: int) -> tuple[Progress, dict]:
+    sb3 = ensure_sb3()
+    import gymnasium as gym
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from saavn_common.rl.networks import ObsEncoder
+
+    probe = SaavnGymEnv(data, cfg.train_split, cfg.env, seed=seed)
+    obs_spec = probe._env.obs_spec
+
+    class SaavnEncoder(BaseFeaturesExtractor):
+        """saavn's visual + audio CNNs (the same ``ObsEncoder`` as AgentNet's) as SB3's features extractor."""
+
+        def __init__(self, space: gym.spaces.Dict) -> None:
+            enc = ObsEncoder(obs_spec, cfg.model)
+            super().__init__(space, enc.out_size)
+            self.enc = enc
+
+        def forward(self, obs):
+            return self.enc(obs)
+
+    def make(i: int):
+        return lambda: SaavnGymEnv(data, cfg.train_split, cfg.env, seed=seed * 1000 + i)
+    venv = DummyVecEnv([make(i) for i in range(cfg.num_envs)])
+    p = cfg.ppo
+    batch = p.num_steps * cfg.num_envs
+    model = sb3.PPO("MultiInputPolicy", venv, n_steps=p.num_steps, batch_size=batch // p.num_minibatches,
+                    n_epochs=p.epochs, learning_rate=p.lr, gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip,
+                    ent_coef=p.entropy_coef, vf_coef=p.value_coef, max_grad_norm=p.max_grad_norm, seed=seed,
+                    policy_kwargs={"features_extractor_class": SaavnEncoder, "net_arch": [cfg.model.hidden_size],
+                                   "normalize_images": False, "share_features_extractor": True},
+                    device="cpu", verbose=0)
+    prog = Progress()
+
+    class Watch(BaseCallback):
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                if "episode_metrics" in info:
+                    prog.episode(info["episode_metrics"]["success"])
+            return True
+
+        def _on_rollout_end(self) -> None:
+            prog.update(self.num_timesteps)
+
+    model.learn(total_timesteps=steps, callback=Watch())
+
+    def act(obs) -> int:
+        action, _ = model.predict({k: np.asarray(v)[None] for k, v in obs.items()}, deterministic=False)
+        return int(action[0])
+    return prog, {"act": act, "reset": lambda: None}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data-root", default="data/tiny")
+    ap.add_argument("--steps", type=int, default=20_480, help="env steps per system (default: a throughput run)")
+    ap.add_argument("--test-episodes", type=int, default=50, help="test episodes per system (same for all)")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads of every system (the cores)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--systems", default="saavn-local,sb3-ppo")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    cfg = build_config("tiny", "avn", args.steps, [], args.seed, "cpu", None)
+    data = SoundSpacesData(args.data_root, cfg.dataset)
+    print(machine_line(), flush=True)
+    print(f"tiny preset, AVN, {cfg.num_envs} envs, T={cfg.ppo.num_steps}, {args.steps} env steps per system, "
+          f"{args.threads} torch threads; test: {args.test_episodes} episodes of {cfg.eval_split}", flush=True)
+    rows = []
+    for name in args.systems.split(","):
+        t = time.perf_counter()
+        if name == "saavn-local":
+            with tempfile.TemporaryDirectory() as d:
+                prog, pol = run_saavn_local(data, build_config("tiny", "avn", args.steps, [], args.seed, "cpu", None),
+                                            args.steps, Path(d))
+        elif name == "sb3-ppo":
+            prog, pol = run_sb3(data, cfg, args.steps, args.seed)
+        else:
+            raise SystemExit(f"error: unknown system {name!r} (saavn-local, sb3-ppo)")
+        wall = time.perf_counter() - t
+        agg = score_gym(data, cfg.eval_split, cfg.env, pol["act"], pol["reset"], args.test_episodes)
+        rows.append((name, prog.median_sps(), prog.t_sr, wall, agg["success"]["mean"], agg["spl"]["mean"]))
+        print(f"  {name}: {rows[-1][1]:.0f} env steps/s (median), train {wall:.0f} s, test SR {rows[-1][4]:.2f}",
+              flush=True)
+    print("\n| system | env steps/s (median) | time to training SR 0.9 | train wall | test SR | test SPL |")
+    print("|---|---|---|---|---|---|")
+    for name, sps, tsr, wall, sr, spl in rows:
+        print(f"| {name} | {sps:.0f} | {'not reached' if tsr is None else f'{tsr:.0f} s'} | {wall:.0f} s | "
+              f"{sr:.2f} | {spl:.3f} |")
+    ours = next((r for r in rows if r[0].startswith("saavn")), None)
+    peers = [r for r in rows if not r[0].startswith("saavn")]
+    if ours and peers:
+        fast = max(peers, key=lambda r: r[1])
+        y = "n/a" if ours[2] is None or fast[2] is None else f"{ours[2] / fast[2]:.2f}"
+        print(f"\nratio saavn / fastest peer: env steps/s {ours[1] / fast[1]:.2f}, time to SR 0.9 {y}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
