@@ -66,6 +66,7 @@ class Evaluator(Service):
         self.spec = RunSpec.from_config(cfg)
         self.scorer = Scorer(self.opts, self.spec, self.bus, self.metrics, self.id, self.stop)
         self.split, self.env_names = self.scorer.split, self.scorer.env_names
+        self.template = self.scorer.models.weights_template()
         done = self.scorer.store.evaluated(self.split)
         self.last_version = max(done) if done else None
         return True
@@ -131,11 +132,8 @@ class Evaluator(Service):
     # --- weights -----------------------------------------------------------------------------------------------------
     def _take_pending(self) -> Weights | None:
         for data, _t in self.inbox.take():  # newest first: the newest that decodes
-            # the workers' check: weights of another architecture are refused (and counted) when they arrive (once
-            # set up: the template is the networks')
-            scorer = getattr(self, "scorer", None)
-            w = self.decode(data, Weights, "weights",
-                            template=scorer.models.weights_template() if scorer is not None else None)
+            # the workers' check once set up: weights of another architecture are refused (and counted) on arrival
+            w = self.decode(data, Weights, "weights", template=getattr(self, "template", None))
             if w is not None:
                 break
         else:
