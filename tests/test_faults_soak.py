@@ -66,7 +66,8 @@ def wait_next_update(run, after: float, proc, timeout_s: float = 240) -> float:
 
 def lost_per_crash(run) -> list[tuple[int, float]]:
     """Per learner crash: (env steps lost, seconds of training lost) — from the killed life's last update back to
-    the checkpoint the next life resumed from (or to the killed life's own start, when it had none yet)."""
+    the checkpoint the next life resumed from (or to the killed life's first update, when it wrote none). A crash
+    after which the next life resumes at the dead one's last step lost nothing (its start-up is not training)."""
     out = []
     ls = lives(run)
     for dead, nxt in zip(ls, ls[1:]):
@@ -75,9 +76,15 @@ def lost_per_crash(run) -> list[tuple[int, float]]:
         if resumed is None or not last:
             continue
         step = int(re.search(r"step (\d+)", resumed).group(1))
-        ck = [x for x in dead if "checkpoint: version" in x and f"step {step}" in x]
-        since = stamp(ck[-1]) if ck else stamp(dead[0])
-        out.append((int(re.search(r" step (\d+)/", last[-1]).group(1)) - step, stamp(last[-1]) - since))
+        lost_steps = int(re.search(r" step (\d+)/", last[-1]).group(1)) - step
+        if lost_steps <= 0:  # the checkpoint held all the dead life had trained: nothing lost (its start-up time
+            out.append((0, 0.0))  # before the first update is not training)
+            continue
+        # from the checkpoint the next life resumed from when the dead life wrote it (exact step: 128 is not 1280),
+        # else from the dead life's first update (its start-up before that trained nothing)
+        ck = [x for x in dead if re.search(rf"checkpoint: version \d+, step {step}$", x)]
+        since = stamp(ck[-1]) if ck else stamp(last[0])
+        out.append((lost_steps, stamp(last[-1]) - since))
     return out
 
 
@@ -158,3 +165,27 @@ def test_random_fault_soak_finishes_at_steps_with_the_table_and_every_update_rec
               f"training): {lost}; {len(recorded)} updates recorded")
     finally:
         stop_process(proc, 30)
+
+
+def test_lost_per_crash_counts_training_not_start_up_and_matches_checkpoints_exactly(tmp_path):
+    """The soak's measure on a learner log of four lives: a checkpoint at step 1280 must not be taken for the one at
+    128, a life killed before training anything lost nothing, and one without its own checkpoint counts from its
+    first update, not from its start-up."""
+    L = "saavn.learner"
+    log = "\n".join([
+        f"2026-01-01 00:00:00,000 INFO {L}: --resume: no checkpoint in run yet, starting a new run",
+        f"2026-01-01 00:00:40,000 INFO {L}: v1 step 64/9999  1 steps/s",
+        f"2026-01-01 00:00:41,000 INFO {L}: checkpoint: version 2, step 128",
+        f"2026-01-01 00:00:50,000 INFO {L}: checkpoint: version 20, step 1280",
+        f"2026-01-01 00:00:51,000 INFO {L}: v21 step 1344/9999  1 steps/s",
+        # life 2 resumed from 1280 (killed 1 s after the last update: 64 steps, 1 s lost)
+        f"2026-01-01 00:01:40,000 INFO {L}: resumed run at version 20, step 1280 (epoch 2)",
+        # ... killed before its first update; life 3 resumes from the same checkpoint: nothing lost
+        f"2026-01-01 00:02:30,000 INFO {L}: resumed run at version 20, step 1280 (epoch 3)",
+        f"2026-01-01 00:03:10,000 INFO {L}: v21 step 1344/9999  1 steps/s",
+        f"2026-01-01 00:03:15,000 INFO {L}: v22 step 1408/9999  1 steps/s",
+        # life 4: resumed at 1280 again (life 3 wrote no checkpoint): 128 steps over 5 s of training, not 45 s
+        f"2026-01-01 00:04:00,000 INFO {L}: resumed run at version 20, step 1280 (epoch 4)"])
+    (tmp_path / "logs").mkdir()
+    (tmp_path / "logs" / "learner.log").write_text(log + "\n")
+    assert lost_per_crash(tmp_path) == [(64, 1.0), (128, 5.0)]
