@@ -111,24 +111,14 @@ def run_saavn_local(data, cfg, steps: int, out: Path) -> tuple[Progress, dict]:
         append(row)
         prog.update(row["step"])
     trainer.log.append = on_row
-    real_rollout = trainer._rollout
+    real_rollout = trainer.actor.rollout
 
-    def rollout() -> None:  # the episodes this rollout finished, in order, for the SR window
-        before = trainer.actor.rollout
-        finished: list[dict] = []
-
-        def capture(storage):
-            eps = before(storage)
-            finished.extend(eps)
-            return eps
-        trainer.actor.rollout = capture
-        try:
-            real_rollout()
-        finally:
-            trainer.actor.rollout = before
-        for e in finished:
+    def rollout(storage):  # the episodes each rollout finished, in order, for the SR window
+        episodes = real_rollout(storage)
+        for e in episodes:
             prog.episode(e["success"])
-    trainer._rollout = rollout
+        return episodes
+    trainer.actor.rollout = rollout
     trainer.run()
     agent = trainer.agent.eval()
     state = {}

@@ -39,6 +39,7 @@ def _evaluator() -> Evaluator:
     ev.bus, ev.opts, ev.inbox = _Bus(), None, Inbox()
     ev.metrics, ev.warn = EvaluatorMetrics("defence", "evaluator-t"), RateLimitedLog(logging.getLogger("test"))
     ev._current, ev.last_version, ev._requests, ev._wake = None, None, queue.Queue(), threading.Event()
+    ev.template = None  # before set-up: no networks yet
     return ev
 
 

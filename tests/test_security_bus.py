@@ -308,7 +308,7 @@ def test_the_learner_sees_a_killed_workers_token_withdrawn_at_once_and_no_forged
             watch_all = []
             ops = client(router.endpoint, "learner")
             try:  # the learner may watch only workers: a watch of every role is refused whole
-                RunBus(ops, RUN).session.liveliness().declare_subscriber(f"saavn/{RUN}/alive/**",
+                ops.liveliness().declare_subscriber(f"saavn/{RUN}/alive/**",
                                                                          lambda s: watch_all.append(str(s.key_expr)),
                                                                          history=True)
                 time.sleep(1.0)

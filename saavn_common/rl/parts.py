@@ -12,6 +12,7 @@ networks' shapes or the SA-MDP seed. Constructors of the services only store wha
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 
@@ -95,12 +96,11 @@ class RunParts:
         """The networks that travel as weights, by wire name."""
         return {"agent": self.agent} | ({"attacker": self.attacker} if self.attacker is not None else {})
 
+    @cached_property
     def weights_template(self) -> dict:
         """``wire.decode(..., template=)`` for this role's networks: names, shapes and dtypes of every entry
         (computed once: shapes do not change, and on CUDA reading them copies the parameters)."""
-        if "_template" not in self.__dict__:
-            self.__dict__["_template"] = {name: template(net) for name, net in self.nets().items()}
-        return self.__dict__["_template"]
+        return {name: template(net) for name, net in self.nets().items()}
 
     def load_weights(self, w: Weights) -> None:
         """Copy a received version into the networks. The one loading path of workers and evaluators: every net

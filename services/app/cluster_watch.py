@@ -32,6 +32,7 @@ class BusWatch:
         self._lock = threading.Lock()
         self.samples: deque[tuple[float, int]] = deque(maxlen=64)
         self.t0 = time.monotonic()
+        self._targets: list[dict] | None = None  # the scrape targets last written
         bus.subscribe_heartbeats(self._on_heartbeat)
         bus.subscribe_eval(self._on_eval)
 
@@ -72,7 +73,7 @@ class BusWatch:
     def write_targets(self, path: Path) -> None:
         """:meth:`scrape_targets` to ``path`` (atomically), when the set changed."""
         targets = self.scrape_targets()
-        if targets != getattr(self, "_targets", None):
+        if targets != self._targets:
             self._targets = targets
             atomic_write_text(path, json.dumps(targets, indent=1))
 

@@ -52,6 +52,7 @@ class Evaluator(Service):
         self.last_version: int | None = None
         self.failure: UserError | None = None  # a user mistake met by the evaluation thread (e.g. a bad sound file)
         self.served = ""  # the request id of the last on-demand evaluation finished (heartbeat `served`)
+        self.template: dict | None = None  # the networks' weights template, from set-up on
         self._request_ids: set[str] = set()  # queued or done: a re-sent request (same id) is not evaluated twice
 
     # --- start-up ----------------------------------------------------------------------------------------------------
@@ -66,7 +67,7 @@ class Evaluator(Service):
         self.spec = RunSpec.from_config(cfg)
         self.scorer = Scorer(self.opts, self.spec, self.bus, self.metrics, self.id, self.stop)
         self.split, self.env_names = self.scorer.split, self.scorer.env_names
-        self.template = self.scorer.models.weights_template()
+        self.template = self.scorer.models.weights_template
         done = self.scorer.store.evaluated(self.split)
         self.last_version = max(done) if done else None
         return True
@@ -133,7 +134,7 @@ class Evaluator(Service):
     def _take_pending(self) -> Weights | None:
         for data, _t in self.inbox.take():  # newest first: the newest that decodes
             # the workers' check once set up: weights of another architecture are refused (and counted) on arrival
-            w = self.decode(data, Weights, "weights", template=getattr(self, "template", None))
+            w = self.decode(data, Weights, "weights", template=self.template)
             if w is not None:
                 break
         else:

@@ -106,7 +106,7 @@ class SimWorker(Service):
         self.parts = parts = RunParts.build(cfg, data, self.device, num_envs=self.K, seed=seed)
         self.venv = _TimedEnv(parts.venv, self.metrics.env_step)
         self.agent, self.attacker = parts.agent, parts.attacker
-        self.template = parts.weights_template()
+        self.template = parts.weights_template
         self.actor = parts.actor(self.venv, sa_seed=seed)
         self.storage = RolloutStorage(parts.chunk_spec(), self.K)
         self.publisher = self.bus.chunk_publisher(self.id)
