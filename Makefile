@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DATA ?= data/tiny
 RUN ?= runs/quickstart
 
-.PHONY: install run test test-learning test-faults test-all clean
+.PHONY: install run test test-learning test-faults test-slurm test-all clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -27,7 +27,7 @@ run: $(STAMP)
 	$(BIN)/saavn up --preset tiny --variant saavn:PVC --workers 2 --steps $(STEPS) --data-root $(DATA) --out $(RUN) --resume
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q -m "not slow and not learning and not faults and not compose and not browser" tests
+	$(BIN)/python -m pytest -n 2 -q -m "not slow and not learning and not faults and not compose and not browser and not slurm" tests
 
 # bounded learning regression check (AVN on a fresh tiny tree, ~3 min on one core)
 test-learning: $(STAMP)
@@ -36,6 +36,10 @@ test-learning: $(STAMP)
 # fault injection with real processes (kill -9, restarts; a few minutes; run by .ci/run)
 test-faults: $(STAMP)
 	$(BIN)/python -m pytest -q -rs -m faults tests
+
+# deploy/slurm/saavn.sbatch on a single-host Slurm started here (root; munge + slurm-wlm; run by .ci/run)
+test-slurm: $(STAMP)
+	$(BIN)/python -m pytest -q -rs -m slurm tests
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q tests

@@ -120,3 +120,15 @@ def test_saavn_up_refuses_a_config_mistake_itself_before_any_child(small_tree, t
     assert p.returncode == 2 and "Traceback" not in p.stderr
     _one_error_line(p, "no_such_key")
     assert "learner exited" not in p.stderr and not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("flags, needle", [
+    (["--workers", "0"], "--workers must be >= 1"),
+    (["--workers", "0", "--remote-workers", "2"], "--remote-workers needs --listen HOST:PORT"),
+    (["--remote-workers", "-1", "--listen", "127.0.0.1:7999"], "--remote-workers must be >= 0"),
+])
+def test_saavn_up_refuses_a_run_without_workers_or_remote_workers_without_listen(flags, needle, tmp_path):
+    p = _run(["-m", "services.app.cli", "up", "--preset", "tiny", "--steps", "10", "--out", str(tmp_path / "run"),
+              *flags])
+    _one_error_line(p, needle)
+    assert not (tmp_path / "run").exists()

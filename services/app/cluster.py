@@ -49,7 +49,11 @@ class UpOptions:
     variant: str = "saavn:PVC"
     """training variant (avn, saavn:P|V|C|PVC[,V=..,C=..], idl, sa-mdp)."""
     workers: int = 2
-    """sim worker processes (also dist.chunks_per_update unless --set)."""
+    """sim worker processes on this machine (with remote_workers: dist.chunks_per_update unless --set)."""
+    remote_workers: int = 0
+    """sim workers expected from other machines (`saavn join`, a Slurm job's worker steps; needs listen): counted in
+    dist.chunks_per_update, so synchronous pacing waits for one chunk from each of them too, and in the progress
+    line. workers may then be 0 (router, learner and evaluator here, every worker elsewhere)."""
     steps: int = 20_000
     """environment steps to train."""
     data_root: Path | None = None
@@ -178,15 +182,16 @@ def learner_options(o: UpOptions, run_id: str, data_root: Path, out: Path):
 
     sets = list(o.overrides)
     keys = {s.split("=", 1)[0].strip() for s in sets}
+    total = o.workers + o.remote_workers
     if "dist.chunks_per_update" not in keys:
-        sets.insert(0, f"dist.chunks_per_update={o.workers}")
+        sets.insert(0, f"dist.chunks_per_update={total}")
     if o.num_envs is not None and "dist.envs_per_worker" not in keys:
         # --num-envs is environments per worker: the run config's one owner of that number is
         # dist.envs_per_worker, which the learner counts updates with and serves to the workers (their K)
         sets.insert(0, f"dist.envs_per_worker={o.num_envs}")
     return LearnerOptions(run_id=run_id, data_root=data_root, out=out, variant=o.variant, steps=o.steps,
                           preset=o.preset, seed=o.seed, device=o.device, set=sets, config=o.config_file,
-                          resume=o.resume, expect_workers=o.workers)
+                          resume=o.resume, expect_workers=total)
 
 
 class Cluster:
@@ -194,10 +199,13 @@ class Cluster:
     progress line and the final table."""
 
     def __init__(self, opts: UpOptions) -> None:
-        for flag, value, lo in (("--workers", opts.workers, 1), ("--steps", opts.steps, 1),
+        for flag, value, lo in (("--workers", opts.workers, 0 if opts.remote_workers else 1),
+                                ("--remote-workers", opts.remote_workers, 0), ("--steps", opts.steps, 1),
                                 ("--restart-budget", opts.restart_budget, 0)):
             if value < lo:
                 raise UserError(f"{flag} must be >= {lo}")
+        if opts.remote_workers and not opts.listen:
+            raise UserError("--remote-workers needs --listen HOST:PORT (the address those workers connect to)")
         self.opts = opts
         self.out = Path(opts.out)
         if (self.out / "checkpoint.pt").exists() and not opts.resume:
@@ -299,8 +307,9 @@ class Cluster:
         self._write_manifest()
         self.session = open_session(operator_bus_config(self.endpoint, self.certs, self.opts.insecure))
         self.bus = RunBus(self.session, self.run_id)
-        self.watch = BusWatch(self.bus, self.opts.workers, self.opts.steps)
-        print(f"saavn up: run {self.run_id}, {self.opts.workers} worker(s), router {self.endpoint}, "
+        self.watch = BusWatch(self.bus, self.opts.workers + self.opts.remote_workers, self.opts.steps)
+        remote = f" + {self.opts.remote_workers} remote" if self.opts.remote_workers else ""
+        print(f"saavn up: run {self.run_id}, {self.opts.workers}{remote} worker(s), router {self.endpoint}, "
               f"logs in {self.out / 'logs'}", file=sys.stderr, flush=True)
         print(f"saavn up: TensorBoard: {open_hint(self.out)}", file=sys.stderr, flush=True)
         if self.opts.listen:

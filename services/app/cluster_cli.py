@@ -9,7 +9,7 @@ from pathlib import Path
 def _up(args: argparse.Namespace) -> int:
     from services.app.cluster import Cluster, UpOptions
 
-    opts = UpOptions(out=Path(args.out), preset=args.preset, variant=args.variant, workers=args.workers,
+    opts = UpOptions(out=Path(args.out), preset=args.preset, variant=args.variant, workers=args.workers, remote_workers=args.remote_workers,
                      steps=args.steps, data_root=Path(args.data_root) if args.data_root else None,
                      config_file=args.config, overrides=list(args.set), num_envs=args.num_envs,
                      eval_every=args.eval_every, eval_episodes=args.eval_episodes, eval_envs=args.eval_envs, final_eval=not args.no_final_eval,
@@ -27,7 +27,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default="tiny", help="tiny (small nets; generates data/tiny if missing), heldout "
                    "(the held-out-scene benchmark: small nets, SoundSpaces inputs, data/heldout) or paper")
     p.add_argument("--variant", default="saavn:PVC", help="avn, saavn:P|V|C|PVC[,V=0.1,C=person6], idl, sa-mdp")
-    p.add_argument("--workers", type=int, default=2, help="sim worker processes (default 2)")
+    p.add_argument("--workers", type=int, default=2, help="sim worker processes on this machine (default 2)")
+    p.add_argument("--remote-workers", type=int, default=0, metavar="N",
+                   help="sim workers that join from other machines (needs --listen): synchronous pacing waits for "
+                        "their chunks too; --workers may then be 0")
     p.add_argument("--steps", type=int, required=True, help="environment steps to train")
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--data-root", default=None, help="SoundSpaces tree (default data/<preset>, generated if missing)")
