@@ -194,18 +194,23 @@ def learner_options(o: UpOptions, run_id: str, data_root: Path, out: Path):
                           resume=o.resume, expect_workers=total)
 
 
+def check_counts(opts: UpOptions) -> None:
+    """The counts of `saavn up` a user can get wrong: workers here (0 only when all are remote), steps, budget."""
+    for flag, value, lo in (("--workers", opts.workers, 0 if opts.remote_workers else 1),
+                            ("--remote-workers", opts.remote_workers, 0), ("--steps", opts.steps, 1),
+                            ("--restart-budget", opts.restart_budget, 0)):
+        if value < lo:
+            raise UserError(f"{flag} must be >= {lo}")
+    if opts.remote_workers and not opts.listen:
+        raise UserError("--remote-workers needs --listen HOST:PORT (the address those workers connect to)")
+
+
 class Cluster:
     """Starts the run's processes under a :class:`Supervisor`, watches the bus (:class:`BusWatch`), and prints the
     progress line and the final table."""
 
     def __init__(self, opts: UpOptions) -> None:
-        for flag, value, lo in (("--workers", opts.workers, 0 if opts.remote_workers else 1),
-                                ("--remote-workers", opts.remote_workers, 0), ("--steps", opts.steps, 1),
-                                ("--restart-budget", opts.restart_budget, 0)):
-            if value < lo:
-                raise UserError(f"{flag} must be >= {lo}")
-        if opts.remote_workers and not opts.listen:
-            raise UserError("--remote-workers needs --listen HOST:PORT (the address those workers connect to)")
+        check_counts(opts)
         self.opts = opts
         self.out = Path(opts.out)
         if (self.out / "checkpoint.pt").exists() and not opts.resume:
