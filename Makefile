@@ -27,7 +27,7 @@ run: $(STAMP)
 	$(BIN)/saavn up --preset tiny --variant saavn:PVC --workers 2 --steps $(STEPS) --data-root $(DATA) --out $(RUN) --resume
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q -m "not slow and not learning and not faults and not compose and not browser and not slurm" tests
+	$(BIN)/python -m pytest -n 2 -q -m "not slow and not learning and not faults and not compose and not browser and not slurm and not swarm" tests
 
 # bounded learning regression check (AVN on a fresh tiny tree, ~3 min on one core)
 test-learning: $(STAMP)

@@ -20,6 +20,8 @@ services:
       - --metrics-port=9101
       - --metrics-addr=0.0.0.0  # as the base file: Prometheus scrapes the learner from its own container
       - --set=dist.ckpt_every=${SAAVN_CKPT_EVERY:-20}
+      - --set=dataset=${SAAVN_DATASET:-mp3d}
+      - --set=missing_rirs=${SAAVN_MISSING_RIRS:-silence}
       - --expect-workers=${SAAVN_WORKERS:-0}
       - --device=cuda
       - --resume

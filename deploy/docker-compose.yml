@@ -80,6 +80,8 @@ services:
       - --metrics-port=9101
       - --metrics-addr=0.0.0.0  # scraped by the prometheus container (default: loopback only)
       - --set=dist.ckpt_every=${SAAVN_CKPT_EVERY:-20}
+      - --set=dataset=${SAAVN_DATASET:-mp3d}        # the data root's dataset folder (mp3d | replica)
+      - --set=missing_rirs=${SAAVN_MISSING_RIRS:-silence}   # error: a missing RIR file stops the run
       - --expect-workers=${SAAVN_WORKERS:-0}  # the --scale you run: SaavnWorkersBelowExpected fires below it
       - --resume
     stop_grace_period: 60s   # SIGTERM writes a checkpoint before exit

@@ -191,3 +191,54 @@ def test_real_prometheus_answers_every_dashboard_panel(tmp_path):
                     p.wait(timeout=10)
                 except subprocess.TimeoutExpired:
                     p.kill()
+
+
+def test_compose_real_data_override_mounts_the_tree_read_only_and_checks_it():
+    tool = require_tool("docker-compose")
+    files = ["-f", "docker-compose.yml", "-f", "docker-compose.data.yml"]
+    res = subprocess.run([tool, *files, "config"], cwd=DEPLOY, capture_output=True, text=True, timeout=60,
+                         env=dict(COMPOSE_ENV, SAAVN_DATA_DIR="/srv/soundspaces", SAAVN_PRESET="paper",
+                                  SAAVN_MISSING_RIRS="error"))
+    assert res.returncode == 0, res.stderr
+    services = yaml.safe_load(res.stdout)["services"]
+    for name in ("learner", "sim_worker", "evaluator", "data"):
+        # docker-compose v1 writes "SRC:DST:ro", v2 a mapping
+        mounts = [v if isinstance(v, str) else f"{v['source']}:{v['target']}{':ro' if v.get('read_only') else ''}"
+                  for v in services[name]["volumes"]]
+        assert "/srv/soundspaces:/data/paper:ro" in mounts, (name, mounts)
+    assert "saavn data check --data-root /data/paper" in " ".join(services["data"]["command"])
+    assert "--set=missing_rirs=error" in services["learner"]["command"]   # a missing RIR stops the run
+    res = subprocess.run([tool, *files, "config", "-q"], cwd=DEPLOY, capture_output=True, text=True, timeout=60,
+                         env={k: v for k, v in COMPOSE_ENV.items() if k != "SAAVN_DATA_DIR"})
+    assert res.returncode != 0 and "SAAVN_DATA_DIR" in res.stderr, res.stderr
+
+
+def test_swarm_stack_is_the_compose_cluster_without_what_swarm_ignores():
+    """deploy/docker-stack.yml (run for real by tests/test_swarm.py): what `docker stack deploy` ignores or refuses
+    is absent, every bus service presents the CA and its own role's certificate from Swarm secrets, and the
+    learner, workers and evaluator run the compose file's commands (no flag lost between the two files)."""
+    stack = yaml.safe_load((DEPLOY / "docker-stack.yml").read_text())
+    compose = yaml.safe_load((DEPLOY / "docker-compose.yml").read_text())["services"]
+    services = stack["services"]
+    for name, svc in services.items():
+        assert "build" not in svc and "depends_on" not in svc, name
+        assert svc["deploy"]["endpoint_mode"] == "dnsrr", name   # no virtual IP: works without IPVS
+    for role in ("router", "learner", "sim_worker", "evaluator"):
+        secrets = {s["target"]: s for s in services[role]["secrets"]}
+        assert set(secrets) == {"ca.crt", f"{role}.crt", f"{role}.key"}, role
+        assert secrets[f"{role}.key"]["mode"] == 0o400, role
+        assert services[role]["environment"]["SAAVN_CERTS"] == "/run/secrets", role
+        if role != "router":  # the same flags (their defaults may differ: run id `swarm`, 2 expected workers)
+            def flags(cmd: list[str]) -> set[str]:
+                return {(a.split("=", 1)[0] + ("=" + a.split("=", 1)[1].split("=")[0] if a.startswith("--set=")
+                                                else "")) for a in cmd if a.startswith("--")}
+            assert flags(compose[role]["command"]) <= flags(services[role]["command"]), \
+                (role, flags(compose[role]["command"]) - flags(services[role]["command"]))
+    assert services["sim_worker"]["deploy"]["replicas"] == "${SAAVN_WORKERS:-2}"
+    assert services["learner"]["deploy"]["restart_policy"]["condition"] == "on-failure"   # exit 0 at --steps stays
+    prom = yaml.safe_load((DEPLOY / "prometheus/prometheus.yml").read_text())
+    workers = next(j for j in prom["scrape_configs"] if j["job_name"] == "sim_worker")
+    assert "tasks.sim_worker" in workers["dns_sd_configs"][0]["names"]
+    data = yaml.safe_load((DEPLOY / "docker-stack.data.yml").read_text())["services"]
+    for name in ("learner", "sim_worker", "evaluator"):
+        assert data[name]["volumes"][0]["read_only"] and data[name]["environment"]["SAAVN_DATA_EXTERNAL"] == "1"
