@@ -98,6 +98,10 @@ def test_a_slurm_job_trains_survives_a_worker_step_cancel_and_resumes_after_requ
         # requeue mid-run: Slurm's SIGTERM makes the learner checkpoint; the job starts again and resumes
         assert _curve(run)[-1]["step"] < STEPS
         _sh(env, "scontrol", "requeue", job)
+        # Slurm holds a requeued job for 2 minutes (Reason=BeginTime); once it is pending, release it now, as an
+        # administrator would, so the test does not wait them out
+        _wait("the requeued job to be pending", lambda: _job_state(env, job)[0] == "PENDING", 120, out)
+        _sh(env, "scontrol", "update", f"JobId={job}", "StartTime=now")
         _wait("the requeued job to start again", lambda: "start 1 on" in out.read_text(), 240, out)
         _wait("the job to finish", lambda: _job_state(env, job)[0] in ("COMPLETED", "FAILED", "CANCELLED"), 420, out)
     finally:
