@@ -78,3 +78,16 @@ def test_rir_fill_selects_a_split_kinds_scenes_or_named_scenes():
     assert select_scenes(dsm, "a,c") == ["a", "c"]
     with pytest.raises(UserError, match="--scenes: x not in this tree"):
         select_scenes(dsm, "a,x")
+
+
+def test_results_say_whether_their_episodes_play_in_training_houses(small_tree):
+    from saavn_common.data.check import scene_relation, scenes_sentence
+
+    data = SoundSpacesData(small_tree, "mp3d")
+    test = scene_relation(data, "train_telephone", "test_telephone")
+    assert (test["kind"], test["houses"], test["trained_in"]) == ("unseen", 1, 0)
+    assert scenes_sentence(test).startswith("scenes: UNSEEN — test_telephone plays 1 house(s), none of them")
+    seen = scene_relation(data, "train_telephone", "train_telephone")
+    assert (seen["kind"], seen["houses"], seen["trained_in"]) == ("seen", 3, 3)
+    assert "not generalisation" in scenes_sentence(seen)
+    assert scene_relation(data, "no_such_split", "test_telephone")["kind"] == "unknown"

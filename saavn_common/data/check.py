@@ -101,6 +101,31 @@ def split_properties(data: SoundSpacesData) -> dict:
             "scene_disjoint": not any(shared.values()), "splits": per_split}
 
 
+def scene_relation(data: SoundSpacesData, train_split: str, split: str) -> dict:
+    """Whether ``split`` plays in the houses ``train_split`` trains in: kind 'unseen' (none of them: the paper's
+    setting, a result says how the agent generalises), 'seen' (all: it says how well the agent knows its houses)
+    or 'mixed'; with the counts. kind 'unknown' when the training split is not in this tree."""
+    houses = {e.scene for e in data.episodes(split)}
+    try:
+        trained = {e.scene for e in data.episodes(train_split)}
+    except DataError:
+        return {"kind": "unknown", "split": split, "train_split": train_split, "houses": len(houses), "trained_in": 0}
+    shared = houses & trained
+    kind = "unseen" if not shared else "seen" if shared == houses else "mixed"
+    return {"kind": kind, "split": split, "train_split": train_split, "houses": len(houses), "trained_in": len(shared)}
+
+
+def scenes_sentence(rel: dict) -> str:
+    """One line for a results table: which houses its episodes play in, against the training split's."""
+    n, k, train = rel["houses"], rel["trained_in"], rel["train_split"]
+    return {"unseen": f"scenes: UNSEEN — {rel['split']} plays {n} house(s), none of them in {train}",
+            "seen": f"scenes: SEEN — {rel['split']} plays {n} house(s), all of them training houses of {train} "
+                    "(this measures the houses it trained in, not generalisation)",
+            "mixed": f"scenes: MIXED — {rel['split']} plays {n} house(s), {k} of them training houses of {train}",
+            "unknown": f"scenes: {rel['split']} plays {n} house(s); the training split {train} is not in this tree",
+            }[rel["kind"]]
+
+
 def _check_split_properties(rep: CheckReport, data: SoundSpacesData) -> None:
     """States the split properties in the summary; a generated tree that declares scene splits (every preset but
     tiny's shared scenes) must keep them disjoint and must not repeat an evaluation episode."""

@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 
 from saavn_common.atomic import atomic_write_text
+from saavn_common.data.check import scenes_sentence
 from saavn_common.env.metrics import BY_NAME, LABELS, METRICS
 
 DIGITS = {m: BY_NAME[m].digits for m in METRICS}
@@ -33,6 +34,8 @@ def markdown(report: dict) -> str:
              f"{report['dataset']}/{report['split']}, {report['episodes']} episodes × {len(seeds)} seed"
              f"{'s' if len(seeds) > 1 else ''} ({', '.join(map(str, seeds))}) per cell; mean ± standard error over "
              f"{per}{' (of the per-seed means)' if per == 'seeds' else ''}", ""]
+    if report.get("scenes"):
+        lines += [scenes_sentence(report["scenes"]), ""]
     cols = ["policy", "env", *(LABELS[m] for m in METRICS)]
     lines += ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
     for who in ("agent", "random"):

@@ -226,6 +226,7 @@ def _score(envs: list[envmod.EvalEnv], seeds: list[int], req: Request, data, spl
 def run(req: Request) -> dict:
     """Evaluate → the report dict (also what ``--json`` prints): metadata, protocol and one entry per env."""
     from saavn_common.data import SoundSpacesData
+    from saavn_common.data.check import scene_relation
     from saavn_common.device import resolve_device
 
     device = resolve_device(req.device)
@@ -257,5 +258,5 @@ def run(req: Request) -> dict:
         "data_root": str(root), "dataset": data.dataset, "split": split, "episodes": req.episodes, "seeds": seeds,
         "deterministic": req.deterministic, "num_attackers": req.num_attackers,
         "protocol": {**req.protocol.__dict__, "cat_fix": envmod.resolve_cat_fix(req.protocol, data.sounds).cat_fix},
-        "skipped": skipped, "envs": entries,
+        "scenes": scene_relation(data, agent_src.cfg.train_split, split), "skipped": skipped, "envs": entries,
     }

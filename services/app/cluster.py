@@ -395,6 +395,7 @@ class Cluster:
             print(f"final evaluation on {split}, the trained agent against the random baseline:")
             variant = parse_variant(run_variant(self.out, self.opts.variant))
             print(render_table(rows, split, labels={r.env: column_label(r.env, variant) for r in rows}))
+            print(scenes_line(self.out, self.data_root, split))
         table = self.out / "eval" / "table.md"
         if table.is_file():
             print(f"evaluation history: {table}")
@@ -403,6 +404,16 @@ class Cluster:
         print(f"run directory: {self.out}" + (f" ({', '.join(have)})" if have else ""))
         if (self.out / "tensorboard").is_dir():
             print(f"TensorBoard: {open_hint(self.out)}")
+
+
+def scenes_line(out: Path, data_root: Path, split: str) -> str:
+    """Which houses the final table's episodes play in, against the run's training split (seen / unseen)."""
+    from saavn_common.data import SoundSpacesData
+    from saavn_common.data.check import scene_relation, scenes_sentence
+
+    cfg = json.loads((out / "config.json").read_text())
+    data = SoundSpacesData(data_root, cfg.get("dataset", "mp3d"))
+    return scenes_sentence(scene_relation(data, cfg.get("train_split", "train_telephone"), split))
 
 
 def run_variant(out: Path, default: str) -> str:
