@@ -8,6 +8,9 @@ same env-step budget and cores.
 Systems:
 * ``saavn local``: ``saavn train --local`` (LocalTrainer: VectorEnv, batched inference, joint PPO update), the
   tiny preset's nets (visual + audio CNN encoders, GRU core).
+* ``sb3-recurrent-ppo``: sb3-contrib's RecurrentPPO, the same encoder into one LSTM of the preset's hidden size
+  shared by actor and critic (the closest a user gets to saavn's GRU agent in the SB3 family).
+  Installed by this bench (``pip install sb3-contrib``) when missing.
 * ``sb3 PPO``: Stable-Baselines3's PPO on ``SaavnGymEnv`` × the same env count in a DummyVecEnv, with saavn's own
   ``ObsEncoder`` (the same CNNs) as its features extractor and SB3's MLP heads; **no GRU** (SB3's PPO has no
   recurrent core; sb3-contrib's RecurrentPPO has an LSTM). Rollout length, epochs, minibatches, learning rate, γ, λ,
@@ -136,7 +139,20 @@ def run_saavn_local(data, cfg, steps: int, out: Path) -> tuple[Progress, dict]:
     return prog, {"act": act, "reset": reset}
 
 
-def run_sb3(data, cfg, steps: int, seed: int) -> tuple[Progress, dict]:
+def ensure_sb3_contrib():
+    ensure_sb3()
+    try:
+        return importlib.import_module("sb3_contrib")
+    except ImportError:
+        print("installing sb3-contrib (bench only) ...", file=sys.stderr, flush=True)
+        subprocess.run([sys.executable, "-m", "pip", "install", "-q", "sb3-contrib>=2.3"], check=True)
+        return importlib.import_module("sb3_contrib")
+
+
+def run_sb3(data, cfg, steps: int, seed: int, recurrent: bool = False) -> tuple[Progress, dict]:
+    """SB3's PPO (MLP heads on saavn's encoder, no recurrent core), or with ``recurrent`` sb3-contrib's
+    RecurrentPPO: the same encoder into one LSTM of saavn's hidden size shared by actor and critic (saavn's agent
+    has one GRU feeding both heads), sequences cut at episode starts as saavn's GRU unroll does."""
     sb3 = ensure_sb3()
     import gymnasium as gym
     from stable_baselines3.common.callbacks import BaseCallback
@@ -164,12 +180,17 @@ def run_sb3(data, cfg, steps: int, seed: int) -> tuple[Progress, dict]:
     venv = DummyVecEnv([make(i) for i in range(cfg.num_envs)])
     p = cfg.ppo
     batch = p.num_steps * cfg.num_envs
-    model = sb3.PPO("MultiInputPolicy", venv, n_steps=p.num_steps, batch_size=batch // p.num_minibatches,
-                    n_epochs=p.epochs, learning_rate=p.lr, gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip,
-                    ent_coef=p.entropy_coef, vf_coef=p.value_coef, max_grad_norm=p.max_grad_norm, seed=seed,
-                    policy_kwargs={"features_extractor_class": SaavnEncoder, "net_arch": [cfg.model.hidden_size],
-                                   "normalize_images": False, "share_features_extractor": True},
-                    device="cpu", verbose=0)
+    common = dict(n_steps=p.num_steps, batch_size=batch // p.num_minibatches, n_epochs=p.epochs, learning_rate=p.lr,
+                  gamma=p.gamma, gae_lambda=p.gae_lambda, clip_range=p.clip, ent_coef=p.entropy_coef,
+                  vf_coef=p.value_coef, max_grad_norm=p.max_grad_norm, seed=seed, device="cpu", verbose=0)
+    kw = {"features_extractor_class": SaavnEncoder, "normalize_images": False, "share_features_extractor": True}
+    if recurrent:
+        algo = ensure_sb3_contrib().RecurrentPPO
+        model = algo("MultiInputLstmPolicy", venv, **common, policy_kwargs={
+            **kw, "lstm_hidden_size": cfg.model.hidden_size, "n_lstm_layers": 1, "shared_lstm": True,
+            "enable_critic_lstm": False, "net_arch": []})
+    else:
+        model = sb3.PPO("MultiInputPolicy", venv, **common, policy_kwargs={**kw, "net_arch": [cfg.model.hidden_size]})
     prog = Progress()
 
     class Watch(BaseCallback):
@@ -183,11 +204,18 @@ def run_sb3(data, cfg, steps: int, seed: int) -> tuple[Progress, dict]:
             prog.update(self.num_timesteps)
 
     model.learn(total_timesteps=steps, callback=Watch())
+    state: dict = {}
+
+    def reset() -> None:
+        state.update(lstm=None, start=np.ones(1, dtype=bool))
 
     def act(obs) -> int:
-        action, _ = model.predict({k: np.asarray(v)[None] for k, v in obs.items()}, deterministic=False)
+        action, state["lstm"] = model.predict({k: np.asarray(v)[None] for k, v in obs.items()}, deterministic=False,
+                                              **({"state": state["lstm"], "episode_start": state["start"]}
+                                                 if recurrent else {}))
+        state["start"] = np.zeros(1, dtype=bool)
         return int(action[0])
-    return prog, {"act": act, "reset": lambda: None}
+    return prog, {"act": act, "reset": reset}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -197,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--test-episodes", type=int, default=50, help="test episodes per system (same for all)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads of every system (the cores)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--systems", default="saavn-local,sb3-ppo")
+    ap.add_argument("--systems", default="saavn-local,sb3-ppo,sb3-recurrent-ppo")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = build_config("tiny", "avn", args.steps, [], args.seed, "cpu", None)
@@ -212,10 +240,10 @@ def main(argv: list[str] | None = None) -> int:
             with tempfile.TemporaryDirectory() as d:
                 prog, pol = run_saavn_local(data, build_config("tiny", "avn", args.steps, [], args.seed, "cpu", None),
                                             args.steps, Path(d))
-        elif name == "sb3-ppo":
-            prog, pol = run_sb3(data, cfg, args.steps, args.seed)
+        elif name in ("sb3-ppo", "sb3-recurrent-ppo"):
+            prog, pol = run_sb3(data, cfg, args.steps, args.seed, recurrent=name == "sb3-recurrent-ppo")
         else:
-            raise SystemExit(f"error: unknown system {name!r} (saavn-local, sb3-ppo)")
+            raise SystemExit(f"error: unknown system {name!r} (saavn-local, sb3-ppo, sb3-recurrent-ppo)")
         wall = time.perf_counter() - t
         agg = score_gym(data, cfg.eval_split, cfg.env, pol["act"], pol["reset"], args.test_episodes)
         rows.append((name, prog.median_sps(), prog.t_sr, wall, agg["success"]["mean"], agg["spl"]["mean"]))
