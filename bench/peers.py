@@ -52,13 +52,14 @@ from saavn_common.run_config import build_config  # noqa: E402
 SR_WINDOW, SR_TARGET = 100, 0.9
 
 
-def ensure_sb3():
+def ensure(module: str, pip_name: str):
+    """Import ``module``, pip-installing ``pip_name`` first when it is missing (a bench-only peer library)."""
     try:
-        return importlib.import_module("stable_baselines3")
+        return importlib.import_module(module)
     except ImportError:
-        print("installing stable-baselines3 (bench only) ...", file=sys.stderr, flush=True)
-        subprocess.run([sys.executable, "-m", "pip", "install", "-q", "stable-baselines3>=2.3"], check=True)
-        return importlib.import_module("stable_baselines3")
+        print(f"installing {pip_name} (bench only) ...", file=sys.stderr, flush=True)
+        subprocess.run([sys.executable, "-m", "pip", "install", "-q", pip_name], check=True)
+        return importlib.import_module(module)
 
 
 class Progress:
@@ -139,21 +140,11 @@ def run_saavn_local(data, cfg, steps: int, out: Path) -> tuple[Progress, dict]:
     return prog, {"act": act, "reset": reset}
 
 
-def ensure_sb3_contrib():
-    ensure_sb3()
-    try:
-        return importlib.import_module("sb3_contrib")
-    except ImportError:
-        print("installing sb3-contrib (bench only) ...", file=sys.stderr, flush=True)
-        subprocess.run([sys.executable, "-m", "pip", "install", "-q", "sb3-contrib>=2.3"], check=True)
-        return importlib.import_module("sb3_contrib")
-
-
 def run_sb3(data, cfg, steps: int, seed: int, recurrent: bool = False) -> tuple[Progress, dict]:
     """SB3's PPO (MLP heads on saavn's encoder, no recurrent core), or with ``recurrent`` sb3-contrib's
     RecurrentPPO: the same encoder into one LSTM of saavn's hidden size shared by actor and critic (saavn's agent
     has one GRU feeding both heads), sequences cut at episode starts as saavn's GRU unroll does."""
-    sb3 = ensure_sb3()
+    sb3 = ensure("stable_baselines3", "stable-baselines3>=2.3")
     import gymnasium as gym
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
@@ -185,7 +176,7 @@ def run_sb3(data, cfg, steps: int, seed: int, recurrent: bool = False) -> tuple[
                   vf_coef=p.value_coef, max_grad_norm=p.max_grad_norm, seed=seed, device="cpu", verbose=0)
     kw = {"features_extractor_class": SaavnEncoder, "normalize_images": False, "share_features_extractor": True}
     if recurrent:
-        algo = ensure_sb3_contrib().RecurrentPPO
+        algo = ensure("sb3_contrib", "sb3-contrib>=2.3").RecurrentPPO
         model = algo("MultiInputLstmPolicy", venv, **common, policy_kwargs={
             **kw, "lstm_hidden_size": cfg.model.hidden_size, "n_lstm_layers": 1, "shared_lstm": True,
             "enable_critic_lstm": False, "net_arch": []})

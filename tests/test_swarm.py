@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -24,30 +23,13 @@ from pathlib import Path
 import pytest
 
 import compose_stack as cs
+from test_compose import JOINED, free_port, learner_updates, wait_for
 
 pytestmark = [pytest.mark.swarm, pytest.mark.slow, pytest.mark.timeout(1800)]
 
 STACK = "saavnst"
 RUN_ID = "stest"
-WAIT = float(os.environ.get("SAAVN_COMPOSE_WAIT_S", "420"))
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(what: str, pred, timeout_s: float = WAIT, every_s: float = 2.0):
-    end = time.monotonic() + timeout_s
-    while True:
-        got = pred()
-        if got:
-            return got
-        if time.monotonic() > end:
-            raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
-        time.sleep(every_s)
 
 
 class Swarm:
@@ -69,11 +51,9 @@ class Swarm:
         return res.stdout.splitlines()
 
     def learner_updates(self) -> list[tuple[int, int]]:
-        from test_compose import learner_updates
         return [u for cid in self.containers("learner") for u in learner_updates(self.logs(cid))]
 
     def joined(self, cid: str) -> tuple[str, int] | None:
-        from test_compose import JOINED
         m = next((m for ln in self.logs(cid) if (m := JOINED.search(ln))), None)
         return (m[1], int(m[2])) if m else None
 
