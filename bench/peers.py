@@ -8,6 +8,9 @@ same env-step budget and cores.
 Systems:
 * ``saavn local``: ``saavn train --local`` (LocalTrainer: VectorEnv, batched inference, joint PPO update), the
   tiny preset's nets (visual + audio CNN encoders, GRU core).
+* ``saavn-up``: ``saavn up --workers 2`` (router, learner, two sim workers, mutual TLS, synchronous pacing: the
+  distributed system on one machine; the evaluator idle), the same preset and nets; its steps/s and SR from the
+  learner's log (SR over the learner's 50-episode window).
 * ``sb3-recurrent-ppo``: sb3-contrib's RecurrentPPO, the same encoder into one LSTM of the preset's hidden size
   shared by actor and critic (the closest a user gets to saavn's GRU agent in the SB3 family).
   Installed by this bench (``pip install sb3-contrib``) when missing.
@@ -28,12 +31,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from collections import deque
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -103,7 +108,6 @@ def score_gym(data, split: str, env_cfg, act, reset_policy, episodes: int, seed:
 
 
 def run_saavn_local(data, cfg, steps: int, out: Path) -> tuple[Progress, dict]:
-    from saavn_common.rl.actor import act_agent
     from saavn_common.rl.train_local import LocalTrainer
 
     cfg.steps = steps
@@ -124,7 +128,13 @@ def run_saavn_local(data, cfg, steps: int, out: Path) -> tuple[Progress, dict]:
         return episodes
     trainer.actor.rollout = rollout
     trainer.run()
-    agent = trainer.agent.eval()
+    return prog, _recurrent_act(trainer.agent.eval())
+
+
+def _recurrent_act(agent) -> dict:
+    """``act`` / ``reset`` of a saavn AgentNet (GRU state carried across one episode's steps) for score_gym."""
+    from saavn_common.rl.actor import act_agent
+
     state = {}
 
     def reset() -> None:
@@ -137,7 +147,36 @@ def run_saavn_local(data, cfg, steps: int, out: Path) -> tuple[Progress, dict]:
         r = act_agent(agent, o, state["h"], state["m"])
         state["h"], state["m"] = r["hidden"], torch.ones(1)
         return int(r["action"][0])
-    return prog, {"act": act, "reset": reset}
+    return {"act": act, "reset": reset}
+
+
+LEARNER_LINE = re.compile(r"^(\S+ \S+) INFO saavn\.learner: v\d+ step (\d+)/\d+ .* SR (\S+) ")
+
+
+def run_saavn_up(data, data_root: str, steps: int, seed: int, threads: int, out: Path) -> tuple[Progress, dict]:
+    """``saavn up --preset tiny --variant avn --workers 2`` (router, learner, 2 sim workers over mutual TLS on this
+    machine; the evaluator idle until the end) → Progress from the learner's log (each update's time and steps;
+    its SR is the learner's 50-episode window) and the final checkpoint's policy."""
+    from saavn_common.device import resolve_device
+    from saavn_common.evaluation.tool import build_agent, load_source
+
+    cmd = [sys.executable, "-m", "services.app.cli", "up", "--preset", "tiny", "--variant", "avn", "--workers", "2",
+           "--steps", str(steps), "--seed", str(seed), "--out", str(out), "--data-root", data_root,
+           "--eval-every", "1000000", "--eval-envs", "clean", "--no-final-eval", "--set", f"ppo.threads={threads}"]
+    subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    prog = Progress()
+    prog.marks, first = [], None
+    for line in (out / "logs" / "learner.log").read_text().splitlines():
+        m = LEARNER_LINE.match(line)
+        if not m:
+            continue
+        t = datetime.strptime(m[1], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+        first = t if first is None else first
+        prog.marks.append((t, int(m[2])))
+        if prog.t_sr is None and float(m[3]) >= SR_TARGET:
+            prog.t_sr = t - first
+    src = load_source(out / "checkpoint.pt", resolve_device("cpu"))
+    return prog, _recurrent_act(build_agent(src, data, src.cfg.eval_split, resolve_device("cpu")))
 
 
 def run_sb3(data, cfg, steps: int, seed: int, recurrent: bool = False) -> tuple[Progress, dict]:
@@ -216,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--test-episodes", type=int, default=50, help="test episodes per system (same for all)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads of every system (the cores)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--systems", default="saavn-local,sb3-ppo,sb3-recurrent-ppo")
+    ap.add_argument("--systems", default="saavn-local,saavn-up,sb3-ppo,sb3-recurrent-ppo")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = build_config("tiny", "avn", args.steps, [], args.seed, "cpu", None)
@@ -231,10 +270,13 @@ def main(argv: list[str] | None = None) -> int:
             with tempfile.TemporaryDirectory() as d:
                 prog, pol = run_saavn_local(data, build_config("tiny", "avn", args.steps, [], args.seed, "cpu", None),
                                             args.steps, Path(d))
+        elif name == "saavn-up":
+            with tempfile.TemporaryDirectory() as d:
+                prog, pol = run_saavn_up(data, args.data_root, args.steps, args.seed, args.threads, Path(d) / "run")
         elif name in ("sb3-ppo", "sb3-recurrent-ppo"):
             prog, pol = run_sb3(data, cfg, args.steps, args.seed, recurrent=name == "sb3-recurrent-ppo")
         else:
-            raise SystemExit(f"error: unknown system {name!r} (saavn-local, sb3-ppo, sb3-recurrent-ppo)")
+            raise SystemExit(f"error: unknown system {name!r} (saavn-local, saavn-up, sb3-ppo, sb3-recurrent-ppo)")
         wall = time.perf_counter() - t
         agg = score_gym(data, cfg.eval_split, cfg.env, pol["act"], pol["reset"], args.test_episodes)
         rows.append((name, prog.median_sps(), prog.t_sr, wall, agg["success"]["mean"], agg["spl"]["mean"]))
