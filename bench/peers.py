@@ -179,13 +179,10 @@ def run_saavn_up(data, data_root: str, steps: int, seed: int, threads: int, out:
     return prog, _recurrent_act(build_agent(src, data, src.cfg.eval_split, resolve_device("cpu")))
 
 
-def run_sb3(data, cfg, steps: int, seed: int, recurrent: bool = False) -> tuple[Progress, dict]:
-    """SB3's PPO (MLP heads on saavn's encoder, no recurrent core), or with ``recurrent`` sb3-contrib's
-    RecurrentPPO: the same encoder into one LSTM of saavn's hidden size shared by actor and critic (saavn's agent
-    has one GRU feeding both heads), sequences cut at episode starts as saavn's GRU unroll does."""
+def _sb3_model(data, cfg, seed: int, recurrent: bool):
+    """SB3's PPO or sb3-contrib's RecurrentPPO on a DummyVecEnv of SaavnGymEnv, saavn's encoder, the preset's PPO."""
     sb3 = ensure("stable_baselines3", "stable-baselines3>=2.3")
     import gymnasium as gym
-    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -221,6 +218,16 @@ def run_sb3(data, cfg, steps: int, seed: int, recurrent: bool = False) -> tuple[
             "enable_critic_lstm": False, "net_arch": []})
     else:
         model = sb3.PPO("MultiInputPolicy", venv, **common, policy_kwargs={**kw, "net_arch": [cfg.model.hidden_size]})
+    return model
+
+
+def run_sb3(data, cfg, steps: int, seed: int, recurrent: bool = False) -> tuple[Progress, dict]:
+    """SB3's PPO (MLP heads on saavn's encoder, no recurrent core), or with ``recurrent`` sb3-contrib's
+    RecurrentPPO: the same encoder into one LSTM of saavn's hidden size shared by actor and critic (saavn's agent
+    has one GRU feeding both heads), sequences cut at episode starts as saavn's GRU unroll does."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    model = _sb3_model(data, cfg, seed, recurrent)
     prog = Progress()
 
     class Watch(BaseCallback):
