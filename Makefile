@@ -19,12 +19,20 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 # Main job on the embedded default: tiny procedural data (resumable: skipped once complete), then the distributed
-# run on this machine (router, learner, 2 sim workers, evaluator as processes over Zenoh; ~8 min on 2 cores) and
+# run on this machine (router, learner, 2 sim workers, evaluator as processes over Zenoh; ~5 min on 2 cores) and
 # the final evaluation table (clean and each attacked environment). Re-running continues/finishes the same run.
-STEPS ?= 150000
+# AVN (the paper's undefended agent) by default: it learns within minutes here and the final table shows it collapse
+# under the sound attackers. SAAVN:PVC learns later (its learner update is ~3x slower and it sits at SR 0 for ~100 k
+# steps): `make run VARIANT=saavn:PVC STEPS=150000 RUN=runs/quickstart-pvc` (about 15 minutes on 2 cores).
+VARIANT ?= avn
+STEPS ?= 100000
+# the evaluator scores the validation split (8 episodes per env) every EVAL_EVERY versions, not every 5: on 2 cores
+# its rollouts took half the CPU from training
+EVAL_EVERY ?= 100
 run: $(STAMP)
 	$(BIN)/saavn data make --preset tiny --out $(DATA)
-	$(BIN)/saavn up --preset tiny --variant saavn:PVC --workers 2 --steps $(STEPS) --data-root $(DATA) --out $(RUN) --resume
+	$(BIN)/saavn up --preset tiny --variant $(VARIANT) --workers 2 --steps $(STEPS) --data-root $(DATA) --out $(RUN) \
+	  --eval-every $(EVAL_EVERY) --resume
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q -m "not slow and not learning and not faults and not compose and not browser and not slurm and not swarm" tests
