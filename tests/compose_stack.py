@@ -16,6 +16,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 DEPLOY = ROOT / "deploy"
 CACHE = Path(os.environ.get("SAAVN_COMPOSE_CACHE", "/var/cache/saavn-compose-test"))
@@ -90,6 +92,15 @@ class Daemon:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
         self.proc = None
+
+
+def running_daemon(test: str) -> Daemon:
+    """A reachable engine for ``test`` (its name, in the skip line), or the test skips saying why there is none."""
+    d = Daemon()
+    why = d.ensure()
+    if why:
+        pytest.skip(f"{test}: {why}")
+    return d
 
 
 def compose_command(docker: str) -> list[str] | None:

@@ -79,10 +79,7 @@ class Stages:
 
 @pytest.fixture(scope="module")
 def docker():
-    d = cs.Daemon()
-    why = d.ensure()
-    if why:
-        pytest.skip(f"compose test: {why}")
+    d = cs.running_daemon("compose test")
     compose = cs.compose_command(d.docker)
     if compose is None:
         d.close()

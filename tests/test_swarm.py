@@ -76,15 +76,15 @@ class Swarm:
         return left
 
 
+def swarm_state(docker: str) -> str:
+    return subprocess.run([docker, "info", "--format", "{{.Swarm.LocalNodeState}}"], capture_output=True,
+                          text=True, timeout=30).stdout.strip()
+
+
 @pytest.fixture(scope="module")
 def swarm_engine():
-    d = cs.Daemon()
-    why = d.ensure()
-    if why:
-        pytest.skip(f"swarm test: {why}")
-    state = subprocess.run([d.docker, "info", "--format", "{{.Swarm.LocalNodeState}}"], capture_output=True,
-                           text=True, timeout=30).stdout.strip()
-    ours = state != "active"
+    d = cs.running_daemon("swarm test")
+    ours = swarm_state(d.docker) != "active"
     if ours:
         res = subprocess.run([d.docker, "swarm", "init", "--advertise-addr", "127.0.0.1"], capture_output=True,
                              text=True, timeout=120)
@@ -94,9 +94,7 @@ def swarm_engine():
     yield d
     if ours:  # leave the engine as we found it
         subprocess.run([d.docker, "swarm", "leave", "--force"], capture_output=True, timeout=120)
-        left = subprocess.run([d.docker, "info", "--format", "{{.Swarm.LocalNodeState}}"], capture_output=True,
-                              text=True, timeout=30).stdout.strip()
-        assert left == "inactive", left
+        assert swarm_state(d.docker) == "inactive"
     d.close()
 
 

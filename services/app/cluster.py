@@ -106,6 +106,11 @@ class UpOptions:
     progress_every_s: float = 5.0
     """without a terminal: seconds between progress lines (a terminal gets one line rewritten in place)."""
 
+    @property
+    def all_workers(self) -> int:
+        """every sim worker of the run: this machine's and the remote ones."""
+        return self.workers + self.remote_workers
+
 
 def cpu_split(pin: bool) -> tuple[tuple[int, ...], tuple[int, ...]]:
     """(learner CPUs, everyone else's) for ``--pin-cpus``: the learner gets the last CPU this process may use, the
@@ -182,16 +187,15 @@ def learner_options(o: UpOptions, run_id: str, data_root: Path, out: Path):
 
     sets = list(o.overrides)
     keys = {s.split("=", 1)[0].strip() for s in sets}
-    total = o.workers + o.remote_workers
     if "dist.chunks_per_update" not in keys:
-        sets.insert(0, f"dist.chunks_per_update={total}")
+        sets.insert(0, f"dist.chunks_per_update={o.all_workers}")
     if o.num_envs is not None and "dist.envs_per_worker" not in keys:
         # --num-envs is environments per worker: the run config's one owner of that number is
         # dist.envs_per_worker, which the learner counts updates with and serves to the workers (their K)
         sets.insert(0, f"dist.envs_per_worker={o.num_envs}")
     return LearnerOptions(run_id=run_id, data_root=data_root, out=out, variant=o.variant, steps=o.steps,
                           preset=o.preset, seed=o.seed, device=o.device, set=sets, config=o.config_file,
-                          resume=o.resume, expect_workers=total)
+                          resume=o.resume, expect_workers=o.all_workers)
 
 
 def check_counts(opts: UpOptions) -> None:
@@ -312,7 +316,7 @@ class Cluster:
         self._write_manifest()
         self.session = open_session(operator_bus_config(self.endpoint, self.certs, self.opts.insecure))
         self.bus = RunBus(self.session, self.run_id)
-        self.watch = BusWatch(self.bus, self.opts.workers + self.opts.remote_workers, self.opts.steps)
+        self.watch = BusWatch(self.bus, self.opts.all_workers, self.opts.steps)
         remote = f" + {self.opts.remote_workers} remote" if self.opts.remote_workers else ""
         print(f"saavn up: run {self.run_id}, {self.opts.workers}{remote} worker(s), router {self.endpoint}, "
               f"logs in {self.out / 'logs'}", file=sys.stderr, flush=True)
