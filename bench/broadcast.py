@@ -32,8 +32,8 @@ import msgpack
 import numpy as np
 import torch
 
-from saavn_common.bus import codec, keys, wire
-from saavn_common.bus.channels import RunBus
+from saavn_common.bus import codec, wire
+from saavn_common.bus.channels import WEIGHTS, RunBus
 from saavn_common.bus.wire import Expect, Weights
 
 MODES = ("baseline", "shm", "views", "float16")
@@ -99,7 +99,7 @@ def subscriber(session, obs: dict, heads: dict) -> None:
             (old_load if mode[0] in OLD else load_arrays)(m, w.tensors[k])
         print("RECV " + json.dumps([w.version, t0, t1, t2, time.time()]), flush=True)
 
-    session.declare_subscriber(keys.weights("bench"), on_sample)
+    session.declare_subscriber(WEIGHTS.key_for("bench"), on_sample)
     print("READY", flush=True)
     for line in sys.stdin:  # "MODE <name>" before each broadcast; EOF: stop
         mode[0] = line.split()[1]

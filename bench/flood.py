@@ -33,11 +33,11 @@ SETS = ["ppo.num_steps=16", "ppo.epochs=1", "env.max_steps=60", "dist.chunks_per
 
 def flooder(endpoint: str, run_id: str, seconds: float) -> None:
     """Child process: garbage on the chunk key as a sim worker; prints how many messages it put."""
-    from saavn_common.bus import keys
+    from saavn_common.bus.channels import CHUNKS
     from saavn_common.bus.session import BusConfig, open_session
 
     session = open_session(BusConfig(connect=[endpoint], role="sim_worker"))
-    pub = session.declare_publisher(keys.chunks(run_id, "flood"))
+    pub = session.declare_publisher(CHUNKS.key_for(run_id, worker_id="flood"))
     n, end = 0, time.monotonic() + seconds
     while time.monotonic() < end:
         pub.put(b"\x93garbage!" + n.to_bytes(4, "little"))

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from saavn_common.bus import keys
-from saavn_common.bus.channels import RunBus
+from saavn_common.bus.channels import CHUNKS, RunBus
 from saavn_common.bus.session import BusConfig, check_endpoint, free_port, open_session
 from saavn_common.bus.wire import Heartbeat, TrajectoryChunk, Weights, decode
 from saavn_common.errors import ConfigError
@@ -91,7 +91,7 @@ def test_router_relays_chunks_weights_and_queries():
             arrived.wait(0.2)
         assert got, "chunk never reached the subscriber"
         key, payload = got[0]
-        assert key == keys.chunks("run1", "w-0") and keys.last_chunk(key) == "w-0"
+        assert key == CHUNKS.key_for("run1", worker_id="w-0") and keys.last_chunk(key) == "w-0"
         assert_chunks_equal(chunk, decode(payload, TrajectoryChunk, spec=spec, run_id="run1"))
 
         assert wait_for(lambda: (bus_a.heartbeat(Heartbeat(run_id="run1", role="sim_worker", id="w-0", seq=0))

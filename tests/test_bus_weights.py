@@ -95,8 +95,7 @@ def test_weights_over_shared_memory_and_the_fallback_to_the_link():
 
     import zenoh
 
-    from saavn_common.bus import keys
-    from saavn_common.bus.channels import RunBus
+    from saavn_common.bus.channels import WEIGHTS, RunBus
     from saavn_common.bus.session import BusConfig, free_port, open_session
     from saavn_common.bus.shm import ShmStager
 
@@ -117,7 +116,7 @@ def test_weights_over_shared_memory_and_the_fallback_to_the_link():
                     done.set()
             return cb
         for shm, s in subs.items():
-            s.declare_subscriber(keys.weights("r"), on(shm))
+            s.declare_subscriber(WEIGHTS.key_for("r"), on(shm))
         bus = RunBus(pub, "r")
         time.sleep(1.0)
         rng = np.random.default_rng(0)

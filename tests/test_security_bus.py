@@ -18,7 +18,7 @@ import zenoh
 from proc_lines import Lines
 from saavn_common.bus import keys
 from saavn_common.bus.certs import make_certs
-from saavn_common.bus.channels import RunBus
+from saavn_common.bus.channels import HEARTBEATS, WEIGHTS_LATEST, RunBus
 from saavn_common.bus.session import BusConfig, free_port, open_session
 from saavn_common.bus.wire import Control, RunConfig, Weights, decode, encode
 from saavn_common.errors import ConfigError
@@ -123,8 +123,8 @@ def test_worker_cannot_put_weights_control_or_others_heartbeats(router):
         rogue = bus["sim_worker"]
         rogue.publish_weights(forged_w)
         rogue.send_control(Control(run_id=RUN, command="stop", target="all"))
-        sessions["sim_worker"].put(keys.heartbeat(RUN, "learner", "learner-0"), b"forged learner heartbeat")
-        sessions["sim_worker"].put(keys.weights_latest(RUN), encode(forged_w))
+        sessions["sim_worker"].put(HEARTBEATS.key_for(RUN, role="learner", id="learner-0"), b"forged learner heartbeat")
+        sessions["sim_worker"].put(WEIGHTS_LATEST.key_for(RUN), encode(forged_w))
         # what the legitimate identities send does arrive (so "nothing seen" above means refused, not slow)
         real_w = Weights(run_id=RUN, version=1, tensors={"agent": {"w": np.zeros(4, np.float32)}})
         bus["learner"].publish_weights(real_w)

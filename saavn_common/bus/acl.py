@@ -8,8 +8,8 @@ expression: a subscription on ``saavn/**`` is not inside ``saavn/*/weights`` and
 Direction is the router's: ``ingress`` = what a role sends in (its puts, declarations, queries, replies),
 ``egress`` = what the router hands to it (samples of its subscriptions, queries to its queryables, replies).
 
-What the rules say (``saavn/<any run>/`` prefix omitted; the table is ``POLICY`` below, docs/security.md has it
-as a table): the learner puts weights and its heartbeats, receives chunks, heartbeats and Control, and serves
+What the rules say (``saavn/<any run>/`` prefix omitted; ``POLICY`` below, derived from the messages' routes;
+docs/security.md has it as a table): the learner puts weights and its heartbeats, receives chunks, heartbeats and Control, and serves
 ``config`` and ``weights/latest``; a sim worker puts chunks and its heartbeats, receives weights, the learner's
 heartbeats and Control, and asks ``config`` / ``weights/latest``; the evaluator the same but puts ``eval/*``
 instead of chunks; the operator puts Control, receives heartbeats and eval results, and may ask; the router's own
@@ -36,47 +36,14 @@ from __future__ import annotations
 
 from typing import Any
 
+from . import wire
+from .routes import policy
+
 RUN = "saavn/*"  # any run id: one router may carry several runs of the same CA
 
-# role -> what it may do; keys relative to saavn/<run>/
-POLICY: dict[str, dict[str, tuple[str, ...]]] = {
-    "learner": {
-        "put": ("weights", "heartbeat/learner/*"),
-        "announce": ("weights", "heartbeat/**"),
-        "subscribe": ("chunks/*", "heartbeat/**", "control/*"),
-        "receive": ("chunks/*", "heartbeat/**", "control/*"),
-        "serve": ("config", "weights/latest", "join"),
-        "ask": (),
-        "token": ("alive/learner/*",),
-        "watch": ("alive/sim_worker/*",),
-    },
-    "sim_worker": {
-        "put": ("chunks/*", "heartbeat/sim_worker/*"),
-        "announce": ("chunks/*", "heartbeat/**"),
-        "subscribe": ("weights", "heartbeat/**", "control/*"),
-        "receive": ("weights", "heartbeat/learner/*", "control/*"),
-        "serve": (),
-        "ask": ("config", "weights/latest", "join"),
-        "token": ("alive/sim_worker/*",),
-    },
-    "evaluator": {
-        "put": ("eval/*", "heartbeat/evaluator/*"),
-        "announce": ("eval/*", "heartbeat/**"),
-        "subscribe": ("weights", "heartbeat/**", "control/*"),
-        "receive": ("weights", "heartbeat/learner/*", "control/*"),
-        "serve": (),
-        "ask": ("config", "weights/latest"),
-        "token": ("alive/evaluator/*",),
-    },
-    "operator": {
-        "put": ("control/*",),
-        "announce": ("control/*",),
-        "subscribe": ("heartbeat/**", "eval/*"),
-        "receive": ("heartbeat/**", "eval/*"),
-        "serve": (),
-        "ask": ("config", "weights/latest"),
-    },
-}
+# role -> what it may do; keys relative to saavn/<run>/. Derived from the ROUTES each message class declares
+# (wire.py) and the liveliness TOKENS (routes.py): a new message's route is its access rule.
+POLICY: dict[str, dict[str, tuple[str, ...]]] = policy(wire.ROUTES)
 
 # (policy column, zenoh message, flow at the router)
 _GRANTS = (

@@ -50,17 +50,8 @@ DTYPES: dict[str, np.dtype] = {
 _DTYPE_NAMES = {dt: name for name, dt in DTYPES.items()}
 MAX_NDIM = 8
 
-# Hard upper bounds per message type (bytes). A chunk's own bound is tightened by its ChunkSpec.
-LIMITS: dict[str, int] = {
-    "chunk": 512 << 20,
-    "weights": 1 << 30,
-    "heartbeat": 64 << 10,
-    "eval": 1 << 20,
-    "control": 64 << 10,
-    "run_config": 512 << 10,
-    "join": 4 << 10,
-    "join_grant": 4 << 10,
-}
+# A chunk may never exceed this, whatever its ChunkSpec says (each message's own bound: its LIMIT, wire.py).
+CHUNK_LIMIT = 512 << 20
 MAX_SCALARS = 256      # entries in a scalar map (meta, counters, metrics, episode dicts)
 MAX_STR = 1024         # characters in any string value
 
@@ -319,4 +310,4 @@ class ChunkSpec:
 
     def max_bytes(self) -> int:
         # Arrays at max_envs, plus room for msgpack framing and the finished-episode metric dicts (~512 B each).
-        return min(LIMITS["chunk"], self.nbytes(self.max_envs) + (64 << 10) + self.max_episodes * 512)
+        return min(CHUNK_LIMIT, self.nbytes(self.max_envs) + (64 << 10) + self.max_episodes * 512)

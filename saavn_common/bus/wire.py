@@ -19,18 +19,19 @@ import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, ClassVar, Mapping, TypeVar
+from typing import Any, ClassVar, Mapping, TypeVar
 
 import msgpack
 import numpy as np
 
-from .codec import (DTYPES, LIMITS, REASONS, WireError, arrays_map, check_float, check_id, check_int,  # noqa: F401
+from .codec import (DTYPES, REASONS, WireError, arrays_map, check_float, check_id, check_int,  # noqa: F401
                     check_scalars, check_str, decode_array, encode_array, finite, get_arrays,
                     plain_map, same_keys)
 from .codec import AGENT_ARRAYS, ATTACKER_ARRAYS, CHUNK_ARRAYS, ChunkSpec  # noqa: F401
 from .codec import expect as expect_shape
 from .chunkcheck import validate_chunk
-from .zerocopy import packb, unpack_views
+from .routes import Route
+from .zerocopy import as_bytes, packb, unpack_views
 
 SCHEMA_VERSION = 4  # 3: chunks in the Batch layout, typed heartbeat/control/weights fields; 4: worker lives (join)
 #                                                                                  and on-demand request ids
@@ -42,6 +43,10 @@ class Message(abc.ABC):
     ``from_wire(obj, ctx)`` checks every field (``ctx`` carries what the receiver validates against)."""
 
     TYPE: ClassVar[str]
+    LIMIT: ClassVar[int]
+    """the largest encoding accepted, in bytes (a chunk's own bound is tightened by its ChunkSpec)."""
+    ROUTES: ClassVar[tuple[Route, ...]] = ()
+    """where it travels and who may send / receive it (routes.py); a reply-only message has none."""
 
     @abc.abstractmethod
     def to_wire(self) -> dict[str, Any]:
@@ -73,6 +78,8 @@ class TrajectoryChunk(Message):
     """T steps of B environments from one worker, sampled with policy ``policy_version`` (see ChunkSpec)."""
 
     TYPE: ClassVar[str] = "chunk"
+    LIMIT: ClassVar[int] = 512 << 20
+    ROUTES: ClassVar[tuple[Route, ...]] = (Route("chunks/{worker_id}", "bulk", send=("sim_worker",), hear=("learner",)),)
     run_id: str
     worker_id: str
     seq: int
@@ -138,6 +145,11 @@ class Weights(Message):
     entries to float16 on the wire (``dist.weights_dtype``); a template that wants float32 accepts them."""
 
     TYPE: ClassVar[str] = "weights"
+    LIMIT: ClassVar[int] = 1 << 30
+    ROUTES: ClassVar[tuple[Route, ...]] = (
+        Route("weights", "bulk_high", send=("learner",), hear=("sim_worker", "evaluator")),
+        Route("weights/latest", "query", send=("learner",), hear=("sim_worker", "evaluator", "operator")),
+    )
     run_id: str
     version: int
     tensors: dict[str, dict[str, np.ndarray]]
@@ -207,6 +219,10 @@ class Heartbeat(Message):
     peer acts on is a typed field."""
 
     TYPE: ClassVar[str] = "heartbeat"
+    LIMIT: ClassVar[int] = 64 << 10
+    ROUTES: ClassVar[tuple[Route, ...]] = (Route("heartbeat/{role}/{id}", "lossy", send=("learner", "sim_worker", "evaluator"),
+                  hear=("learner", "sim_worker", "evaluator", "operator"), sub="heartbeat/**",
+                  narrow={"sim_worker": "heartbeat/learner/*", "evaluator": "heartbeat/learner/*"}),)
     run_id: str
     role: str
     id: str
@@ -258,6 +274,8 @@ class EvalResult(Message):
     """Scores of one policy version in one environment (clean or an attacker setting) on one split."""
 
     TYPE: ClassVar[str] = "eval"
+    LIMIT: ClassVar[int] = 1 << 20
+    ROUTES: ClassVar[tuple[Route, ...]] = (Route("eval/{env}", "interactive_low", send=("evaluator",), hear=("operator",)),)
     run_id: str
     policy_version: int
     split: str
@@ -296,6 +314,9 @@ class Control(Message):
     ``envs`` (comma list) and ``episodes`` (empty / 0: the evaluator's own)."""
 
     TYPE: ClassVar[str] = "control"
+    LIMIT: ClassVar[int] = 64 << 10
+    ROUTES: ClassVar[tuple[Route, ...]] = (Route("control/{target}", "interactive_high", send=("operator",),
+                  hear=("learner", "sim_worker", "evaluator")),)
     run_id: str
     command: str
     target: str = "all"
@@ -333,6 +354,8 @@ class RunConfig(Message):
     ``config`` queryable; the receiver validates the content with its own dataclass (``config.from_dict``)."""
 
     TYPE: ClassVar[str] = "run_config"
+    LIMIT: ClassVar[int] = 512 << 10
+    ROUTES: ClassVar[tuple[Route, ...]] = (Route("config", "query", send=("learner",), hear=("sim_worker", "evaluator", "operator")),)
     run_id: str
     config: str
     created: float = field(default_factory=time.time)
@@ -362,6 +385,8 @@ class JoinRequest(Message):
     new learner epoch. ``worker_id`` is the worker's label (its chunks' key and display name)."""
 
     TYPE: ClassVar[str] = "join"
+    LIMIT: ClassVar[int] = 4 << 10
+    ROUTES: ClassVar[tuple[Route, ...]] = (Route("join", "query", send=("learner",), hear=("sim_worker",)),)  # -> JoinGrant
     run_id: str
     worker_id: str
     created: float = field(default_factory=time.time)
@@ -381,6 +406,7 @@ class JoinGrant(Message):
     the asker and only the learner receives chunks, so no other peer learns it (docs/security.md)."""
 
     TYPE: ClassVar[str] = "join_grant"
+    LIMIT: ClassVar[int] = 4 << 10
     run_id: str
     worker_id: str
     token: str
@@ -401,6 +427,8 @@ class JoinGrant(Message):
 # The decode dispatch table: wire tag -> message class (its fields are what the map must hold, exactly).
 MESSAGE_TYPES: dict[str, type[Message]] = {c.TYPE: c for c in (TrajectoryChunk, Weights, Heartbeat, EvalResult, Control,
                                                                 RunConfig, JoinRequest, JoinGrant)}
+MAX_LIMIT = max(c.LIMIT for c in MESSAGE_TYPES.values())
+ROUTES: list[Route] = [r for c in MESSAGE_TYPES.values() for r in c.ROUTES]   # every key of the bus
 _FIELDS = {tag: {f.name for f in dataclasses.fields(cls)} for tag, cls in MESSAGE_TYPES.items()}  # type: ignore
 
 
@@ -411,24 +439,9 @@ def encode(msg: Message) -> bytes:
     body["v"] = SCHEMA_VERSION
     body["type"] = msg.TYPE
     data = packb(body)  # msgpack.packb's bytes, each array copied once (zerocopy.py)
-    if len(data) > LIMITS[msg.TYPE]:
-        raise WireError("too_large", f"{msg.TYPE} of {len(data)} bytes > limit {LIMITS[msg.TYPE]}")
+    if len(data) > msg.LIMIT:
+        raise WireError("too_large", f"{msg.TYPE} of {len(data)} bytes > limit {msg.LIMIT}")
     return data
-
-
-def _as_bytes(data: Any, copy: bool = True) -> bytes | memoryview:
-    """The payload as bytes; ``copy=False`` passes bytearray/memoryview through (views are taken read-only)."""
-    if isinstance(data, bytes):
-        return data
-    if isinstance(data, (bytearray, memoryview)):
-        if copy:
-            return bytes(data)
-        mv = memoryview(data)
-        return mv if mv.format == "B" and mv.ndim == 1 else (mv.cast("B") if mv.c_contiguous else bytes(mv))
-    to_bytes: Callable[[], bytes] | None = getattr(data, "to_bytes", None)  # zenoh.ZBytes, without importing zenoh
-    if callable(to_bytes):
-        return to_bytes()
-    raise WireError("malformed", f"payload of type {type(data).__name__} is not bytes")
 
 
 def decode(data: Any, expect: type[M] | None = None, *, spec: ChunkSpec | None = None, run_id: str | None = None,
@@ -437,9 +450,9 @@ def decode(data: Any, expect: type[M] | None = None, *, spec: ChunkSpec | None =
     rejects messages of other runs. Raises WireError (never anything else) on bad input. With ``expect=Weights``
     the arrays are read-only views into ``data`` (no copy of the ~32 MB; they keep ``data`` alive)."""
     views = expect is Weights
-    data = _as_bytes(data, copy=not views)
+    data = as_bytes(data, copy=not views)
     limit = spec.max_bytes() if (spec is not None and expect in (None, TrajectoryChunk)) else (
-        LIMITS[expect.TYPE] if expect is not None else max(LIMITS.values()))
+        expect.LIMIT if expect is not None else MAX_LIMIT)
     if len(data) > limit:
         raise WireError("too_large", f"{len(data)} bytes > limit {limit}")
     try:
@@ -459,8 +472,8 @@ def decode(data: Any, expect: type[M] | None = None, *, spec: ChunkSpec | None =
         raise WireError("wrong_type", f"unknown message type {str(tag)[:32]!r}")
     if expect is not None and cls is not expect:
         raise WireError("wrong_type", f"got a {tag} message, expected {expect.TYPE}")
-    if cls.TYPE != "chunk" and len(data) > LIMITS[cls.TYPE]:
-        raise WireError("too_large", f"{tag} of {len(data)} bytes > limit {LIMITS[cls.TYPE]}")
+    if cls.TYPE != "chunk" and len(data) > cls.LIMIT:
+        raise WireError("too_large", f"{tag} of {len(data)} bytes > limit {cls.LIMIT}")
     same_keys(obj, _FIELDS[tag], tag)
     try:
         msg = cls.from_wire(obj, Expect(spec, template))

@@ -16,7 +16,7 @@ machine that was ~65 ms to pack and ~20 ms per subscriber to unpack. Here:
 from __future__ import annotations
 
 import struct
-from typing import Any
+from typing import Any, Callable
 
 import msgpack
 
@@ -154,3 +154,18 @@ def unpack_views(data: bytes | bytearray | memoryview) -> Any:
     if r.pos != r.end:
         raise WireError("malformed", f"{r.end - r.pos} trailing bytes after the message")
     return obj
+
+
+def as_bytes(data: Any, copy: bool = True) -> bytes | memoryview:
+    """A payload as bytes; ``copy=False`` passes bytearray/memoryview through (views are taken read-only)."""
+    if isinstance(data, bytes):
+        return data
+    if isinstance(data, (bytearray, memoryview)):
+        if copy:
+            return bytes(data)
+        mv = memoryview(data)
+        return mv if mv.format == "B" and mv.ndim == 1 else (mv.cast("B") if mv.c_contiguous else bytes(mv))
+    to_bytes: Callable[[], bytes] | None = getattr(data, "to_bytes", None)  # zenoh.ZBytes, without importing zenoh
+    if callable(to_bytes):
+        return to_bytes()
+    raise WireError("malformed", f"payload of type {type(data).__name__} is not bytes")
