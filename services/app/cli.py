@@ -16,6 +16,7 @@ COMMAND_MODULES = [
     "services.app.train_cli",
     "services.app.report",
     "services.app.bus_cli",
+    "services.app.bus_tail",
     "services.app.cluster_cli",
     "services.app.join",
     "services.app.config_cli",
