@@ -311,3 +311,28 @@ class ChunkSpec:
     def max_bytes(self) -> int:
         # Arrays at max_envs, plus room for msgpack framing and the finished-episode metric dicts (~512 B each).
         return min(CHUNK_LIMIT, self.nbytes(self.max_envs) + (64 << 10) + self.max_episodes * 512)
+
+
+def one_of(value: Any, where: str, allowed: tuple[str, ...]) -> str:
+    value = check_str(value, where, 32)
+    if value not in allowed:
+        raise WireError("bad_field", f"{where}: {value!r} is not one of {', '.join(allowed)}")
+    return value
+
+
+NARROWS = {DTYPES["float16"]: DTYPES["float32"]}
+"""wire dtype -> the parameter dtype it may stand for in weights (``dist.weights_dtype = "float16"``)."""
+
+
+def check_template(tensors: Mapping[str, Mapping[str, np.ndarray]],
+                   template: Mapping[str, Mapping[str, tuple[tuple[int, ...], Any]]]) -> None:
+    """Weights hold exactly the template's networks and parameters, each of its shape and dtype (float16 on the
+    wire stands for a float32 parameter)."""
+    same_keys(tensors, template, "tensors")
+    for net, names in template.items():
+        same_keys(tensors[net], names, f"tensors[{net}]")
+        for name, (shape, dtype) in names.items():
+            arr, want = tensors[net][name], np.dtype(dtype)
+            if want == NARROWS.get(arr.dtype):
+                want = arr.dtype
+            expect(arr, f"tensors[{net}][{name}]", tuple(shape), want)

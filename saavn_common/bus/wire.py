@@ -24,11 +24,10 @@ from typing import Any, ClassVar, Mapping, TypeVar
 import msgpack
 import numpy as np
 
-from .codec import (DTYPES, REASONS, WireError, arrays_map, check_float, check_id, check_int,  # noqa: F401
-                    check_scalars, check_str, decode_array, encode_array, finite, get_arrays,
-                    plain_map, same_keys)
+from .codec import (DTYPES, NARROWS, REASONS, WireError, arrays_map, check_float, check_id, check_int,  # noqa: F401
+                    check_scalars, check_str, check_template, decode_array, encode_array, finite, get_arrays,
+                    one_of, plain_map, same_keys)
 from .codec import AGENT_ARRAYS, ATTACKER_ARRAYS, CHUNK_ARRAYS, ChunkSpec  # noqa: F401
-from .codec import expect as expect_shape
 from .chunkcheck import validate_chunk
 from .routes import Route
 from .zerocopy import as_bytes, packb, unpack_views
@@ -184,29 +183,11 @@ class Weights(Message):
                 epoch=check_int(obj["epoch"], "epoch"), tensors=out, steps=check_int(obj["steps"], "steps"),
                 update=check_int(obj["update"], "update"), created=check_float(obj["created"], "created"))
         if ctx.template is not None:
-            same_keys(w.tensors, ctx.template, "tensors")
-            for net, names in ctx.template.items():
-                same_keys(w.tensors[net], names, f"tensors[{net}]")
-                for name, (shape, dtype) in names.items():
-                    arr, want = w.tensors[net][name], np.dtype(dtype)
-                    if want == NARROWS.get(arr.dtype):  # float16 on the wire for a float32 parameter
-                        want = arr.dtype
-                    expect_shape(arr, f"tensors[{net}][{name}]", tuple(shape), want)
+            check_template(w.tensors, ctx.template)
         return w
 
     def nbytes(self) -> int:
         return sum(a.nbytes for sd in self.tensors.values() for a in sd.values())
-
-
-NARROWS = {DTYPES["float16"]: DTYPES["float32"]}
-"""wire dtype -> the parameter dtype it may stand for in weights (``dist.weights_dtype = "float16"``)."""
-
-
-def _one_of(value: Any, where: str, allowed: tuple[str, ...]) -> str:
-    value = check_str(value, where, 32)
-    if value not in allowed:
-        raise WireError("bad_field", f"{where}: {value!r} is not one of {', '.join(allowed)}")
-    return value
 
 
 ROLES = ("sim_worker", "learner", "evaluator", "router", "cluster")
@@ -257,9 +238,9 @@ class Heartbeat(Message):
     def from_wire(cls, obj: dict, ctx: Expect) -> "Heartbeat":
         if type(obj["done"]) is not bool:
             raise WireError("bad_field", "done: expected a boolean")
-        return cls(run_id=check_id(obj["run_id"], "run_id"), role=_one_of(obj["role"], "role", ROLES),
+        return cls(run_id=check_id(obj["run_id"], "run_id"), role=one_of(obj["role"], "role", ROLES),
                    id=check_id(obj["id"], "id"), seq=check_int(obj["seq"], "seq"),
-                   status=_one_of(obj["status"], "status", STATUSES),
+                   status=one_of(obj["status"], "status", STATUSES),
                    policy_version=check_int(obj["policy_version"], "policy_version", lo=-1),
                    epoch=check_int(obj["epoch"], "epoch"), steps=check_int(obj["steps"], "steps"),
                    steps_target=check_int(obj["steps_target"], "steps_target"), done=obj["done"],
@@ -334,7 +315,7 @@ class Control(Message):
 
     @classmethod
     def from_wire(cls, obj: dict, ctx: Expect) -> "Control":
-        return cls(run_id=check_id(obj["run_id"], "run_id"), command=_one_of(obj["command"], "command", COMMANDS),
+        return cls(run_id=check_id(obj["run_id"], "run_id"), command=one_of(obj["command"], "command", COMMANDS),
                    target=check_id(obj["target"], "target"), split=check_str(obj["split"], "split", 128),
                    envs=check_str(obj["envs"], "envs", 512), episodes=check_int(obj["episodes"], "episodes"),
                    seq=check_int(obj["seq"], "seq"), issued_at=check_float(obj["issued_at"], "issued_at"),
