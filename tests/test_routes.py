@@ -8,15 +8,15 @@ from typing import ClassVar
 
 import pytest
 
-from saavn_common.bus import acl, keys, wire
+from saavn_common.bus import acl, wire
 from saavn_common.bus.channels import QOS, RunBus
 from saavn_common.bus.session import BusConfig, open_session
 from saavn_common.bus.routes import QOS as QOS_NAMES
-from saavn_common.bus.routes import TOKENS, Route, policy
+from saavn_common.bus.routes import TOKENS, Route, key_table, policy
 from saavn_common.errors import ConfigError
 
-# The access list as it stood when it was a hand-written table (acl.py before the routes): the derivation must
-# grant exactly this, column for column, or the router's rules changed.
+# The access list as it stood when it was a hand-written table (acl.py before the routes): derived from the routes of
+# the messages it covered, it must grant exactly this, column for column (messages added since add their own keys).
 SHIPPED = {
     "learner": {"put": {"weights", "heartbeat/learner/*"}, "announce": {"weights", "heartbeat/**"},
                 "subscribe": {"chunks/*", "heartbeat/**", "control/*"},
@@ -35,15 +35,22 @@ SHIPPED = {
 }
 
 
-def test_access_list_derived_from_routes_grants_exactly_the_shipped_rules():
-    got = {role: {col: set(keys_) for col, keys_ in cols.items()} for role, cols in acl.POLICY.items()}
+HAND_WRITTEN = {"chunk", "weights", "heartbeat", "eval", "control", "run_config", "join", "join_grant"}
+
+
+def test_access_list_derived_from_routes_grants_exactly_the_hand_written_rules_for_their_messages():
+    old = [r for c in wire.MESSAGE_TYPES.values() if c.TYPE in HAND_WRITTEN for r in c.ROUTES]
+    got = {role: {col: set(keys_) for col, keys_ in cols.items()} for role, cols in policy(old).items()}
     assert got == SHIPPED
+    # and the router's list is that derivation over every message there is now
+    assert acl.POLICY == policy(wire.ROUTES)
 
 
 def test_every_route_has_a_qos_the_bus_maps_and_a_row_in_the_key_table():
+    table = key_table(wire.MESSAGE_TYPES)
     for r in wire.ROUTES:
         assert r.qos == "query" or r.qos in QOS, r
-        assert f"``{r.key.split('/{')[0]}" in keys.__doc__, f"{r.key} missing from the key table in keys.py"
+        assert f"| `{r.key}` |" in table
     assert set(QOS) | {"query"} == set(QOS_NAMES)
 
 

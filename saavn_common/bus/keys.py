@@ -1,17 +1,6 @@
 """The key space of a run: everything lives under ``saavn/<run_id>/``. Which key each message takes, who puts and
-who listens is declared on the message class (``wire.py`` ``ROUTES``, see ``routes.py``):
-
-| key expression                         | message          | sent by (put / answers)   | heard by (subscribe / asks)        |
-|----------------------------------------|------------------|---------------------------|------------------------------------|
-| ``chunks/<worker_id>``                 | TrajectoryChunk  | sim_worker                | learner (``chunks/*``)             |
-| ``weights``                            | Weights          | learner, every version    | sim_worker, evaluator              |
-| ``weights/latest`` (query)             | Weights          | learner                   | late joiners                       |
-| ``config`` (query)                     | RunConfig        | learner                   | sim_worker, evaluator, operator    |
-| ``join`` (query)                       | JoinRequest → JoinGrant | learner            | sim_worker (a life token)          |
-| ``heartbeat/<role>/<id>``              | Heartbeat        | every service, ~1 s       | ``heartbeat/**``                   |
-| ``eval/<env>``                         | EvalResult       | evaluator                 | operator (``eval/*``)              |
-| ``control/<target>``                   | Control          | operator / ``saavn up``   | every service (filters by target)  |
-| ``alive/<role>/<id>`` (liveliness)     | (token)          | every service             | learner watches ``alive/sim_worker/*`` |
+who listens is declared on the message class (``wire.py`` ``ROUTES``); ``python -m saavn_common.bus.routes`` prints
+the table (docs/architecture.md has it).
 
 ``<target>`` is ``all``, a role (``sim_worker``, ``learner``, ``evaluator``) or one instance id.
 ``weights`` and ``weights/latest`` are distinct keys on purpose: a subscriber on ``weights`` never sees query

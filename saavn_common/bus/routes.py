@@ -104,3 +104,21 @@ def policy(routes: list[Route], tokens: Route = TOKENS) -> dict[str, dict[str, t
     for role in tokens.hear:
         out[role]["watch"] = [tokens.narrow.get(role, tokens.sub)]
     return {role: {c: tuple(v) for c, v in cols.items()} for role, cols in out.items()}
+
+
+def key_table(messages: dict[str, Any]) -> str:
+    """The key table of the bus as Markdown: every route of ``messages`` (wire.MESSAGE_TYPES) and the tokens."""
+    rows = ["| key under `saavn/<run>/` | message | qos | sent / answered by | heard / asked by |",
+            "|---|---|---|---|---|"]
+    for cls in messages.values():
+        for r in cls.ROUTES:
+            rows.append(f"| `{r.key}` | {cls.__name__} | {r.qos} | {', '.join(r.send)} | "
+                        + ", ".join(f"{h} (`{r.narrow[h]}`)" if h in r.narrow else h for h in r.hear) + " |")
+    rows.append(f"| `{TOKENS.key}` | (liveliness token) | - | {', '.join(TOKENS.send)} | "
+                + ", ".join(f"{h} (`{TOKENS.narrow.get(h, TOKENS.sub)}`)" for h in TOKENS.hear) + " |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":
+    from .wire import MESSAGE_TYPES
+    print(key_table(MESSAGE_TYPES))
