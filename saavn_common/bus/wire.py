@@ -405,9 +405,37 @@ class JoinGrant(Message):
                    created=check_float(obj["created"], "created"))
 
 
+@dataclass(eq=False)
+class CheckpointNote(Message):
+    """The learner wrote its checkpoint: a run's recovery point, seen by operators (``saavn tail``) off its disk."""
+
+    TYPE: ClassVar[str] = "checkpoint"
+    LIMIT: ClassVar[int] = 4 << 10
+    ROUTES: ClassVar[tuple[Route, ...]] = (Route("checkpoint", "interactive_low", send=("learner",),
+                                                 hear=("operator",)),)
+    run_id: str
+    version: int
+    step: int
+    size: int
+    """bytes of checkpoint.pt."""
+    seconds: float
+    """how long the write took."""
+    created: float = field(default_factory=time.time)
+
+    def to_wire(self) -> dict[str, Any]:
+        return {"run_id": self.run_id, "version": int(self.version), "step": int(self.step), "size": int(self.size),
+                "seconds": float(self.seconds), "created": float(self.created)}
+
+    @classmethod
+    def from_wire(cls, obj: dict, ctx: Expect) -> "CheckpointNote":
+        return cls(run_id=check_id(obj["run_id"], "run_id"), **{k: check_int(obj[k], k) for k in ("version", "step",
+                   "size")}, seconds=check_float(obj["seconds"], "seconds"), created=check_float(obj["created"],
+                   "created"))
+
+
 # The decode dispatch table: wire tag -> message class (its fields are what the map must hold, exactly).
 MESSAGE_TYPES: dict[str, type[Message]] = {c.TYPE: c for c in (TrajectoryChunk, Weights, Heartbeat, EvalResult, Control,
-                                                                RunConfig, JoinRequest, JoinGrant)}
+                                                                RunConfig, JoinRequest, JoinGrant, CheckpointNote)}
 MAX_LIMIT = max(c.LIMIT for c in MESSAGE_TYPES.values())
 ROUTES: list[Route] = [r for c in MESSAGE_TYPES.values() for r in c.ROUTES]   # every key of the bus
 _FIELDS = {tag: {f.name for f in dataclasses.fields(cls)} for tag, cls in MESSAGE_TYPES.items()}  # type: ignore

@@ -362,7 +362,7 @@ class Learner(Service):
 
     # -------------------------------------------------------------------------------------------- checkpoints
     def save(self) -> None:
-        self.last_save = time.monotonic()
+        self.last_save = t0 = time.monotonic()
         write_checkpoint(self.out / "checkpoint.pt", training_state(
             self.agent, self.attacker, self.ppo, step=self.step, update=self.update, episodes=self.episodes,
             config=to_dict(self.cfg), rng=rng_state(), version=self.version, epoch=self.epoch))
@@ -372,6 +372,8 @@ class Learner(Service):
         self.metrics.checkpoints.inc()
         self.metrics.checkpoint_time.set(time.time())
         log.info("checkpoint: version %d, step %d", self.version, self.step)
+        self.bus.put(wire.CheckpointNote(run_id=self.bus.run_id, version=self.version, step=self.step, seconds=round(
+            time.monotonic() - t0, 3), size=(self.out / "checkpoint.pt").stat().st_size))
 
     def close(self) -> None:
         super().close()
