@@ -78,4 +78,34 @@ def test_tail_names_the_types_an_operator_hears_for_an_unknown_one():
                          timeout=60)
     assert res.returncode == 2
     assert res.stderr.strip().splitlines() == [
-        "saavn tail: unknown message type 'chunk' (an operator hears: eval, heartbeat)"]
+        "saavn tail: unknown message type 'chunk' (an operator hears: checkpoint, eval, heartbeat)"]
+
+
+def test_tail_shows_the_learners_checkpoint_note_through_the_access_list():
+    port = free_port()
+    router = start_router(port)
+    stop = threading.Event()
+    learner = None
+    try:
+        learner = open_as("learner", port)
+        lb = RunBus(learner, RUN)
+
+        def notes() -> None:
+            while not stop.is_set():
+                lb.put(wire.CheckpointNote(run_id=RUN, version=12, step=6144, size=1234, seconds=0.05))
+                time.sleep(0.2)
+        threading.Thread(target=notes, daemon=True).start()
+        res = subprocess.run([sys.executable, "-m", "services.app.cli", "tail", "--run-id", RUN, "--connect",
+                              f"tcp/127.0.0.1:{port}", "--type", "checkpoint", "--count", "1", "--seconds", "60"],
+                             cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True,
+                             timeout=120)
+        assert res.returncode == 0, res.stderr[-2000:]
+        [row] = [json.loads(ln) for ln in res.stdout.splitlines()]
+        assert row["key"] == f"saavn/{RUN}/checkpoint" and (row["version"], row["step"], row["size"]) == (12, 6144, 1234)
+    finally:
+        stop.set()
+        time.sleep(0.3)
+        if learner is not None:
+            learner.close()
+        router.terminate()
+        router.wait(timeout=10)
