@@ -82,3 +82,12 @@ def access_control(policy: dict[str, dict[str, tuple[str, ...]]] | None = None) 
             policies.append({"id": role, "rules": ids, "subjects": [role]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
+
+
+if __name__ == "__main__":   # python -m saavn_common.bus.acl: the bus's key table and the router's access list
+    import json
+
+    from .routes import key_table
+    print(key_table(wire.MESSAGE_TYPES))
+    print()
+    print(json.dumps(POLICY, indent=1))

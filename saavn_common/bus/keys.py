@@ -1,5 +1,5 @@
 """The key space of a run: everything lives under ``saavn/<run_id>/``. Which key each message takes, who puts and
-who listens is declared on the message class (``wire.py`` ``ROUTES``); ``python -m saavn_common.bus.routes`` prints
+who listens is declared on the message class (``wire.py`` ``ROUTES``); ``python -m saavn_common.bus.acl`` prints
 the table (docs/architecture.md has it).
 
 ``<target>`` is ``all``, a role (``sim_worker``, ``learner``, ``evaluator``) or one instance id.

@@ -117,8 +117,3 @@ def key_table(messages: dict[str, Any]) -> str:
     rows.append(f"| `{TOKENS.key}` | (liveliness token) | - | {', '.join(TOKENS.send)} | "
                 + ", ".join(f"{h} (`{TOKENS.narrow.get(h, TOKENS.sub)}`)" for h in TOKENS.hear) + " |")
     return "\n".join(rows)
-
-
-if __name__ == "__main__":
-    from .wire import MESSAGE_TYPES
-    print(key_table(MESSAGE_TYPES))
