@@ -193,7 +193,7 @@ def plot_curves(series: list[tuple[Path, str, str]], random_sr: float, path: Pat
         shown = None if label in seen else label
         seen.add(label)
         a1.plot(steps, [x["success"] for x in rows], color=color, alpha=0.8, lw=1, label=shown)
-        a2.plot(steps, [x["return"] for x in rows], color=color, alpha=0.8, lw=1, label=shown)
+        a2.plot(steps, [x["r_mean"] for x in rows], color=color, alpha=0.8, lw=1, label=shown)
     for ax, what in ((a1, "training SR (last 50 episodes)"), (a2, "training return (last 50 episodes)")):
         ax.set_xlabel("environment steps")
         ax.set_ylabel(what)

@@ -20,7 +20,7 @@ def plot_curve(curve: list[dict], path: Path, title: str) -> None:
 
     steps = [r["step"] for r in curve]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8))
-    a1.plot(steps, [r["return"] for r in curve])
+    a1.plot(steps, [r["r_mean"] for r in curve])
     a1.set_xlabel("steps")
     a1.set_ylabel("episode return (running mean)")
     a2.plot(steps, [r["success"] for r in curve], label="SR")

@@ -25,7 +25,7 @@ OFF_VAR = "SAAVN_TENSORBOARD"
 # curve-row keys that are counters or bookkeeping, not scalars worth a chart of their own
 _SKIP = frozenset({"step", "update", "episodes", "time", "t"})
 # curve-row scalar -> tag (TensorBoard groups a tag by its first path component)
-_RENAME = {"return": "train/return", "success": "train/success_rate", "spl": "train/spl",
+_RENAME = {"r_mean": "train/r_mean", "success": "train/success_rate", "spl": "train/spl",
            "steps_per_s": "perf/steps_per_s", "update_seconds": "perf/update_seconds", "lag": "dist/policy_lag",
            "version": "dist/weights_version", "loss": "loss/total", "lr": "optim/lr"}
 

@@ -21,7 +21,7 @@ from saavn_common.bus.session import free_port
 # the legacy Scalars dashboard draws SVG (the Time Series one needs WebGL, blank in a GPU-less headless browser);
 # the filter keeps to 9 training tags (one page of cards: the dashboard paginates past 12), smoothing off so the
 # plotted points are the written ones
-TAGS = r"^(train/(spl|success_rate|return)|(policy_loss|entropy|approx_kl)/agent|entropy/cat|optim/lr|perf/steps_per_s)$"
+TAGS = r"^(train/(spl|success_rate|r_mean)|(policy_loss|entropy|approx_kl)/agent|entropy/cat|optim/lr|perf/steps_per_s)$"
 SCALARS = f"#scalars&tagFilter={urllib.parse.quote(TAGS, safe='')}&_smoothingWeight=0"
 
 

@@ -103,10 +103,12 @@ def test_update_improves_surrogate_and_reports_stats():
     stats = learner.update(batch)
     after, _ = joint_loss(agent, attacker, batch, cfg, learned_branches(batch))
     assert float(after.detach()) < float(before.detach())
+    assert set(stats.branches) == {"agent", *HEADS}
     for j in ("agent", *HEADS):
-        for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac"):
-            assert np.isfinite(stats[f"{j}/{k}"])
-    assert stats["grad_norm"] > 0
+        for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "loss"):
+            assert np.isfinite(getattr(stats.branches[j], k))
+            assert stats.flat()[f"{j}/{k}"] == getattr(stats.branches[j], k)   # the stored names
+    assert stats.grad_norm > 0 and stats.side == "joint"
 
 
 def test_idl_alternates_between_agent_and_attacker():
@@ -117,9 +119,9 @@ def test_idl_alternates_between_agent_and_attacker():
     snap = lambda m: [p.detach().clone() for p in m.parameters()]  # noqa: E731
     changed = lambda m, s: any(not torch.equal(p, q) for p, q in zip(m.parameters(), s))  # noqa: E731
     a0, v0 = snap(agent), snap(attacker)
-    assert learner.update(batch)["update_side"] == 1.0
+    assert learner.update(batch).side == "agent"
     assert changed(agent, a0) and not changed(attacker, v0)
     a1, v1 = snap(agent), snap(attacker)
-    assert learner.update(batch)["update_side"] == 2.0
+    assert learner.update(batch).side == "attacker"
     assert changed(attacker, v1) and not changed(agent, a1)
     assert set(learner.optimizers) == {"agent", "attacker"}

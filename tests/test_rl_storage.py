@@ -74,4 +74,4 @@ def test_batch_from_wire_chunks_is_usable_by_the_update():
     batch = batch_from_chunks(chunks)
     assert isinstance(batch.obs["depth"], torch.Tensor) and batch.T == 4 and batch.B == 4
     stats = PPOLearner(agent, None, PPOConfig()).update(batch)
-    assert np.isfinite(stats["loss"]) and "pos/loss" not in stats
+    assert np.isfinite(stats.loss) and set(stats.branches) == {"agent"}

@@ -37,7 +37,7 @@ def test_training_writes_losses_kl_entropy_lr_sr_spl_and_steps_per_s_at_each_upd
         assert [s for s, _ in got[tag]] == steps, tag
     assert got["optim/lr"][0][1] > 0
     # SR/SPL/return exist once episodes have finished (a NaN running mean is not written)
-    assert {"train/success_rate", "train/spl", "train/return"} <= set(got)
+    assert {"train/success_rate", "train/spl", "train/r_mean"} <= set(got)
     assert all(0.0 <= v <= 1.0 for _, v in got["train/spl"])
     assert abs(got["approx_kl/agent"][-1][1] - tr.curve[-1]["agent/approx_kl"]) < 1e-6
 

@@ -243,15 +243,16 @@ class LearnerMetrics(ServiceMetrics):
                 if (f := _finite(v)) is not None:
                     gauge.labels(**{label: k}).set(f)
 
-    def record_ppo(self, duration_s: float, steps: int, version: int, stats: Mapping[str, float]) -> None:
-        """One update from PPOLearner.update's stats ("<branch>/policy_loss", ... for the branches it trained)."""
-        on = [b for b in ("agent", "pos", "vol", "cat") if f"{b}/loss" in stats]
+    def record_ppo(self, duration_s: float, steps: int, version: int, stats: Any) -> None:
+        """One update from PPOLearner.update's UpdateStats (``stats.branches``: branch -> its loss terms; read by
+        attribute, so the bus needs nothing of the learning code)."""
+        on = stats.branches
         self.record_update(
             duration_s, steps, version,
-            losses={b: {"policy": stats[f"{b}/policy_loss"], "value": stats[f"{b}/value_loss"],
-                        "entropy": stats[f"{b}/entropy"], "total": stats[f"{b}/loss"]} for b in on},
-            approx_kl={b: stats[f"{b}/approx_kl"] for b in on}, clip_fraction={b: stats[f"{b}/clipfrac"] for b in on},
-            entropy={b: stats[f"{b}/entropy"] for b in on})
+            losses={b: {"policy": s.policy_loss, "value": s.value_loss, "entropy": s.entropy, "total": s.loss}
+                    for b, s in on.items()},
+            approx_kl={b: s.approx_kl for b, s in on.items()}, clip_fraction={b: s.clipfrac for b, s in on.items()},
+            entropy={b: s.entropy for b, s in on.items()})
 
     def record_disk_free(self, path: str | os.PathLike) -> None:
         try:

@@ -17,6 +17,7 @@ import numpy as np
 from ..atomic import atomic_write_text
 from ..plots import plot_curve
 from ..tensorboard_log import RunBoard
+from .update_stats import UpdateStats
 
 log = logging.getLogger(__name__)
 
@@ -33,25 +34,33 @@ def read_curve(run_dir: str | os.PathLike) -> list[dict]:
         text = (d / CURVE_FILE).read_text()
     except FileNotFoundError:
         try:
-            return list(json.loads((d / LEGACY_FILE).read_text()))
+            return [_current(r) for r in json.loads((d / LEGACY_FILE).read_text())]
         except (OSError, ValueError):
             return []
     for line in text.splitlines():
         try:
-            rows.append(json.loads(line))
+            rows.append(_current(json.loads(line)))
         except ValueError:
             continue
     return rows
 
 
-def update_row(step: int, update: int, episodes, stats: dict, **extra) -> dict:
-    """One curve row: counters, ``extra`` (steps/s, version, ...), the mean return/SR/SPL of the recent training
-    episodes and the update's loss, entropy, KL and clip-fraction statistics."""
+def update_row(step: int, update: int, episodes, stats: UpdateStats, **extra) -> dict:
+    """One curve row: counters, ``extra`` (steps/s, version, ...), the mean return (``r_mean``, the name it has in
+    every table), SR and SPL of the recent training episodes and the update's loss, entropy, KL and clip fraction."""
     eps = list(episodes)
     mean = lambda k: float(np.mean([e[k] for e in eps])) if eps else float("nan")  # noqa: E731
-    return {"step": step, "update": update, **extra, "return": mean("reward"), "success": mean("success"),
+    return {"step": step, "update": update, **extra, "r_mean": mean("reward"), "success": mean("success"),
             "spl": mean("spl"), "episodes": len(eps),
-            **{k: v for k, v in stats.items() if k == "lr" or k.endswith(("loss", "entropy", "approx_kl", "clipfrac"))}}
+            **{k: v for k, v in stats.flat().items()
+               if k == "lr" or k.endswith(("loss", "entropy", "approx_kl", "clipfrac"))}}
+
+
+def _current(row: dict) -> dict:
+    """A row as written now: rows written before the rename carry the mean return as ``return``."""
+    if "return" in row and "r_mean" not in row:
+        row["r_mean"] = row.pop("return")
+    return row
 
 
 class Curve:
@@ -69,7 +78,7 @@ class Curve:
             self.rows = []
             atomic_write_text(self.path, "")
             return
-        rows = read_curve(self.path.parent) or list(legacy_rows or [])
+        rows = read_curve(self.path.parent) or [_current(dict(r)) for r in legacy_rows or []]
         self.rows = [r for r in rows if int(r.get("update", 0)) <= resume_update]
         if len(self.rows) != len(rows) or not self.path.is_file():
             atomic_write_text(self.path, "".join(json.dumps(r) + "\n" for r in self.rows))

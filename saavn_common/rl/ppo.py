@@ -22,6 +22,7 @@ from torch.distributions import Categorical
 from .config import PPOConfig
 from .networks import HEADS
 from .trajectory import Batch
+from .update_stats import UpdateStats
 
 BRANCHES = ("agent", "pos", "vol", "cat")
 
@@ -248,7 +249,7 @@ class PPOLearner:
             return "agent", {**branches, "pos": False, "vol": False, "cat": False}, _params(self.agent)
         return "attacker", {**branches, "agent": False}, _params(self.attacker)
 
-    def update(self, batch: Batch) -> dict[str, float]:
+    def update(self, batch: Batch) -> UpdateStats:
         """PPO epochs × minibatches on one rollout; returns the mean of each stat over the optimisation steps."""
         cfg = self.cfg
         if batch.agent_adv is None:
@@ -273,10 +274,7 @@ class PPOLearner:
                     sums[k] = sums.get(k, 0.0) + v
                 n += 1
         self.num_updates += 1
-        out = {k: v / n for k, v in sums.items()}
-        out["lr"] = lr
-        out["update_side"] = {"joint": 0.0, "agent": 1.0, "attacker": 2.0}[opt_name]
-        return out
+        return UpdateStats.from_means({k: v / n for k, v in sums.items()}, lr=lr, side=opt_name)
 
     def state_dict(self) -> dict:
         return {"optimizers": {k: o.state_dict() for k, o in self.optimizers.items()}, "num_updates": self.num_updates,

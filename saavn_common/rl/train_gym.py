@@ -147,8 +147,8 @@ def train_gym(env_id: str = "CartPole-v1", seed: int = 0, steps: int = 500_000, 
         curve.append((run.global_step, returns.mean()))
         if update % 50 == 0 or update == total_updates - 1:
             log.info("step %7d  mean_return(last %d) %6.1f  loss %.3f  kl %.2e  clipfrac %.3f  %.0f steps/s",
-                     run.global_step, window, curve[-1][1], stats["loss"], stats["agent/approx_kl"],
-                     stats["agent/clipfrac"], run.global_step / (time.time() - t0))
+                     run.global_step, window, curve[-1][1], stats.loss, stats.branches["agent"].approx_kl,
+                     stats.branches["agent"].clipfrac, run.global_step / (time.time() - t0))
         if stop_at_target and returns.hit is not None:
             break
     result = GymResult(run.global_step, returns.episodes, returns.hit, returns.mean(), time.time() - t0)

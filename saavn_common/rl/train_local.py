@@ -35,9 +35,10 @@ from ..run_config import TrainConfig
 from .curve import Curve, update_row
 from .checkpoint import read_checkpoint, restore_training, rng_state, training_state, write_checkpoint
 from saavn_common.evaluation.rollouts import evaluate
-from .networks import HEADS, AttackerPolicy
+from .networks import AttackerPolicy
 from .parts import SA_SEED_OFFSET, RunParts
 from .trajectory import RolloutStorage, batch_from_chunks
+from .update_stats import UpdateStats
 from .variants import Variant, parse_variant
 
 log = logging.getLogger(__name__)
@@ -131,13 +132,13 @@ class LocalTrainer:
                 self.save()
         return self.curve[-1] if self.curve else {}
 
-    def _progress(self, stats: dict, sps: float) -> dict:
+    def _progress(self, stats: UpdateStats, sps: float) -> dict:
         row = update_row(self.step, self.update, self.episodes, stats, steps_per_s=sps)
         if self.update % self.cfg.log_every == 0:
-            parts = " ".join(f"{j}={stats[f'{j}/loss']:.3f}" for j in ("agent", *HEADS) if f"{j}/loss" in stats)
+            parts = " ".join(f"{j}={b.loss:.3f}" for j, b in stats.branches.items())
             log.info("step %d/%d  %.0f steps/s  return %.2f  SR %.3f  SPL %.3f  (last %d eps)  loss %.3f [%s]  "
-                     "kl %.4f", self.step, self.cfg.steps, sps, row["return"], row["success"], row["spl"], row["episodes"],
-                     stats["loss"], parts, stats.get("agent/approx_kl", float("nan")))
+                     "kl %.4f", self.step, self.cfg.steps, sps, row["r_mean"], row["success"], row["spl"], row["episodes"],
+                     stats.loss, parts, stats.branches["agent"].approx_kl if "agent" in stats.branches else float("nan"))
         return row
 
 

@@ -357,8 +357,8 @@ class Learner(Service):
         self.log.append(row)
         self.recorder.write_metrics({**row, "steps": self.step, "workers": sorted({c.worker_id for c in chunks})})
         log.info("v%d step %d/%d  %.0f steps/s  update %.2f s  lag %.1f  return %.2f SR %.3f SPL %.3f  loss %.3f",
-                 self.version, self.step, self.cfg.steps, sps, dt, self.last_lag, row["return"], row["success"],
-                 row["spl"], stats["loss"])
+                 self.version, self.step, self.cfg.steps, sps, dt, self.last_lag, row["r_mean"], row["success"],
+                 row["spl"], stats.loss)
 
     # -------------------------------------------------------------------------------------------- checkpoints
     def save(self) -> None:
