@@ -11,8 +11,8 @@ import pytest
 from saavn_common.bus import acl, wire
 from saavn_common.bus.channels import QOS, RunBus
 from saavn_common.bus.session import BusConfig, open_session
-from saavn_common.bus.routes import QOS as QOS_NAMES
-from saavn_common.bus.routes import TOKENS, Route, key_table, policy
+from saavn_common.bus.keys import QOS as QOS_NAMES
+from saavn_common.bus.keys import TOKENS, Route, key_table, policy
 from saavn_common.errors import ConfigError
 
 # The access list as it stood when it was a hand-written table (acl.py before the routes): derived from the routes of

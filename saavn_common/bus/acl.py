@@ -37,12 +37,12 @@ from __future__ import annotations
 from typing import Any
 
 from . import wire
-from .routes import policy
+from .keys import policy
 
 RUN = "saavn/*"  # any run id: one router may carry several runs of the same CA
 
 # role -> what it may do; keys relative to saavn/<run>/. Derived from the ROUTES each message class declares
-# (wire.py) and the liveliness TOKENS (routes.py): a new message's route is its access rule.
+# (wire.py) and the liveliness TOKENS (keys.py): a new message's route is its access rule.
 POLICY: dict[str, dict[str, tuple[str, ...]]] = policy(wire.ROUTES)
 
 # (policy column, zenoh message, flow at the router)
@@ -87,7 +87,7 @@ def access_control(policy: dict[str, dict[str, tuple[str, ...]]] | None = None) 
 if __name__ == "__main__":   # python -m saavn_common.bus.acl: the bus's key table and the router's access list
     import json
 
-    from .routes import key_table
+    from .keys import key_table
     print(key_table(wire.MESSAGE_TYPES))
     print()
     print(json.dumps(POLICY, indent=1))

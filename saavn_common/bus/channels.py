@@ -1,5 +1,5 @@
 """Run-scoped publish/subscribe/query over one zenoh session: keys, patterns and quality of service come from the
-routes each message class declares (``wire.py`` ``ROUTES``, ``routes.py``); bytes from ``wire.py``.
+routes each message class declares (``wire.py`` ``ROUTES``, ``keys.py``); bytes from ``wire.py``.
 
 Quality of service (the ``qos`` names of a route), and why:
 * ``bulk`` (chunks) and ``bulk_high`` (weights): reliable, ``CongestionControl.BLOCK``. Dropping a multi-MB chunk
@@ -22,7 +22,7 @@ from typing import Callable
 import zenoh
 
 from . import keys
-from .routes import TOKENS, Route
+from .keys import TOKENS, Route
 from .shm import ShmStager
 from .wire import (Control, EvalResult, Heartbeat, JoinRequest, Message, RunConfig, TrajectoryChunk, Weights,
                    encode)

@@ -29,7 +29,7 @@ from .codec import (DTYPES, NARROWS, REASONS, WireError, arrays_map, check_float
                     one_of, plain_map, same_keys)
 from .codec import AGENT_ARRAYS, ATTACKER_ARRAYS, CHUNK_ARRAYS, ChunkSpec  # noqa: F401
 from .chunkcheck import validate_chunk
-from .routes import Route
+from .keys import Route
 from .zerocopy import as_bytes, packb, unpack_views
 
 SCHEMA_VERSION = 4  # 3: chunks in the Batch layout, typed heartbeat/control/weights fields; 4: worker lives (join)
@@ -45,7 +45,7 @@ class Message(abc.ABC):
     LIMIT: ClassVar[int]
     """the largest encoding accepted, in bytes (a chunk's own bound is tightened by its ChunkSpec)."""
     ROUTES: ClassVar[tuple[Route, ...]] = ()
-    """where it travels and who may send / receive it (routes.py); a reply-only message has none."""
+    """where it travels and who may send / receive it (keys.py); a reply-only message has none."""
 
     @abc.abstractmethod
     def to_wire(self) -> dict[str, Any]:

@@ -18,7 +18,7 @@ import numpy as np
 
 from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
-from saavn_common.bus.routes import Route
+from saavn_common.bus.keys import Route
 from saavn_common.bus.session import add_bus_args, bus_config_from_args, open_session
 
 ROLE = "operator"
