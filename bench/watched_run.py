@@ -130,8 +130,9 @@ class Prom:
 def du_bytes(path: Path) -> int:
     if not path.exists():
         return 0
+    # du exits 1 when a file vanishes under it (the synthesis pool renames temp files): its total still stands
     res = subprocess.run(["du", "-sb", str(path)], capture_output=True, text=True)
-    return int(res.stdout.split()[0]) if res.returncode == 0 and res.stdout else 0
+    return int(res.stdout.split()[0]) if res.stdout.strip() else 0
 
 
 def learner_pid(run_dir: Path) -> int | None:
