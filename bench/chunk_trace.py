@@ -37,7 +37,7 @@ ROOTS = {
 SIMULATOR = ("saavn_common/env/", "saavn_common/data/", "saavn_common/cache.py")   # cache: the env's RIR/spectra LRU
 PROJECT = ("saavn_common/", "services/")
 SIDE_WRITES = ("saavn_common/rl/curve.py", "saavn_common/tensorboard_log.py", "saavn_common/plots.py",
-               "saavn_common/bus/recording.py", "saavn_common/bus/telemetry.py", "saavn_common/atomic.py",
+               "saavn_common/bus/recording.py", "saavn_common/telemetry.py", "saavn_common/atomic.py",
                "saavn_common/ratelimit.py")
 
 # Installed into the traced process: no imports of the project, nothing printed.

@@ -208,7 +208,7 @@ class Service(abc.ABC):
         self.bus, self.opts, self.stop = bus, opts, stop
         self.id = opts.id or self.FIXED_ID or instance_id(self.ROLE)
         self.status = "starting"
-        self.metrics = metrics_cls(bus.run_id, self.id)  # a bus/telemetry.py ServiceMetrics subclass
+        self.metrics = metrics_cls(bus.run_id, self.id)  # a telemetry.py ServiceMetrics subclass
         self.port = self.metrics.serve(opts.metrics_port, opts.metrics_addr) if opts.metrics_port is not None else 0
         self.heart: Heartbeater | None = None
         self.warn = RateLimitedLog(log)

@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from saavn_common.env.metrics import REGISTRY  # noqa: E402
 from saavn_common.atomic import atomic_write_text  # noqa: E402
-from saavn_common.bus.telemetry import EvaluatorMetrics, LearnerMetrics, RouterMetrics, WorkerMetrics  # noqa: E402
+from saavn_common.telemetry import EvaluatorMetrics, LearnerMetrics, RouterMetrics, WorkerMetrics  # noqa: E402
 from saavn_common.bus.wire import TrajectoryChunk, WireError, decode, encode  # noqa: E402
 from test_wire import make_chunk, make_spec  # noqa: E402
 

@@ -21,7 +21,7 @@ def test_alert_rules_pass_promtool_and_their_unit_tests():
 
 
 def test_alert_rules_only_use_metrics_the_services_expose():
-    from saavn_common.bus.telemetry import SERVICE_METRICS
+    from saavn_common.telemetry import SERVICE_METRICS
 
     exposed: set[str] = set()  # every series name the services' registries can expose (metric families as declared)
     for cls in SERVICE_METRICS.values():

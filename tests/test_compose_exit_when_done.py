@@ -12,7 +12,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from saavn_common.bus import wire
-from saavn_common.bus.telemetry import EvaluatorMetrics
+from saavn_common.telemetry import EvaluatorMetrics
 from saavn_common.ratelimit import RateLimitedLog
 from saavn_common.service import Inbox
 from services.evaluator.service import Evaluator

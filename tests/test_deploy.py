@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from saavn_common.bus.session import free_port
-from saavn_common.bus.telemetry import SERVICE_METRICS, metric_names
+from saavn_common.telemetry import SERVICE_METRICS, metric_names
 
 from system_tools import require_tool
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from saavn_common.bus import wire
-from saavn_common.bus.telemetry import LearnerMetrics
+from saavn_common.telemetry import LearnerMetrics
 from saavn_common.env.config import EnvConfig
 from saavn_common.env.vector import VectorEnv
 from saavn_common.rl.actor import RolloutActor, build_models
@@ -199,7 +199,7 @@ def test_forged_rewards_beyond_the_reward_definition_are_rejected_and_counted():
 
 def test_worker_roster_drops_a_worker_when_its_token_is_withdrawn_and_ignores_its_late_heartbeat():
     from saavn_common.bus import wire
-    from saavn_common.bus.telemetry import LearnerMetrics
+    from saavn_common.telemetry import LearnerMetrics
     from services.learner.learner import WorkerRoster
 
     m = LearnerMetrics()

@@ -7,7 +7,7 @@ import urllib.request
 
 import pytest
 
-from saavn_common.bus.telemetry import (SERVICE_METRICS, EvaluatorMetrics, LearnerMetrics, WorkerMetrics,
+from saavn_common.telemetry import (SERVICE_METRICS, EvaluatorMetrics, LearnerMetrics, WorkerMetrics,
                                         metric_names)
 from saavn_common.bus.wire import REASONS
 

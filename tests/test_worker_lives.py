@@ -6,7 +6,7 @@ the same --id is a new life whose sequence starts at 0; the 30 s stall line name
 import dataclasses
 
 from saavn_common.bus import wire
-from saavn_common.bus.telemetry import LearnerMetrics
+from saavn_common.telemetry import LearnerMetrics
 from services.learner.learner import ChunkIngest, WorkerRoster
 from services.learner.lives import WorkerLives
 

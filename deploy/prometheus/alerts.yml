@@ -1,4 +1,4 @@
-# Alerting rules for a long saavn run (metric names: saavn_common/bus/telemetry.py). prometheus.yml loads them
+# Alerting rules for a long saavn run (metric names: saavn_common/telemetry.py). prometheus.yml loads them
 # (`rule_files`) and sends what fires to the Alertmanager (`alerting:`; deploy/alertmanager: who is notified).
 # Tests: alerts_test.yml (`promtool test rules alerts_test.yml`, run by tests/test_alert_rules.py). Every saavn
 # series carries run_id, so the alerts say which run.

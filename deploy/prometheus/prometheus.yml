@@ -1,4 +1,4 @@
-# Scrapes every saavn service of docker-compose.yml. Metric names: saavn_common/bus/telemetry.py.
+# Scrapes every saavn service of docker-compose.yml. Metric names: saavn_common/telemetry.py.
 global:
   scrape_interval: 5s
   evaluation_interval: 5s

@@ -37,7 +37,7 @@ class Router:
         self.telemetry = None
         self._listener = None
         if metrics_port is not None:
-            from .telemetry import RouterMetrics
+            from ..telemetry import RouterMetrics
             self.telemetry = RouterMetrics(run_id="", instance_id="router")
             self.telemetry.serve(metrics_port, metrics_addr)
         try:

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from saavn_common.bus.channels import RunBus
-from saavn_common.bus.telemetry import EvaluatorMetrics
+from saavn_common.telemetry import EvaluatorMetrics
 from saavn_common.bus.wire import Control, Heartbeat, Weights
 from saavn_common.errors import UserError
 from saavn_common.evaluation import envs as envmod

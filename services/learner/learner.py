@@ -26,7 +26,7 @@ import torch
 from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.recording import Recorder
-from saavn_common.bus.telemetry import LearnerMetrics
+from saavn_common.telemetry import LearnerMetrics
 from saavn_common.config import to_dict
 from saavn_common.device import resolve_device
 from saavn_common.errors import UserError

@@ -14,7 +14,7 @@ import torch
 
 from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
-from saavn_common.bus.telemetry import WorkerMetrics
+from saavn_common.telemetry import WorkerMetrics
 from saavn_common.device import resolve_device
 from saavn_common.rl.parts import RunParts
 from saavn_common.rl.trajectory import RolloutStorage

@@ -22,10 +22,10 @@ from prometheus_client import (CollectorRegistry, Counter, Gauge, Histogram, Pro
                                start_http_server)
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 
-from ..env.metrics import REGISTRY
-from ..errors import UserError
-from .codec import LIFE_REASONS
-from .wire import REASONS
+from .env.metrics import REGISTRY
+from .errors import UserError
+from .bus.codec import LIFE_REASONS
+from .bus.wire import REASONS
 
 log = logging.getLogger(__name__)
 
