@@ -261,6 +261,12 @@ class Service(abc.ABC):
         if ctl is not None and ctl.addressed_to(self.ROLE, self.id):
             self.on_command(ctl)
 
+    def adopt_heartbeat(self, cfg: Any) -> None:
+        """Beat at the run's ``dist.heartbeat_s`` from now on (its one owner: the served run config; until it
+        arrives, the default of ``start``)."""
+        if self.heart is not None:
+            self.heart.period = cfg.dist.heartbeat_s
+
     def close(self) -> None:
         self.status = "stopping"
         if self.heart is not None:

@@ -44,15 +44,13 @@ class EvaluatorOptions(ServiceOptions):
     """once the learner says the run reached its --steps, evaluate its last version (when due) and exit 0."""
     table_rows: int = 20
     """newest versions shown in eval/table.md."""
-    heartbeat_s: float = 1.0
-    """seconds between heartbeats."""
     learner_wait_s: float = 20.0
     """when --out already holds the run's config.json and the learner's config queryable does not answer for this
     long (the learner is gone: a final evaluation after the run), use the run directory: config.json, and for an
     on-demand evaluation without weights from the bus, the last checkpoint.pt."""
     _ranges: ClassVar[dict[str, tuple]] = {**ServiceOptions._ranges, "every": (1, None), "episodes": (1, None),
                                            "num_envs": (1, 1024), "record": (0, None), "table_rows": (1, None),
-                                           "wait_s": (0, None), "heartbeat_s": (0.05, None),
+                                           "wait_s": (0, None),
                                            "learner_wait_s": (0, None)}
 
     def check(self) -> None:

@@ -56,14 +56,13 @@ class Evaluator(Service):
         self._request_ids: set[str] = set()  # queued or done: a re-sent request (same id) is not evaluated twice
 
     # --- start-up ----------------------------------------------------------------------------------------------------
-    def start(self, heartbeat_s: float = 1.0) -> None:
-        super().start(self.opts.heartbeat_s)
 
     def setup(self) -> bool:
         """The run's configuration from the learner, then the data, envs and networks to score with."""
         cfg = run_config(self.bus, self.opts, self.stop)
         if cfg is None:
             return False  # stopped while waiting
+        self.adopt_heartbeat(cfg)
         self.spec = RunSpec.from_config(cfg)
         self.scorer = Scorer(self.opts, self.spec, self.bus, self.metrics, self.id, self.stop)
         self.split, self.env_names = self.scorer.split, self.scorer.env_names

@@ -97,6 +97,7 @@ class SimWorker(Service):
         if cfg is None:
             return False
         self.cfg = cfg
+        self.adopt_heartbeat(cfg)
         self.device = resolve_device(self.opts.device)
         seed = self.opts.seed if self.opts.seed is not None else zlib.crc32(self.id.encode()) & 0x7FFFFFFF
         torch.manual_seed(seed)
