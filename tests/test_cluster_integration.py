@@ -53,8 +53,8 @@ def test_saavn_up_trains_broadcasts_and_evaluates(small_tree, tmp_path):
     run = tmp_path / "run"
     cmd = [sys.executable, "-m", "services.app.cli", "up", "--preset", "tiny", "--variant", "saavn:PVC",
            "--workers", "2", "--steps", "256", "--out", str(run), "--data-root", str(small_tree), "--num-envs", "2",
-           "--eval-every", "2", "--eval-episodes", "2", "--set", "ppo.num_steps=16", "--set", "ppo.epochs=2",
-           "--set", "env.max_steps=60"]
+           "--eval-every", "2", "--eval-episodes", "2", "--eval-envs", "clean", "--set", "ppo.num_steps=16",
+           "--set", "ppo.epochs=2", "--set", "env.max_steps=60"]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=tmp_path)
     out_lines: list[str] = []
@@ -107,6 +107,9 @@ def test_saavn_up_trains_broadcasts_and_evaluates(small_tree, tmp_path):
         assert max(b.policy_version for b in beats if b.id == w) >= 1, w
     # the evaluator published results (and the final test-split table was printed)
     assert evals and {e.split for e in evals} >= {"test_telephone"}
+    # --eval-envs narrows the periodic evaluations only: the final test table has the attacked environments too
+    assert {e.env for e in evals if e.split != "test_telephone"} == {"clean"}
+    assert {"clean", "PVC_random", "P_fix"} <= {e.env for e in evals if e.split == "test_telephone"}
     assert "final evaluation" in text and (run / "eval" / "results.jsonl").is_file()
     assert "random (baseline)" in text  # the random-policy reference row of the final table
     # every service's metrics endpoint answered with its own metrics

@@ -27,7 +27,7 @@ from saavn_common.bus.security import child_bus_args, operator_bus_config, prepa
 from saavn_common.bus.session import close_session, free_port
 from services.app.cluster_watch import BusWatch
 from saavn_common.errors import UserError
-from saavn_common.evaluation.envs import column_label, parse_env_names
+from saavn_common.evaluation.envs import DEFAULT_ENVS, column_label, parse_env_names
 from saavn_common.evaluation.results import ResultsStore
 from saavn_common.evaluation.table import render_table
 from saavn_common.rl.variants import parse_variant
@@ -356,7 +356,9 @@ class Cluster:
         def supervised() -> bool:  # a crashed evaluator is restarted while we wait (ClusterError: budget spent)
             self.sup.poll(finished_ok=("learner",))
             return True
-        got = self.watch.final_evaluation(split, self.opts.eval_episodes, self.opts.final_eval_timeout_s, supervised)
+        # every environment, whatever --eval-envs narrowed the periodic evaluations to
+        got = self.watch.final_evaluation(split, self.opts.eval_episodes, self.opts.final_eval_timeout_s, supervised,
+                                          envs=",".join(DEFAULT_ENVS))
         return split if got else None
 
     def run(self) -> int:

@@ -42,7 +42,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--eval-every", type=int, default=5, help="evaluate every E weight versions (val split)")
     p.add_argument("--eval-episodes", type=int, default=8, help="episodes per evaluation environment")
     p.add_argument("--eval-envs", default=None, help="the evaluator's periodic environments, e.g. clean (default: "
-                   "clean and the attacked ones); best.pt is chosen by clean SPL on the val split")
+                   "clean and the attacked ones; the final test table always has them all); best.pt is chosen by "
+                   "clean SPL on the val split")
     p.add_argument("--no-final-eval", action="store_true", help="skip the final test-split evaluation")
     p.add_argument("--device", default="auto", help="learner device: auto (CUDA when present), cpu, cuda")
     p.add_argument("--seed", type=int, default=0)

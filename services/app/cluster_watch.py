@@ -120,14 +120,15 @@ class BusWatch:
         return line
 
     def final_evaluation(self, split: str, episodes: int, timeout_s: float, alive: Callable[[], bool],
-                         resend_s: float = 60.0) -> bool:
+                         resend_s: float = 60.0, envs: str = "") -> bool:
         """Ask the evaluator for ``split`` on the newest version and wait (bounded, while ``alive()``) until a live
         evaluator's heartbeat says it *served* this request (its id). The request goes again to every evaluator
         instance that appears meanwhile (a restarted one knows nothing of it) and, in case it was lost, every
-        ``resend_s`` while no live evaluator is busy; re-sent, it is still one request (same id)."""
+        ``resend_s`` while no live evaluator is busy; re-sent, it is still one request (same id). ``envs``: the
+        environments to score (empty: the evaluator's own periodic list)."""
         request = uuid.uuid4().hex[:16]
         ctl = wire.Control(run_id=self.bus.run_id, command="eval", target="evaluator", split=split,
-                           episodes=episodes, request=request)
+                           episodes=episodes, request=request, envs=envs)
         print(f"final evaluation on {split} ({episodes} episodes per environment) ...", file=sys.stderr, flush=True)
         t_req = time.monotonic()
         asked: set[str] = set()
