@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import threading
-from collections import OrderedDict
 from typing import Callable, Generic, Hashable, TypeVar
 
 import numpy as np
+from cachetools import LRUCache
 
 V = TypeVar("V")
 
@@ -22,46 +22,38 @@ def nbytes_of(value) -> int:
 
 
 class ByteLRU(Generic[V]):
-    """LRU keyed by any hashable; evicts least-recently used entries once ``max_bytes`` is exceeded."""
+    """LRU keyed by any hashable; evicts least-recently used entries once ``max_bytes`` is exceeded. The eviction is
+    cachetools' size-bounded ``LRUCache`` (each entry weighs its numpy bytes); this adds the lock (env threads and
+    the synthesis pool's reader share a cache), hit / miss counts (``/metrics``) and ``get_or_compute``."""
 
     def __init__(self, max_bytes: int) -> None:
         self.max_bytes = int(max_bytes)
-        self._items: OrderedDict[Hashable, tuple[V, int]] = OrderedDict()
-        self._bytes = 0
+        self._items: LRUCache = LRUCache(maxsize=max(1, self.max_bytes), getsizeof=nbytes_of)
         self._lock = threading.Lock()
         self.hits = 0
         self.misses = 0
 
     @property
     def nbytes(self) -> int:
-        return self._bytes
+        return int(self._items.currsize)
 
     def __len__(self) -> int:
         return len(self._items)
 
     def get(self, key: Hashable) -> V | None:
         with self._lock:
-            item = self._items.get(key)
-            if item is None:
+            value = self._items.get(key)
+            if value is None:
                 self.misses += 1
-                return None
-            self._items.move_to_end(key)
-            self.hits += 1
-            return item[0]
+            else:
+                self.hits += 1
+            return value
 
     def put(self, key: Hashable, value: V) -> None:
-        size = nbytes_of(value)
         with self._lock:
-            old = self._items.pop(key, None)
-            if old is not None:
-                self._bytes -= old[1]
-            if size > self.max_bytes:
-                return
-            self._items[key] = (value, size)
-            self._bytes += size
-            while self._bytes > self.max_bytes and self._items:
-                _, (_, s) = self._items.popitem(last=False)
-                self._bytes -= s
+            self._items.pop(key, None)
+            if nbytes_of(value) <= self.max_bytes:   # larger than the whole budget: not kept (cachetools raises)
+                self._items[key] = value
 
     def get_or_compute(self, key: Hashable, fn: Callable[[], V]) -> V:
         value = self.get(key)
