@@ -13,6 +13,7 @@ from pathlib import Path
 from saavn_common.bus import wire
 from saavn_common.bus.channels import RunBus
 from saavn_common.bus.session import BusConfig, free_port, open_session
+from services.app import bus_tail
 
 from test_bus_router import start_router
 
@@ -77,8 +78,10 @@ def test_tail_names_the_types_an_operator_hears_for_an_unknown_one():
                          cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True,
                          timeout=60)
     assert res.returncode == 2
+    heard = sorted({tag for tag, _ in bus_tail.heard()})   # from the routes: a new message needs no edit here
+    assert {"eval", "heartbeat"} <= set(heard) and "chunk" not in heard
     assert res.stderr.strip().splitlines() == [
-        "saavn tail: unknown message type 'chunk' (an operator hears: checkpoint, eval, heartbeat)"]
+        f"saavn tail: unknown message type 'chunk' (an operator hears: {', '.join(heard)})"]
 
 
 def test_tail_shows_the_learners_checkpoint_note_through_the_access_list():
