@@ -122,6 +122,9 @@ def test_once_evaluates_every_env_and_writes_results_table_plot_recordings_and_t
     base = [r for r in every if r["variant"] == "random"]  # the random-policy reference, once per env
     assert [r["env"] for r in rows] == list(DEFAULT_ENVS)
     assert [r["env"] for r in base] == list(DEFAULT_ENVS) and all(r["policy_version"] == -1 for r in base)
+    # one clean rollout of the random policy is the reference of every env (it acts on nothing it hears)
+    assert all(r["metrics"] == base[0]["metrics"] for r in base)
+    assert "one clean rollout, the reference of clean, P_fix" in proc.stderr
     assert all(r["policy_version"] == 4 and r["steps"] == 4000 and r["split"] == "val_telephone"
                and r["episodes"] == 2 and r["variant"] == "saavn:PVC" for r in rows)
     assert all(0.0 <= r["metrics"]["spl"] <= 1.0 and r["metrics"]["r_mean"] is not None for r in rows)
@@ -222,3 +225,18 @@ def test_a_broken_sound_file_is_one_line_and_exit_2_not_a_traceback(learner, dat
     assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("error: ") and ".wav" in last, last
+
+
+def test_an_attacker_cannot_change_an_episode_of_the_random_baseline(data_root):
+    """Why the evaluator scores the random policy once: with the same seed its episodes are the same, clean or with
+    attackers moving, changing volume and category."""
+    from saavn_common.evaluation.envs import resolve
+    from saavn_common.evaluation.rollouts import evaluate
+
+    cfg = build_cluster_config("tiny", "saavn:PVC", 1000)
+    data = SoundSpacesData(data_root, "mp3d")
+    clean, attacked = resolve(["clean", "PVC_random"], cfg.env, parse_variant("saavn:PVC"), cfg.num_attackers,
+                              sounds=data.sounds)
+    runs = [evaluate(data, "val_telephone", e.cfg, None, None, 4, 2, 7, torch.device("cpu")) for e in (clean, attacked)]
+    assert attacked.cfg.num_attackers >= 1
+    assert runs[0] == runs[1]

@@ -106,9 +106,9 @@ class Scorer:
         rows: list[ResultRow] = []
         try:
             if cfg.variant != BASELINE:  # first, so the reference is on disk before this version's results go out
-                for env in eval_envs:
-                    if not self.stop.is_set() and not self.store.has_baseline(req.split, env.name):
-                        self._baseline(env, req)
+                missing = [e for e in eval_envs if not self.store.has_baseline(req.split, e.name)]
+                if missing and not self.stop.is_set():
+                    self._baseline(missing, req)
             for env in eval_envs:
                 rows.append(self._env(w, env, req, rec))
         finally:
@@ -175,19 +175,25 @@ class Scorer:
                  row.metric("r_mean_se"), row.episodes, dt)
         return row
 
-    def _baseline(self, env: envmod.EvalEnv, req: Request) -> None:
-        """The random policy with perfect stopping in the same env (once per split and env): the reference row of
-        the table, like the paper's 'Random'. In the learned-attacker env it faces this version's attacker."""
+    def _baseline(self, envs: list[envmod.EvalEnv], req: Request) -> None:
+        """The random policy with perfect stopping (once per split): the reference row of the table, like the paper's
+        'Random'. It acts on nothing it hears or sees, so an attacker (fixed, random or learned) cannot change one of
+        its episodes: one rollout in the clean env is its row for every env. Rolling it out in each attacked env
+        gave the same numbers, at the price of synthesising RIRs for attacker positions on a lazy tree (42 min
+        before the first evaluation of an mp3d-like run, docs/results.md)."""
         cfg = self.spec.cfg
+        clean = envmod.resolve(["clean"], cfg.env, self.spec.variant, cfg.num_attackers, sounds=self.data.sounds)[0]
         t0 = time.monotonic()
-        agg = evaluate(self.data, req.split, env.cfg, None, self.models.attacker if env.uses_attacker_net else None,
-                       req.episodes, self.opts.num_envs, cfg.seed + 1, self.device)
-        row = ResultRow.from_aggregate(agg, run_id=self.bus.run_id, policy_version=BASELINE_VERSION,
-                                       split=req.split, env=env.name, variant=BASELINE, steps=-1,
-                                       duration_s=time.monotonic() - t0)
-        self.store.add([row])
-        log.info("baseline %-10s SPL %.3f  SR %.3f  R_mean %.2f  (random policy, perfect stopping)", env.name,
-                 row.metric("spl"), row.metric("success"), row.metric("r_mean"))
+        agg = evaluate(self.data, req.split, clean.cfg, None, None, req.episodes, self.opts.num_envs, cfg.seed + 1,
+                       self.device)
+        dt = time.monotonic() - t0
+        self.store.add([ResultRow.from_aggregate(agg, run_id=self.bus.run_id, policy_version=BASELINE_VERSION,
+                                                 split=req.split, env=env.name, variant=BASELINE, steps=-1,
+                                                 duration_s=dt) for env in envs])
+        row = self.store.rows[-1]
+        log.info("baseline SPL %.3f  SR %.3f  R_mean %.2f  (random policy, perfect stopping: one clean rollout, the "
+                 "reference of %s)", row.metric("spl"), row.metric("success"), row.metric("r_mean"),
+                 ", ".join(e.name for e in envs))
 
     def write_reports(self) -> None:
         self.board.flush()
