@@ -356,9 +356,8 @@ class Cluster:
         def supervised() -> bool:  # a crashed evaluator is restarted while we wait (ClusterError: budget spent)
             self.sup.poll(finished_ok=("learner",))
             return True
-        # every environment, whatever --eval-envs narrowed the periodic evaluations to
         got = self.watch.final_evaluation(split, self.opts.eval_episodes, self.opts.final_eval_timeout_s, supervised,
-                                          envs=",".join(DEFAULT_ENVS))
+                                          envs=",".join(DEFAULT_ENVS))   # all, whatever --eval-envs narrowed
         return split if got else None
 
     def run(self) -> int:
