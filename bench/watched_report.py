@@ -83,12 +83,45 @@ def draw(run: Path, report: Path) -> Path:
     return save_figure(fig, report / "watched_run.png", dpi=150)
 
 
+def markdown(report: Path) -> str:
+    """The run's numbers as Markdown rows (docs/results.md), straight from summary.json and samples.jsonl."""
+    s = json.loads((report / "summary.json").read_text())
+    samples = jsonl(report / "samples.jsonl")
+    inc, tr, dash = s["incident"], s["training"], s["dashboard"]
+    empty = [d["panel"] for d in dash if d["series"] == 0]
+    low = min(dash, key=lambda d: d["coverage"])
+    full = sum(d["coverage"] >= 0.95 for d in dash)
+    rss = [x["rss_bytes"] for x in samples if x.get("rss_bytes")]
+    g = s["disk_growth_bytes_per_hour"]
+    rows = [
+        ("run", f"{s['duration_s'] / 60:.0f} min of `saavn up` at {s['commit']}: {tr['last_step']:,} env steps, "
+                f"{tr['last_version']} versions, {tr['evaluations']} evaluated versions (baseline included)"),
+        ("incident", f"learner SIGSTOP at {inc['at_s'] / 60:.1f} min (v{inc['version_before']:.0f}); "
+                     f"`SaavnLearnerDown` active at the Alertmanager after {inc['alert_active_at_am_s']:.0f} s, at "
+                     f"the webhook after {inc['webhook_firing_s']:.0f} s (receiver `{inc['firing_receiver']}`); "
+                     f"SIGKILL at {inc['sigkill_s']:.0f} s; restarted by `saavn up` with --resume "
+                     f"({'; '.join(tr['resumed'])}); the resolved notification {inc['webhook_resolved_s']:.0f} s "
+                     f"after the stop"),
+        ("alerts that fired", ", ".join(f"`{a}`" for a in s["alerts_fired"]) or "none"),
+        ("dashboard", f"{len(dash)} panel queries ({s['args']['run_id']} in the run variable), {len(dash) - len(empty)} "
+                      f"with data; {full} with a value at >= 95 % of the 30 s steps; the lowest: {low['panel']} at "
+                      f"{low['coverage']:.0%} (longest gap {low['longest_gap_s']:.0f} s)"),
+        ("disk per hour", f"RIRs synthesised {g['rir_bytes'] / 1e9:.1f} GB/h (lazy tree), run directory "
+                          f"{g['run_dir_bytes'] / 1e6:.1f} MB/h"),
+        ("memory", f"RSS of all saavn processes {min(rss) / 1e9:.1f}-{max(rss) / 1e9:.1f} GB" if rss else "n/a"),
+    ]
+    return "| what | measured |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--run", required=True, help="the run directory")
     ap.add_argument("--report", required=True, help="the watched run's report directory (summary.json)")
+    ap.add_argument("--markdown", action="store_true", help="also print the numbers as Markdown rows")
     a = ap.parse_args(argv)
     print(draw(Path(a.run), Path(a.report)))
+    if a.markdown:
+        print(markdown(Path(a.report)))
     return 0
 
 
