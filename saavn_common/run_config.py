@@ -189,11 +189,21 @@ class ClusterConfig(TrainConfig):
         return self.dist.envs_per_worker or max(1, self.num_envs // self.dist.chunks_per_update)
 
 
+LOCAL_ONLY = {"ckpt_every": "dist.ckpt_every"}
+"""TrainConfig keys that only ``saavn train --local`` reads -> the key a distributed run has instead (one owner
+each: set for ``saavn up``, the local one would do nothing)."""
+
+
 def build_cluster_config(preset: str, variant: str, steps: int, overrides: list[str] | None = None, seed: int = 0,
                          device: str = "auto", num_envs: int | None = None,
                          config_file: str | Path | None = None) -> ClusterConfig:
-    return build_config(preset, variant, steps, list(overrides or []), seed, device, num_envs, cls=ClusterConfig,
-                        config_file=config_file)
+    cfg = build_config(preset, variant, steps, list(overrides or []), seed, device, num_envs, cls=ClusterConfig,
+                       config_file=config_file)
+    for key, instead in LOCAL_ONLY.items():
+        if getattr(cfg, key) != getattr(TrainConfig, key):
+            raise ConfigError(f"{key} is `saavn train --local`'s; a distributed run (saavn up, the learner) "
+                              f"reads {instead}: set that instead")
+    return cfg
 
 
 LEGACY_KEYS: dict = {

@@ -54,3 +54,12 @@ def test_a_missing_data_root_is_one_line_before_anything_is_written(tmp_path, ca
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--data-root" in err[0], err
     assert not (tmp_path / "run").exists()
+
+
+def test_a_local_only_key_set_for_a_distributed_run_is_one_line_naming_its_distributed_twin():
+    from saavn_common.errors import ConfigError
+    from saavn_common.run_config import build_cluster_config
+
+    with pytest.raises(ConfigError, match=r"ckpt_every is `saavn train --local`'s; .* reads dist.ckpt_every"):
+        build_cluster_config("tiny", "avn", 1000, ["ckpt_every=5"])
+    assert build_cluster_config("tiny", "avn", 1000, ["dist.ckpt_every=5"]).dist.ckpt_every == 5
