@@ -53,7 +53,8 @@ class TrainConfig:
     eval_deterministic: bool = False
     """evaluate with argmax actions instead of sampling (SoundSpaces evaluates by sampling)."""
     ckpt_every: int = 20
-    """updates between checkpoints (and environment re-seeds, see the module docstring)."""
+    """updates between checkpoints of ``saavn train --local`` (and environment re-seeds, see the module
+    docstring); a distributed run checkpoints by dist.ckpt_every (setting this one for it is an error)."""
     log_every: int = 1
     """updates between progress lines."""
     window: int = 50
