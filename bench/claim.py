@@ -22,7 +22,10 @@ Writes:
     <ship>/<variant>-s<seed>.pt   the final checkpoints without optimiser/RNG state (a few MB; `saavn eval` loads them)
     <report>/claim.json           every cell (mean, s.e. over evaluation seeds), wall times, commands, machine, commit
     <report>/claim.md             Table 1- and Table 2-style tables, mean ± s.e. over training seeds
-    <report>/claim_curves.png     training SR / return against env steps, one line per seed
+    <report>/final_scores.png     SR and SPL per variant and env: seeds as dots, mean with a 95 % bootstrap CI (+ PDF)
+    <report>/learning_curves.png  SR and SPL against env steps (validation on held-out episodes when every run has
+                                  it), mean over seeds with a 95 % bootstrap band (+ PDF); both by `saavn report`'s
+                                  plotting (bench/report_figures.py)
 
 Training reuses finished runs (and resumes unfinished ones), evaluation is cached per checkpoint, so the report can
 be rebuilt without retraining.

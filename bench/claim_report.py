@@ -140,10 +140,10 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
         lines += ["", f"Not trained to {args.steps} steps, left out: {', '.join(res['missing'])}."]
     (args.report / "claim.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    if heldout:
-        plot_validation(res, args.report / "validation_curves.png")
-    else:
-        plot(res, args.report / "claim_curves.png")
+    from bench.report_figures import claim_runs, draw, title_for
+
+    runs = claim_runs({**meta, **res})
+    draw(runs, args.report, title_for({**meta, **res}, runs))
 
 
 def best_versions(res: dict) -> list[str]:
@@ -153,58 +153,3 @@ def best_versions(res: dict) -> list[str]:
         lines.append(f"| {name} | {r['steps']} | {b.get('version', '–')} | {b.get('steps', '–')} | "
                      + (f"{b['success']:.2f} / {b['spl']:.3f}" if b else "–") + " |")
     return lines
-
-
-def validation_curve(d: Path) -> list[tuple[int, float]]:
-    """(env steps, clean SPL on the validation split) of every scheduled evaluation of a run."""
-    from saavn_common.evaluation.results import BASELINE, ResultsStore
-
-    rows = [r for r in ResultsStore(d / "eval").rows if r.env == "clean" and r.split.startswith("val")
-            and r.variant != BASELINE and r.steps >= 0]
-    return sorted({r.steps: r.metric("spl") for r in rows}.items())
-
-
-def plot_validation(res: dict, path: Path) -> None:
-    """Validation SPL (clean, the 4 validation houses) against env steps: the quantity best.pt is chosen by, the
-    same for every variant; the chosen points circled."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import EngFormatter
-
-    fig, ax = plt.subplots(figsize=(8, 4.2))
-    shown: set[str] = set()
-    for r in res["runs"].values():
-        pts = validation_curve(Path(r["dir"]))
-        if not pts:
-            continue
-        c = COLORS.get(r["variant"], "tab:gray")
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], color=c, lw=1.2, marker=".",
-                label=None if r["variant"] in shown else r["variant"])
-        shown.add(r["variant"])
-        if r.get("best"):
-            ax.plot([r["best"]["steps"]], [r["best"]["spl"]], "o", mfc="none", mec=c, ms=9)
-    rnd = res["random"]["clean"]["spl"]["mean"]
-    ax.axhline(rnd, color="gray", ls="--", lw=1, label="random, perfect stopping (test)")
-    ax.set(xlabel="environment steps", ylabel="validation SPL (clean, unseen houses)", ylim=(0, 1))
-    ax.xaxis.set_major_formatter(EngFormatter())
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=8, frameon=False)
-    ax.set_title("held-out preset: validation SPL during training (circles: the best.pt shipped)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=150)
-    fig.savefig(path.with_suffix(".pdf"))
-    plt.close(fig)
-
-
-COLORS = {"AVN": "tab:blue", "SA-MDP": "tab:green", "SAAVN:PVC": "tab:red", "SAAVN:P,V=0.1,C=person6": "tab:purple",
-          "SAAVN:PVC (goal-sound decoy)": "tab:orange"}
-
-
-def plot(res: dict, path: Path) -> None:
-    from bench.learning import plot_curves
-
-    series = [(Path(r["dir"]), r["variant"], COLORS.get(r["variant"], "tab:gray")) for r in res["runs"].values()]
-    plot_curves(series, res["random"]["clean"]["success"]["mean"], path,
-                "equal budget on the tiny preset (saavn up, 2 workers): one line per training seed")

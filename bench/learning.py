@@ -7,7 +7,10 @@ PVC_random, sampled actions with a fixed seed) and writes, under --report:
 
     learning.json           per-run metrics (mean ± s.e. over the evaluation episodes) and wall times
     learning.md             per-seed table + mean ± s.e. over seeds, random-baseline row, machine line, commands
-    learning_curves.png     training SR and return (running mean of the last 50 episodes) against env steps
+    final_scores.png        SR and SPL per run and env: seeds as dots, mean over seeds with a 95 % bootstrap CI (+ PDF)
+    learning_curves.png     SR and SPL against env steps, mean over seeds with a 95 % bootstrap band (+ PDF)
+                            (both drawn by `saavn report`'s plotting: bench/report_figures.py; the first can be
+                            redrawn from learning.json alone: `python bench/report_figures.py learning.json`)
 
     python bench/learning.py --seeds 0 1 2 --steps 300000 --out runs/learning --report docs/results/learning
 
@@ -135,7 +138,7 @@ def report(res: dict, out: Path, report_dir: Path, steps: int, episodes: int, co
     import numpy as np
 
     report_dir.mkdir(parents=True, exist_ok=True)
-    (report_dir / "learning.json").write_text(json.dumps({"commit": commit, "machine": describe(), **res}, indent=1))
+    (report_dir / "learning.json").write_text(json.dumps({"commit": commit, "machine": describe(), "episodes": episodes, **res}, indent=1))
     cell = lambda m: f"{m['success']['mean']:.2f} / {m['spl']['mean']:.3f}"  # noqa: E731
     lines = [f"Commit `{commit}`, {steps} env steps per run, test split `test_telephone`, {episodes} episodes per "
              f"cell (sampled actions, seed 1). Cells: SR / SPL.", "",
@@ -160,52 +163,15 @@ def report(res: dict, out: Path, report_dir: Path, steps: int, episodes: int, co
                      f"{ms('PVC_random', 'success')} | {ms('PVC_random', 'spl')} |")
     (report_dir / "learning.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    plot(res, out, report_dir / "learning_curves.png")
+    plot(res, out, report_dir, commit)
 
 
-def plot(res: dict, out: Path, path: Path) -> None:
-    colors = {("avn", "local"): "tab:blue", ("avn", "dist"): "tab:cyan", ("avn", "sync"): "tab:green",
-              ("saavn:PVC", "local"): "tab:red", ("saavn:PVC", "dist"): "tab:orange",
-              ("saavn:PVC", "sync"): "tab:purple", ("sa-mdp", "local"): "tab:olive", ("sa-mdp", "dist"): "tab:brown",
-              ("sa-mdp", "sync"): "tab:pink"}
-    names = {"local": "local", "dist": "saavn up, 2 workers, lag 1", "sync": "saavn up, 2 workers, synchronous"}
-    series = [(out / name, f"{r['variant']} {names[r['path']]}", colors.get((r["variant"], r["path"]), "tab:gray"))
-              for name, r in res["runs"].items()]
-    plot_curves(series, res["random"]["success"]["mean"], path,
-                "tiny preset: AVN and SAAVN:PVC, local and distributed (lag 1 / synchronous), one line per seed")
+def plot(res: dict, out: Path, report_dir: Path, commit: str) -> None:
+    """final_scores.png from the cells; learning_curves.png (mean over seeds, 95 % band) from the run directories."""
+    from bench.report_figures import draw, learning_runs, title_for
 
-
-def plot_curves(series: list[tuple[Path, str, str]], random_sr: float, path: Path, title: str) -> None:
-    """Training SR and return against env steps, one line per (run dir, label, colour); one legend entry per label."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.ticker import EngFormatter
-
-    from saavn_common.rl.curve import read_curve
-
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.2))
-    seen: set[str] = set()
-    for d, label, color in series:
-        rows = read_curve(d)
-        steps = [x["step"] for x in rows]
-        shown = None if label in seen else label
-        seen.add(label)
-        a1.plot(steps, [x["success"] for x in rows], color=color, alpha=0.8, lw=1, label=shown)
-        a2.plot(steps, [x["r_mean"] for x in rows], color=color, alpha=0.8, lw=1, label=shown)
-    for ax, what in ((a1, "training SR (last 50 episodes)"), (a2, "training return (last 50 episodes)")):
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel(what)
-        ax.xaxis.set_major_formatter(EngFormatter())
-        ax.grid(alpha=0.3)
-    a1.set_ylim(0, 1.02)
-    a1.axhline(random_sr, color="gray", ls="--", lw=1, label="random (perfect stopping)")
-    a1.legend(loc="lower right", fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    runs = learning_runs(res, out)
+    draw(runs, report_dir, title_for({"commit": commit}, runs))
 
 
 def main() -> int:

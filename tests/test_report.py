@@ -159,3 +159,32 @@ def test_not_a_run_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "is not a run directory" in err
     assert not (tmp_path / "o" / "report.md").exists()
+
+
+def test_a_checkpoint_file_is_a_run_whose_numbers_come_from_evaluate(data_root, runs, tmp_path, capsys):
+    import shutil
+
+    ckpt = tmp_path / "shipped" / "pvc-s3.pt"  # a shipped checkpoint: no run directory beside it
+    ckpt.parent.mkdir()
+    shutil.copy(runs[2] / "checkpoint.pt", ckpt)
+    res = load_run(ckpt)
+    assert (res.variant, res.seed, res.checkpoint, res.curve, res.cells) == ("saavn:PVC", 3, ckpt, [], {})
+    out = tmp_path / "rep"
+    rc = main(["report", str(ckpt), str(runs[0]), "--out", str(out), "--evaluate", "--data-root", str(data_root),
+               "--split", SPLIT, "--envs", "clean,PVC_random", "--episodes", "2", "--trajectories", "0",
+               "--device", "cpu"])
+    assert rc == 0, capsys.readouterr().err
+    md = (out / "report.md").read_text()
+    rows = _table(md, "## Evaluation matrix")
+    assert sorted(r[0] for r in rows[1:]) == ["Random", "avn seed 3", "saavn:PVC seed 3"]
+    assert "## Final scores" in md and "](final_scores.png)" in md
+    _png_ok(out / "final_scores.png")
+    assert (out / "final_scores.pdf").read_bytes()[:5] == b"%PDF-"
+
+
+def test_a_file_that_is_not_a_checkpoint_is_one_line(tmp_path, capsys):
+    bad = tmp_path / "x.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert main(["report", str(bad), "--out", str(tmp_path / "rep")]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot read checkpoint" in err[0]

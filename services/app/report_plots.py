@@ -105,3 +105,57 @@ def plot_trajectory_pair(clean, attacked, path: Path, title: str) -> Path:
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def final_score_envs(runs: list[RunResults]) -> list[str]:
+    """The Table 2 columns (clean, the attackers) that at least one run has a cell for, in the matrix's order."""
+    from services.app.report_matrix import MAIN, grouped_envs
+
+    return [e for e in grouped_envs(runs).get(MAIN, []) if any(e in r.cells for r in runs)]
+
+
+def plot_final_scores(runs: list[RunResults], path: Path, title: str = "") -> Path | None:
+    """SR and SPL of every variant in every Table 2 env: each seed a dot, the mean over seeds with a 95 % bootstrap
+    CI (:func:`.curve_stats.bootstrap_band`, resampling seeds), the random baseline a dashed bar per env; the same
+    quantity at every point (one split, one protocol). None when no run has such a cell."""
+    import numpy as np
+
+    from services.app.curve_stats import bootstrap_band
+
+    envs = final_score_envs(runs)
+    if not envs:
+        return None
+    variants = list(dict.fromkeys(r.variant for r in runs))
+    base = random_row(runs)
+    plt = agg_pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(max(7.0, 2.2 * len(envs) + 3.5), 3.8), sharex=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    width = 0.8 / len(variants)
+    for ax, metric in zip(axes, ("success", "spl")):
+        for vi, variant in enumerate(variants):
+            c = colors[vi % len(colors)]
+            for ei, env in enumerate(envs):
+                vals = np.array([r.cells[env].metric(metric) for r in runs if r.variant == variant and env in r.cells])
+                vals = vals[np.isfinite(vals)]
+                if not len(vals):
+                    continue
+                x = ei + (vi - (len(variants) - 1) / 2) * width
+                mean, lo, hi = (float(a[0]) for a in bootstrap_band(vals[:, None]))
+                ax.scatter(np.full(len(vals), x), vals, s=12, facecolors="none", edgecolors=c, lw=0.8, zorder=2)
+                ax.errorbar([x], [mean], yerr=[[mean - lo], [hi - mean]], fmt="o", ms=5, color=c, capsize=3,
+                            zorder=3, label=f"{variant} (n={len(vals)})" if ei == 0 else None)
+        for ei, env in enumerate(envs):
+            if env in base and np.isfinite(base[env].metric(metric)):
+                ax.hlines(base[env].metric(metric), ei - 0.45, ei + 0.45, colors="0.4", linestyles="--", lw=1,
+                          label="Random (perfect stopping)" if ei == 0 else None, zorder=1)
+        ax.set_xticks(range(len(envs)), envs, rotation=15 if len(envs) > 3 else 0)
+        ax.set_xlim(-0.6, len(envs) - 0.4)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_ylabel(f"test {'SR' if metric == 'success' else 'SPL'} (0–1)")
+        ax.grid(alpha=0.3, axis="y")
+    handles, labels = axes[1].get_legend_handles_labels()
+    axes[1].legend(handles, labels, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False,
+                   title="trained (seeds)", title_fontsize=8)
+    fig.suptitle(title or "final scores: mean over seeds with 95 % bootstrap CI (dots: seeds)", fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path)

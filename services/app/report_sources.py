@@ -131,9 +131,31 @@ def _fill_from_local(res: RunResults, path: Path) -> None:
     res.source = f"local trainer's final evaluation ({path})"
 
 
+def load_checkpoint_run(path: Path) -> RunResults:
+    """A shipped checkpoint file as a run without a directory (no curve, no numbers until ``--evaluate``): its
+    variant, seed, eval split and steps come from the run config it carries."""
+    import torch
+
+    from saavn_common.rl.checkpoint import read_checkpoint
+
+    st = read_checkpoint(path, torch.device("cpu"))
+    cfg = st.get("config")
+    try:
+        variant, seed = str(cfg["variant"]), int(cfg.get("seed", 0))
+    except (KeyError, TypeError, ValueError):
+        raise UserError(f"{path}: the checkpoint holds no run config (variant, seed): pass its run directory") from None
+    steps = int(st.get("step", -1) or -1)
+    res = RunResults(path, variant, seed, steps, str(cfg.get("eval_split", "")), path)
+    res.source = f"checkpoint {path.name} (no numbers: pass --evaluate)"
+    return res
+
+
 def load_run(path: str | Path) -> RunResults:
-    """A run directory's results; a directory without a run config and checkpoint is a one-line UserError."""
+    """A run directory's results (or a checkpoint file's, :func:`load_checkpoint_run`); a directory without a run
+    config and checkpoint is a one-line UserError."""
     run = Path(path)
+    if run.is_file() and run.suffix == ".pt":
+        return load_checkpoint_run(run)
     cfg_path = run / "config.json"
     if not run.is_dir() or not cfg_path.is_file():
         raise UserError(f"{run} is not a run directory (no config.json: make one with `saavn train --local --out "
