@@ -19,7 +19,11 @@ Systems:
   recurrent core; sb3-contrib's RecurrentPPO has an LSTM). Rollout length, epochs, minibatches, learning rate, γ, λ,
   clip and entropy coefficient are the preset's.
   Installed by this bench (``pip install stable-baselines3``) when missing: it is not a runtime dependency.
-Not included yet: Sample Factory (APPO), which the issue also names.
+* ``sample-factory``: Sample Factory 2.1.1's APPO (rollout workers, a policy worker and the learner as separate
+  processes, asynchronous) with saavn's ``ObsEncoder`` as its encoder and a GRU core of the preset's hidden size, 2
+  rollout workers × 4 envs, the preset's rollout length and PPO settings (bench/peers_sf.py says what differs). It
+  pins numpy<2 and gymnasium<1.0, so this bench makes it an interpreter of its own, ``.venv-peers/sample-factory``
+  (numpy 1.26, gymnasium 0.29, the same torch), and runs it there; saavn's env runs unchanged on those versions.
 
 For each: env steps/s (median over the run's updates), wall-clock until the training SR over the last 100
 episodes first reaches 0.9 (or "not reached"), and test SR / SPL of the final policy on the same test episodes,
@@ -55,6 +59,7 @@ from saavn_common.env.metrics import aggregate  # noqa: E402
 from saavn_common.run_config import build_config  # noqa: E402
 
 SR_WINDOW, SR_TARGET = 100, 0.9
+SYSTEMS = ("saavn-local", "saavn-up", "sb3-ppo", "sb3-recurrent-ppo", "sample-factory")
 
 
 def ensure(module: str, pip_name: str):
@@ -255,6 +260,53 @@ def run_sb3(data, cfg, steps: int, seed: int, recurrent: bool = False) -> tuple[
     return prog, {"act": act, "reset": reset}
 
 
+SF_VENV = ROOT / ".venv-peers" / "sample-factory"
+# Sample Factory 2.1.1 pins numpy<2 and gymnasium<1.0: its own interpreter, with saavn's other dependencies
+SF_PACKAGES = ["sample-factory==2.1.1", "numpy>=1.26,<2", "gymnasium>=0.29,<1", f"torch=={torch.__version__.split('+')[0]}",
+               "eclipse-zenoh>=1.0", "scipy>=1.11", "pettingzoo>=1.24", "msgpack>=1.0", "mcap>=1.1",
+               "prometheus-client>=0.20", "pyroomacoustics>=0.7", "networkx>=3.0", "matplotlib>=3.7", "pyyaml>=6.0",
+               "tqdm>=4.60", "cachetools>=5.0", "cryptography>=42", "tensorboard>=2.14"]
+
+
+def sf_python() -> Path:
+    """``.venv-peers/sample-factory/bin/python``, made (venv + pip install, a few minutes once) when missing."""
+    py = SF_VENV / "bin" / "python"
+    if not py.is_file() or subprocess.run([str(py), "-c", "import sample_factory"], capture_output=True).returncode:
+        print(f"making {SF_VENV} for Sample Factory (numpy<2, gymnasium<1: bench only) ...", file=sys.stderr,
+              flush=True)
+        subprocess.run([sys.executable, "-m", "venv", str(SF_VENV)], check=True)
+        subprocess.run([str(py), "-m", "pip", "install", "-q", *SF_PACKAGES], check=True)
+    return py
+
+
+class Measured(Progress):
+    """A peer that measured itself in another process (Sample Factory): its median steps/s and time to SR."""
+
+    def __init__(self, sps: float, t_sr: float | None) -> None:
+        super().__init__()
+        self._sps, self.t_sr = sps, t_sr
+
+    def median_sps(self) -> float:
+        return self._sps
+
+
+def run_sample_factory(data_root: str, steps: int, seed: int, episodes: int, out: Path) -> tuple[Progress, dict]:
+    """Sample Factory's APPO on SaavnGymEnv in its own interpreter (bench/peers_sf.py): its steps/s are the
+    median of its own 10-second FPS reports, its time to SR 0.9 from every env's episode ends, and its test score
+    from ``score_gym`` on the same episodes, run there with the trained actor-critic."""
+    import json
+
+    cmd = [str(sf_python()), str(ROOT / "bench" / "peers_sf.py"), "--data-root", data_root, "--steps", str(steps),
+           "--seed", str(seed), "--test-episodes", str(episodes), "--out", str(out)]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    lines = [line for line in r.stdout.splitlines() if line.startswith("{")]
+    if r.returncode or not lines:
+        tail = (r.stderr or r.stdout).strip().splitlines()[-5:]
+        raise SystemExit("error: Sample Factory run failed: " + " | ".join(tail))
+    got = json.loads(lines[-1])
+    return Measured(float(got["sps"]), got["t_sr"]), {"test": got["test"]}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data-root", default="data/tiny")
@@ -262,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--test-episodes", type=int, default=50, help="test episodes per system (same for all)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads of every system (the cores)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--systems", default="saavn-local,saavn-up,sb3-ppo,sb3-recurrent-ppo")
+    ap.add_argument("--systems", default=",".join(SYSTEMS), help="comma-separated, run in this order")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = build_config("tiny", "avn", args.steps, [], args.seed, "cpu", None)
@@ -282,10 +334,14 @@ def main(argv: list[str] | None = None) -> int:
                 prog, pol = run_saavn_up(data, args.data_root, args.steps, args.seed, args.threads, Path(d) / "run")
         elif name in ("sb3-ppo", "sb3-recurrent-ppo"):
             prog, pol = run_sb3(data, cfg, args.steps, args.seed, recurrent=name == "sb3-recurrent-ppo")
+        elif name == "sample-factory":
+            with tempfile.TemporaryDirectory() as d:
+                prog, pol = run_sample_factory(args.data_root, args.steps, args.seed, args.test_episodes, Path(d))
         else:
-            raise SystemExit(f"error: unknown system {name!r} (saavn-local, saavn-up, sb3-ppo, sb3-recurrent-ppo)")
+            raise SystemExit(f"error: unknown system {name!r} ({', '.join(SYSTEMS)})")
         wall = time.perf_counter() - t
-        agg = score_gym(data, cfg.eval_split, cfg.env, pol["act"], pol["reset"], args.test_episodes)
+        agg = pol.get("test") or score_gym(data, cfg.eval_split, cfg.env, pol["act"], pol["reset"],
+                                           args.test_episodes)
         rows.append((name, prog.median_sps(), prog.t_sr, wall, agg["success"]["mean"], agg["spl"]["mean"]))
         print(f"  {name}: {rows[-1][1]:.0f} env steps/s (median), train {wall:.0f} s, test SR {rows[-1][4]:.2f}",
               flush=True)
