@@ -37,7 +37,8 @@ run: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q -m "not slow and not learning and not faults and not compose and not browser and not slurm and not swarm" tests
 
-# bounded learning regression check (AVN on a fresh tiny tree, ~3 min on one core)
+# bounded learning regression checks (AVN on a fresh tiny tree, ~3 min on one core; the shipped tiny and held-out
+# checkpoints re-scored on fresh trees against docs/results.md's cells, ~6 min)
 test-learning: $(STAMP)
 	$(BIN)/python -m pytest -q -m learning tests
 

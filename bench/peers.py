@@ -350,12 +350,15 @@ def main(argv: list[str] | None = None) -> int:
     for name, sps, tsr, wall, sr, spl in rows:
         print(f"| {name} | {sps:.0f} | {'not reached' if tsr is None else f'{tsr:.0f} s'} | {wall:.0f} s | "
               f"{sr:.2f} | {spl:.3f} |")
-    ours = next((r for r in rows if r[0].startswith("saavn")), None)
+    # saavn's distributed path when it ran (the system the issue asks about), else the local trainer
+    ours = next((r for r in rows if r[0] == "saavn-up"), None) or next((r for r in rows if r[0].startswith("saavn")),
+                                                                       None)
     peers = [r for r in rows if not r[0].startswith("saavn")]
     if ours and peers:
         fast = max(peers, key=lambda r: r[1])
         y = "n/a" if ours[2] is None or fast[2] is None else f"{ours[2] / fast[2]:.2f}"
-        print(f"\nratio saavn / fastest peer: env steps/s {ours[1] / fast[1]:.2f}, time to SR 0.9 {y}")
+        print(f"\nratio saavn / fastest peer: env steps/s {ours[1] / fast[1]:.2f}, time to SR 0.9 {y} "
+              f"({ours[0]} / {fast[0]})")
     return 0
 
 
