@@ -336,7 +336,11 @@ def main(argv: list[str] | None = None) -> int:
             prog, pol = run_sb3(data, cfg, args.steps, args.seed, recurrent=name == "sb3-recurrent-ppo")
         elif name == "sample-factory":
             with tempfile.TemporaryDirectory() as d:
-                prog, pol = run_sample_factory(args.data_root, args.steps, args.seed, args.test_episodes, Path(d))
+                try:  # a peer that fails costs its row, not the rows already measured
+                    prog, pol = run_sample_factory(args.data_root, args.steps, args.seed, args.test_episodes, Path(d))
+                except SystemExit as exc:
+                    print(f"  {name}: {exc}", flush=True)
+                    continue
         else:
             raise SystemExit(f"error: unknown system {name!r} ({', '.join(SYSTEMS)})")
         wall = time.perf_counter() - t

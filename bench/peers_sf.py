@@ -163,8 +163,14 @@ def load_policy(train_dir: str, experiment: str, argv: list[str]) -> dict:
     env = make_env_func_batched(cfg, env_config=AttrDict(worker_index=0, vector_index=0, env_id=0))
     ac = create_actor_critic(cfg, env.observation_space, env.action_space)
     ac.eval()
-    ckpt = Learner.load_checkpoint(Learner.get_checkpoints(Learner.checkpoint_dir(cfg, 0), "checkpoint_*"),
-                                   torch.device("cpu"))
+    where = Learner.checkpoint_dir(cfg, 0)
+    # SF's checkpoint holds numpy scalars (its best-reward record); torch >= 2.6 loads weights_only by default, so
+    # allow exactly those types rather than unpickling arbitrary objects
+    with torch.serialization.safe_globals([np.core.multiarray.scalar, np.dtype, type(np.dtype(np.float64)),
+                                           type(np.dtype(np.float32)), type(np.dtype(np.int64))]):
+        ckpt = Learner.load_checkpoint(Learner.get_checkpoints(where, "checkpoint_*"), torch.device("cpu"))
+    if ckpt is None:
+        raise RuntimeError(f"no loadable Sample Factory checkpoint under {where}")
     ac.load_state_dict(ckpt["model"])
     state: dict = {}
 
@@ -187,6 +193,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--test-episodes", type=int, default=50)
     ap.add_argument("--out", required=True, help="SF's train_dir (experiment files, checkpoints, logs)")
+    ap.add_argument("--score-only", action="store_true", help="score the run already trained under --out")
     args = ap.parse_args()
 
     from sample_factory.cfg.arguments import parse_full_cfg, parse_sf_args
@@ -203,12 +210,15 @@ def main() -> int:
     argv = sf_argv(args.steps, args.seed, args.out, "peer")
     parser, _ = parse_sf_args(argv)
     cfg = parse_full_cfg(parser, argv)
-    t0 = time.time()
-    status = run_rl(cfg)
-    wall = time.time() - t0
-    if status != 0:
-        print(json.dumps({"error": f"sample factory exited with status {status}"}))
-        return 1
+    timing = Path(args.out, "timing.json")
+    if not args.score_only:
+        t0 = time.time()
+        status = run_rl(cfg)
+        if status != 0:
+            print(json.dumps({"error": f"sample factory exited with status {status}"}))
+            return 1
+        timing.write_text(json.dumps({"t0": t0, "wall": time.time() - t0}))
+    t0, wall = (json.loads(timing.read_text())[k] for k in ("t0", "wall"))
     log = Path(args.out, "peer", "sf_log.txt").read_text(errors="replace")
     fps = [float(x) for x in FPS_LINE.findall(log) if x != "nan" and float(x) > 0]
     pol = load_policy(args.out, "peer", argv)
