@@ -14,6 +14,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from saavn_common.errors import UserError  # noqa: E402
 from saavn_common.evaluation.results import BASELINE, ResultRow  # noqa: E402
 from services.app import report_plots  # noqa: E402
 from services.app.report_sources import RunResults, load_run  # noqa: E402
@@ -33,7 +34,7 @@ def runs_from_cells(entries: list[dict], random: dict[str, dict], split: str, ep
         d = Path(e.get("dir") or ".")
         try:
             res = load_run(d) if (d / "config.json").is_file() else None
-        except Exception:  # a half-deleted run directory: the figure still gets its final scores
+        except UserError:  # a half-deleted run directory: the figure still gets its final scores
             res = None
         if res is None:
             res = RunResults(d, e["label"], int(e["seed"]), int(e.get("steps", -1)), split, d)

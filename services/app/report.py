@@ -153,8 +153,9 @@ def _cli(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="one Markdown report (matrix, curves, sweep, trajectory maps) over runs",
                        description="report.md and PNGs over run directories (docs/evaluation.md, `saavn report`).")
-    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run directories (saavn up or saavn train --local), or shipped checkpoint files "
-                   "(*.pt: no curve; their numbers come from --evaluate)")
+    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR",
+                   help="run directories (saavn up or saavn train --local), or shipped checkpoint files (*.pt: no "
+                   "curve; their numbers come from --evaluate)")
     p.add_argument("--out", required=True, help="directory for report.md and its PNGs")
     p.add_argument("--evaluate", action="store_true",
                    help="score each run's checkpoints/best.pt (else its last checkpoint) with saavn eval first")
