@@ -138,7 +138,8 @@ def report(res: dict, out: Path, report_dir: Path, steps: int, episodes: int, co
     import numpy as np
 
     report_dir.mkdir(parents=True, exist_ok=True)
-    (report_dir / "learning.json").write_text(json.dumps({"commit": commit, "machine": describe(), "episodes": episodes, **res}, indent=1))
+    (report_dir / "learning.json").write_text(json.dumps({"commit": commit, "machine": describe(), "episodes": episodes,
+                                                          **res}, indent=1))
     cell = lambda m: f"{m['success']['mean']:.2f} / {m['spl']['mean']:.3f}"  # noqa: E731
     lines = [f"Commit `{commit}`, {steps} env steps per run, test split `test_telephone`, {episodes} episodes per "
              f"cell (sampled actions, seed 1). Cells: SR / SPL.", "",

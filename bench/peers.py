@@ -262,10 +262,18 @@ def run_sb3(data, cfg, steps: int, seed: int, recurrent: bool = False) -> tuple[
 
 SF_VENV = ROOT / ".venv-peers" / "sample-factory"
 # Sample Factory 2.1.1 pins numpy<2 and gymnasium<1.0: its own interpreter, with saavn's other dependencies
-SF_PACKAGES = ["sample-factory==2.1.1", "numpy>=1.26,<2", "gymnasium>=0.29,<1", f"torch=={torch.__version__.split('+')[0]}",
-               "eclipse-zenoh>=1.0", "scipy>=1.11", "pettingzoo>=1.24", "msgpack>=1.0", "mcap>=1.1",
-               "prometheus-client>=0.20", "pyroomacoustics>=0.7", "networkx>=3.0", "matplotlib>=3.7", "pyyaml>=6.0",
-               "tqdm>=4.60", "cachetools>=5.0", "cryptography>=42", "tensorboard>=2.14"]
+SF_PINS = {"numpy": "numpy>=1.26,<2", "gymnasium": "gymnasium>=0.29,<1",
+           "torch": f"torch=={torch.__version__.split('+')[0]}"}
+
+
+def sf_packages() -> list[str]:
+    """saavn's runtime dependencies (pyproject.toml) with Sample Factory's pins in place of numpy and gymnasium."""
+    import tomllib
+
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    name = re.compile(r"^[A-Za-z0-9_.-]+")
+    return ["sample-factory==2.1.1", *SF_PINS.values(),
+            *(d for d in deps if name.match(d).group(0).lower() not in SF_PINS)]
 
 
 def sf_python() -> Path:
@@ -275,7 +283,7 @@ def sf_python() -> Path:
         print(f"making {SF_VENV} for Sample Factory (numpy<2, gymnasium<1: bench only) ...", file=sys.stderr,
               flush=True)
         subprocess.run([sys.executable, "-m", "venv", str(SF_VENV)], check=True)
-        subprocess.run([str(py), "-m", "pip", "install", "-q", *SF_PACKAGES], check=True)
+        subprocess.run([str(py), "-m", "pip", "install", "-q", *sf_packages()], check=True)
     return py
 
 

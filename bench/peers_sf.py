@@ -30,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
+import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
@@ -54,25 +55,19 @@ def _data():
     return SoundSpacesData(os.environ[_DATA], _preset().dataset)
 
 
-class Logged:
+class Logged(gym.Wrapper):
     """Appends each finished episode's (time, success) to a per-env file: the parent tells from all of them when the
     training SR over the last episodes first reached the target (SF's own summaries hold no success rate)."""
 
-    def __new__(cls, env, path: str):
-        import gymnasium as gym
+    def __init__(self, env, path: str) -> None:
+        super().__init__(env)
+        self._fh = open(path, "a", buffering=1)
 
-        class _Logged(gym.Wrapper):
-            def __init__(self, env, path: str) -> None:
-                super().__init__(env)
-                self._fh = open(path, "a", buffering=1)
-
-            def step(self, action):
-                obs, r, term, trunc, info = self.env.step(int(action))
-                if "episode_metrics" in info:
-                    self._fh.write(json.dumps({"t": time.time(), "success": info["episode_metrics"]["success"]})
-                                   + "\n")
-                return obs, r, term, trunc, info
-        return _Logged(env, path)
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(int(action))
+        if "episode_metrics" in info:
+            self._fh.write(json.dumps({"t": time.time(), "success": info["episode_metrics"]["success"]}) + "\n")
+        return obs, r, term, trunc, info
 
 
 def make_env(full_env_name, cfg=None, env_config=None, render_mode=None):
@@ -87,17 +82,15 @@ def make_env(full_env_name, cfg=None, env_config=None, render_mode=None):
 
 def make_encoder(cfg, obs_space):
     """saavn's visual + audio CNNs (the same ``ObsEncoder`` as AgentNet's) as SF's encoder."""
-    from sample_factory.model.encoder import Encoder
+    from sample_factory.model.encoder import Encoder  # SF exists only in its own interpreter: imported here
 
-    from saavn_common.env.single import SingleEnv
     from saavn_common.rl.networks import ObsEncoder
 
     class SaavnEncoder(Encoder):
         def __init__(self, cfg) -> None:
             super().__init__(cfg)
-            pcfg = _preset()
-            spec = SingleEnv(_data(), os.environ[_SPLIT], pcfg.env, 0).obs_spec
-            self.enc = ObsEncoder(spec, pcfg.model)
+            spec = {k: (sp.shape, sp.dtype) for k, sp in obs_space.spaces.items()}
+            self.enc = ObsEncoder(spec, _preset().model)
 
         def forward(self, obs_dict):
             return self.enc(obs_dict)
@@ -118,9 +111,7 @@ def _register(data_root: str, split: str, episodes_dir: str, seed: int) -> None:
 
 def sf_argv(steps: int, seed: int, train_dir: str, experiment: str) -> list[str]:
     """The tiny preset's PPO settings in SF's flags (bench/peers.py's docstring lists what cannot match)."""
-    from saavn_common.run_config import build_config
-
-    c = build_config("tiny", "avn", steps, [], seed, "cpu", None)
+    c = _preset()
     p = c.ppo
     batch = p.num_steps * c.num_envs
     return [f"--env={ENV_NAME}", "--algo=APPO", f"--experiment={experiment}", f"--train_dir={train_dir}",

@@ -102,9 +102,7 @@ def main() -> int:
 
 
 def title_for(res: dict, runs: list[RunResults]) -> str:
-    eps = {row.episodes for r in runs for row in r.cells.values()}
-    return (f"final scores: mean over seeds with a 95 % bootstrap CI (dots: seeds)\ncommit {res.get('commit', '?')}, "
-            f"split {next(iter(runs[0].cells.values())).split}, {'/'.join(map(str, sorted(eps)))} episodes per cell")
+    return report_plots.final_scores_title(runs, res.get("commit", "?"))
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ def _figures(runs: list[RunResults], out: Path) -> list[str]:
     png = plots.plot_learning_curves(runs, out / "learning_curves.png")
     lines += [f"![learning curves]({png.name}) ([PDF]({png.with_suffix('.pdf').name}))" if png
               else "(no run has a curve.jsonl yet)", ""]
-    png = plots.plot_final_scores(runs, out / "final_scores.png", _final_title(runs))
+    png = plots.plot_final_scores(runs, out / "final_scores.png")
     if png:
         lines += ["## Final scores", "", "Each run's matrix cells (above) as a figure: SR and SPL per env, every seed a "
                   "dot, the mean over seeds with a 95 % bootstrap CI, the random baseline dashed.", "",
@@ -41,15 +41,6 @@ def _figures(runs: list[RunResults], out: Path) -> list[str]:
         lines += ["## Attack-strength sweep", "", "SPL against the fixed attacker volume V (mean ± s.e.).", "",
                   f"![attack-strength sweep]({png.name})", ""]
     return lines
-
-
-def _final_title(runs: list[RunResults]) -> str:
-    """Names the split and episodes behind the points: every cell of the figure is the same quantity."""
-    rows = [row for r in runs for row in r.cells.values()]
-    splits = sorted({row.split for row in rows if row.split})
-    eps = sorted({int(row.episodes) for row in rows if row.episodes})
-    what = (f"split {', '.join(splits) or '?'}, {'/'.join(map(str, eps)) or '?'} episodes per cell")
-    return f"final scores: mean over seeds with a 95 % bootstrap CI (dots: seeds)\n{what}"
 
 
 def _trajectories(runs: list[RunResults], plan: EvalPlan | None, n: int, attacked: str | None, out: Path

@@ -114,6 +114,17 @@ def final_score_envs(runs: list[RunResults]) -> list[str]:
     return [e for e in grouped_envs(runs).get(MAIN, []) if any(e in r.cells for r in runs)]
 
 
+def final_scores_title(runs: list[RunResults], commit: str | None = None) -> str:
+    """Names the split and episodes behind the points (and the commit, for a bench's figure): every point of the
+    figure is the same quantity."""
+    rows = [row for r in runs for row in r.cells.values()]
+    splits = sorted({row.split for row in rows if row.split})
+    eps = sorted({int(row.episodes) for row in rows if row.episodes})
+    what = f"split {', '.join(splits) or '?'}, {'/'.join(map(str, eps)) or '?'} episodes per cell"
+    return ("final scores: mean over seeds with a 95 % bootstrap CI (dots: seeds)\n"
+            + (f"commit {commit}, " if commit else "") + what)
+
+
 def plot_final_scores(runs: list[RunResults], path: Path, title: str = "") -> Path | None:
     """SR and SPL of every variant in every Table 2 env: each seed a dot, the mean over seeds with a 95 % bootstrap
     CI (:func:`.curve_stats.bootstrap_band`, resampling seeds), the random baseline a dashed bar per env; the same
@@ -156,6 +167,6 @@ def plot_final_scores(runs: list[RunResults], path: Path, title: str = "") -> Pa
     handles, labels = axes[1].get_legend_handles_labels()
     axes[1].legend(handles, labels, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False,
                    title="trained (seeds)", title_fontsize=8)
-    fig.suptitle(title or "final scores: mean over seeds with 95 % bootstrap CI (dots: seeds)", fontsize=10)
+    fig.suptitle(title or final_scores_title(runs), fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)
