@@ -204,6 +204,8 @@ class LearnerMetrics(ServiceMetrics):
         self.approx_kl = g("saavn_learner_approx_kl", "Last update's approximate KL(old || new)", ["player"])
         self.clip_fraction = g("saavn_learner_clip_fraction_ratio", "Fraction of clipped PPO ratios", ["player"])
         self.entropy = g("saavn_learner_entropy_nats", "Policy entropy per action head", ["head"])
+        self.audio_live = g("saavn_learner_audio_live_ratio",
+                            "Fraction of the agent's audio-embedding units active on the last batch (0: deaf)")
         self.weights_version = g("saavn_learner_weights_version", "Version of the latest published weights")
         self.weights_size = g("saavn_learner_weights_size_bytes", "Size of the latest published weights message")
         self.workers_alive = g("saavn_learner_workers_alive", "Workers with a heartbeat in the liveness window")
@@ -253,6 +255,8 @@ class LearnerMetrics(ServiceMetrics):
                     for b, s in on.items()},
             approx_kl={b: s.approx_kl for b, s in on.items()}, clip_fraction={b: s.clipfrac for b, s in on.items()},
             entropy={b: s.entropy for b, s in on.items()})
+        if (f := _finite(getattr(stats, "audio_live", None))) is not None:
+            self.audio_live.set(f)
 
     def record_disk_free(self, path: str | os.PathLike) -> None:
         try:

@@ -73,6 +73,15 @@ groups:
         annotations:
           summary: "{{ $labels.job }} {{ $labels.instance }} plays missing RIRs as silence ({{ $value | humanize }}/s)"
           description: "the data tree is incomplete: `saavn data check --data-root ...` lists what is missing"
+      # every unit of the agent's audio embedding silent on a whole batch: a dead ReLU passes no gradient, so the
+      # agent navigates from vision alone for the rest of the run (docs/results.md 'Why seed 1 did not learn')
+      - alert: SaavnAgentDeaf
+        expr: saavn_learner_audio_live_ratio == 0
+        for: 10m
+        labels: {severity: critical}
+        annotations:
+          summary: "learner {{ $labels.instance }}: the agent's audio encoder has been silent for 10 minutes"
+          description: "the run will not learn to hear again: stop it and restart with a centred input (model.audio_shift) or another seed"
       - alert: SaavnWorkersBelowExpected
         expr: saavn_learner_workers_alive < saavn_learner_workers_expected
         for: 5m

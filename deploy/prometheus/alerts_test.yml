@@ -153,3 +153,19 @@ tests:
           - exp_labels: {severity: warning, job: learner, instance: "learner:9101"}
             exp_annotations:
               summary: "3 sim worker(s) alive, fewer than the deployment's --expect-workers for 5 minutes"
+  # the audio encoder hears for 10 minutes, then every unit is silent
+  - interval: 1m
+    input_series:
+      - series: 'saavn_learner_audio_live_ratio{job="learner",instance="learner:9101"}'
+        values: '0.5x10 0x20'
+    alert_rule_test:
+      - eval_time: 15m
+        alertname: SaavnAgentDeaf
+        exp_alerts: []
+      - eval_time: 25m
+        alertname: SaavnAgentDeaf
+        exp_alerts:
+          - exp_labels: {severity: critical, job: learner, instance: "learner:9101"}
+            exp_annotations:
+              summary: "learner learner:9101: the agent's audio encoder has been silent for 10 minutes"
+              description: "the run will not learn to hear again: stop it and restart with a centred input (model.audio_shift) or another seed"

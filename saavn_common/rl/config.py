@@ -28,6 +28,13 @@ class ModelConfig:
     directly). At the PCM amplitude (env.audio) the log1p spectrogram has mean ~5, std ~2.5 on the tiny tree (unit
     amplitude: 0.07 / 0.25); 0.1 ≈ 1/ln(32767) puts int16 full scale at ~1 — the same function class (a rescaled
     first conv), a smaller initial activation scale: the tiny preset's value (docs/evaluation.md)."""
+    audio_shift: float = 0.0
+    """constant subtracted from the spectrogram before ``audio_scale``: the audio CNN sees (x - shift) * scale.
+    0.0 = SoundSpaces. The log1p spectrogram is all positive with a mean of twice its std, so at kaiming init the
+    first conv's output is mostly that mean times each filter's weight sum: with tiny's 8 channels, some seeds leave
+    the audio features almost constant (per-unit std 0.004 against 0.05 for others) and the first updates silence
+    every audio unit for good (a deaf agent). Unpadded convolutions absorb the shift into the first bias: the same
+    function class, a centred input (docs/results.md 'Why seed 1 did not learn')."""
     visual: Literal["depth", "rgb", "rgbd", "none"] = "depth"
     """which camera inputs feed the visual CNN; RGB is divided by 255 and concatenated with depth on channels."""
     fusion: Literal["concat", "multiply"] = "concat"

@@ -95,10 +95,13 @@ class AudioCNN(nn.Module):
             kernels, strides = [(8, 8), (4, 4), (3, 3)], [(4, 4), (2, 2), (1, 1)]
         self.cnn = _three_conv(int(spec_shape[2]), spec_shape[:2], kernels, strides, cfg.conv_channels,
                                cfg.audio_size, "spectrogram")
-        self.scale = float(cfg.audio_scale)  # ModelConfig.audio_scale (1.0: SoundSpaces' log1p values as they are)
+        # ModelConfig.audio_shift / audio_scale (0.0 / 1.0: SoundSpaces' log1p values as they are)
+        self.shift, self.scale = float(cfg.audio_shift), float(cfg.audio_scale)
 
     def forward(self, spectrogram: Tensor) -> Tensor:
         x = spectrogram.float().permute(0, 3, 1, 2)
+        if self.shift != 0.0:
+            x = x - self.shift
         return self.cnn(x if self.scale == 1.0 else x * self.scale)
 
 
@@ -189,6 +192,19 @@ class AgentNet(nn.Module):
         x = self.encoder(flat).view(T, B, -1)
         out, h = self.core(x, hidden, masks)
         return self.actor(out), self.critic(out).squeeze(-1), h
+
+
+def audio_live(agent: nn.Module, obs: Mapping[str, Tensor]) -> float | None:
+    """Fraction of the agent's audio-embedding units that fire on at least one step of ``obs`` (T, B, ...); None
+    for a net without an audio CNN. 0.0 is a deaf agent: the ReLU after the audio CNN's last Linear passes no
+    gradient, so the units never come back and the policy goes on from vision alone (seed 1 on data/heldout)."""
+    audio = getattr(getattr(agent, "encoder", None), "audio", None)
+    if not isinstance(audio, AudioCNN) or "spectrogram" not in obs:
+        return None
+    spec = obs["spectrogram"]
+    with torch.no_grad():
+        emb = audio(spec.reshape(-1, *spec.shape[2:]))
+    return float((emb > 0).any(dim=0).float().mean())
 
 
 class AttackerNet(nn.Module):

@@ -20,7 +20,7 @@ from torch import Tensor, nn
 from torch.distributions import Categorical
 
 from .config import PPOConfig
-from .networks import HEADS
+from .networks import HEADS, audio_live
 from .trajectory import Batch
 from .update_stats import UpdateStats
 
@@ -274,7 +274,8 @@ class PPOLearner:
                     sums[k] = sums.get(k, 0.0) + v
                 n += 1
         self.num_updates += 1
-        return UpdateStats.from_means({k: v / n for k, v in sums.items()}, lr=lr, side=opt_name)
+        return UpdateStats.from_means({k: v / n for k, v in sums.items()}, lr=lr, side=opt_name,
+                                      audio_live=audio_live(self.agent, batch.obs))
 
     def state_dict(self) -> dict:
         return {"optimizers": {k: o.state_dict() for k, o in self.optimizers.items()}, "num_updates": self.num_updates,

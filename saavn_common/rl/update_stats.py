@@ -2,7 +2,7 @@
 fields instead of parsing ``"<branch>/<term>"`` strings back out of a dict.
 
 ``flat()`` is the one place the stored names are made (``curve.jsonl`` rows, TensorBoard tags, recordings):
-``agent/policy_loss``, ``pos/entropy``, ..., ``loss``, ``lr``, ``grad_norm``, ``update_side``.
+``agent/policy_loss``, ``pos/entropy``, ..., ``agent/audio_live``, ``loss``, ``lr``, ``grad_norm``, ``update_side``.
 """
 
 from __future__ import annotations
@@ -52,20 +52,24 @@ class UpdateStats:
     """L^ν = (L^cat + L^vol + L^pos) / 3 (reported, not minimised as such)."""
     attacker_total_value: float | None = None
     """mean of the attacker's total critic V^ν."""
+    audio_live: float | None = None
+    """fraction of the agent's audio-embedding units active on some step of the batch (networks.audio_live);
+    0.0: the agent went deaf and will not recover."""
 
     @classmethod
-    def from_means(cls, means: Mapping[str, float], lr: float, side: str) -> "UpdateStats":
+    def from_means(cls, means: Mapping[str, float], lr: float, side: str,
+                   audio_live: float | None = None) -> "UpdateStats":
         """From the minibatch means of ``joint_loss``'s stats (its ``"<branch>/<term>"`` keys)."""
         branches = {b: BranchStats(**{t: means[f"{b}/{t}"] for t in TERMS}) for b in BRANCHES if f"{b}/loss" in means}
         return cls(branches=branches, loss=means["loss"], lr=lr, grad_norm=means.get("grad_norm", float("nan")),
                    side=side, sa_kl=means.get("agent/sa_kl"), attacker_loss=means.get("attacker/loss"),
-                   attacker_total_value=means.get("attacker/total_value"))
+                   attacker_total_value=means.get("attacker/total_value"), audio_live=audio_live)
 
     def flat(self) -> dict[str, float]:
         """The stored names (curve rows, TensorBoard, recordings)."""
         out = {f"{b}/{t}": getattr(s, t) for b, s in self.branches.items() for t in TERMS}
         for key, v in (("agent/sa_kl", self.sa_kl), ("attacker/loss", self.attacker_loss),
-                       ("attacker/total_value", self.attacker_total_value)):
+                       ("attacker/total_value", self.attacker_total_value), ("agent/audio_live", self.audio_live)):
             if v is not None:
                 out[key] = v
         out.update(loss=self.loss, lr=self.lr, grad_norm=self.grad_norm, update_side=float(SIDES.index(self.side)))

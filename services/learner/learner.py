@@ -245,6 +245,7 @@ class Learner(Service):
         self.roster = WorkerRoster(self.metrics, cfg.dist.worker_timeout_s)
         self.ckpt_requested = threading.Event()
         self.last_lag = 0.0
+        self.warned_deaf = False
         self._last_publish = 0.0
         self.no_chunk_warn_s = 30.0
         self.t_start, self.step_start = time.time(), self.step
@@ -351,6 +352,11 @@ class Learner(Service):
         self.metrics.record_train_episodes(eps)
         self.last_lag = float(np.mean(lags))
         self.metrics.record_ppo(dt, steps, self.version, stats)
+        if stats.audio_live == 0.0 and not self.warned_deaf:
+            self.warned_deaf = True  # once: it does not recover (alert SaavnAgentDeaf watches the gauge)
+            log.warning("v%d: every unit of the agent's audio embedding is silent on this batch: the agent is deaf "
+                        "and will not learn to hear again (restart with model.audio_shift or another seed)",
+                        self.version)
         sps = (self.step - self.step_start) / max(time.time() - self.t_start, 1e-9)
         row = update_row(self.step, self.update, self.episodes, stats, version=self.version, steps_per_s=sps,
                          update_seconds=dt, lag=self.last_lag)
