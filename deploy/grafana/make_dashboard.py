@@ -81,6 +81,7 @@ ROWS: list[tuple[str, list[tuple[str, str, list[tuple[str, str]]]]]] = [
         ("Approx. KL", "short", [(sel("saavn_learner_approx_kl"), "{{player}}")]),
         ("Clip fraction", "percentunit", [(sel("saavn_learner_clip_fraction_ratio"), "{{player}}")]),
         ("Entropy per head", "short", [(sel("saavn_learner_entropy_nats"), "{{head}}")]),
+        ("Audio units live (0: deaf agent)", "percentunit", [(sel("saavn_learner_audio_live_ratio"), "agent")]),
         ("Update time", "s", q50_95("saavn_learner_update_duration_seconds")),
         ("Training episodes (0-1)", "ratio", [
             (sel("saavn_learner_train_spl_ratio"), "SPL"), (sel("saavn_learner_train_success_ratio"), "SR")]),
