@@ -1,7 +1,7 @@
 """Distributed-system speeds on this machine (the distributed-services issue's 'Must show'):
 
     .venv/bin/python bench/throughput.py [--data-root data/tiny] [--preset paper] [--workers 2] [--num-envs 4]
-        [--steps 6000] [--publishers 8] [--subscribers 4] [--only cluster,ingest,broadcast]
+        [--steps 14400] [--cluster-runs 3] [--publishers 8] [--subscribers 4] [--only cluster,ingest,broadcast]
 
 (1) end-to-end env steps/s of the embedded cluster (``saavn up``: router + learner + W sim workers + evaluator
     as processes) with default-size nets (preset ``paper`` = appendix G sizes), from the learner's heartbeats:
@@ -109,11 +109,18 @@ def bench_cluster(args: argparse.Namespace) -> None:
 
     ratios = {}
     for mode in args.modes.split(","):
-        e2e = cluster_run(args, mode, cfg, nets, T, B)
-        if e2e is not None and default_nets:
+        # several whole runs: one run's rate moves with this shared machine's load; the median of the runs is the
+        # figure, min-max the spread
+        rates = [r for rep in range(args.cluster_runs) if (r := cluster_run(args, mode, cfg, nets, T, B, rep))]
+        if not rates:
+            continue
+        e2e = statistics.median(rates)
+        print(f"    [{mode}] end-to-end over {len(rates)} run(s): median {e2e:,.0f} env steps/s "
+              f"(spread {min(rates):,.0f}-{max(rates):,.0f})")
+        if default_nets:
             ratios[mode] = e2e / ceiling
             print(f"    [{mode}] ratio end-to-end / learner-only = {e2e:,.0f} / {ceiling:,.0f} = {e2e / ceiling:.2f} "
-                  "(target >= 0.8)")
+                  f"(runs {', '.join(f'{r / ceiling:.2f}' for r in rates)}; target >= 0.8)")
     if not default_nets:
         print("    no ratio: the learner-only ceiling times default-size nets; run with --preset paper")
     elif ratios:
@@ -127,14 +134,14 @@ MODES = {"sync": ([], False),  # the default: one chunk per worker and version (
          "overlap-pinned": (["dist.worker_chunks_per_version=2", "dist.max_policy_lag=1"], True)}
 
 
-def cluster_run(args: argparse.Namespace, mode: str, cfg, nets: str, T: int, B: int) -> float | None:
+def cluster_run(args: argparse.Namespace, mode: str, cfg, nets: str, T: int, B: int, rep: int = 0) -> float | None:
     """One `saavn up` in ``mode``: its steady-state env steps/s (between the first and last update seen)."""
     from services.app.cluster import Cluster, UpOptions
 
     if mode not in MODES:
         raise SystemExit(f"error: --modes: unknown mode {mode!r} (known: {', '.join(MODES)})")
     sets, pin = MODES[mode]
-    out = Path(args.out) / mode if args.out else Path(tempfile.mkdtemp(prefix=f"saavn-throughput-{mode}-"))
+    out = Path(args.out) / f"{mode}-{rep}" if args.out else Path(tempfile.mkdtemp(prefix=f"saavn-throughput-{mode}-"))
     opts = UpOptions(out=out, preset=args.preset, variant=args.variant, workers=args.workers, steps=args.steps,
                      data_root=Path(args.data_root), num_envs=args.num_envs, eval_every=10 ** 6, eval_episodes=1,
                      final_eval=False, device="cpu", progress_every_s=10.0, actor_nice=args.actor_nice,
@@ -286,7 +293,9 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--actor-nice", type=int, default=10, help="niceness of workers/evaluator (saavn up's default)")
     ap.add_argument("--num-envs", type=int, default=4, help="environments per worker")
-    ap.add_argument("--steps", type=int, default=6000, help="cluster run length in env steps")
+    ap.add_argument("--steps", type=int, default=14_400, help="cluster run length in env steps (default: 12 "
+                    "updates of the paper preset's 2 x 4 x 150-step batch, 11 timed)")
+    ap.add_argument("--cluster-runs", type=int, default=3, help="whole cluster runs per mode (median and spread)")
     ap.add_argument("--out", default=None, help="cluster run dirs go under it, one per mode (default: temp dirs)")
     ap.add_argument("--modes", default="sync", help="comma list of sync (the default pacing), sync-pinned, overlap "
                     "(2 chunks per worker and version: sampling beside the update, lag 1), overlap-pinned")
