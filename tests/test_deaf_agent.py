@@ -14,6 +14,7 @@ import torch
 from rl_helpers import random_batch, small_nets
 
 from saavn_common.rl.config import ModelConfig, PPOConfig
+from saavn_common.rl.curve import update_row
 from saavn_common.rl.networks import AudioCNN, audio_live
 from saavn_common.rl.ppo import PPOLearner
 
@@ -39,7 +40,8 @@ def test_audio_live_is_one_for_a_fresh_net_and_zero_for_a_deaf_one():
         agent.encoder.audio.cnn[-2].bias.fill_(-1e6)   # every unit of the last Linear below zero: a dead ReLU
     assert audio_live(agent, batch.obs) == 0.0
     stats = PPOLearner(agent, None, PPOConfig()).update(batch)
-    assert stats.audio_live == 0.0 and stats.flat()["agent/audio_live"] == 0.0   # the curve and TensorBoard name
+    assert stats.audio_live == 0.0 and stats.flat()["agent/audio_live"] == 0.0
+    assert update_row(24, 1, [], stats)["agent/audio_live"] == 0.0   # in curve.jsonl, so in TensorBoard and reports
     assert float(agent.encoder.audio.cnn[-2].weight.grad.abs().max()) == 0.0    # no gradient: it cannot recover
 
 

@@ -53,7 +53,7 @@ def update_row(step: int, update: int, episodes, stats: UpdateStats, **extra) ->
     return {"step": step, "update": update, **extra, "r_mean": mean("reward"), "success": mean("success"),
             "spl": mean("spl"), "episodes": len(eps),
             **{k: v for k, v in stats.flat().items()
-               if k == "lr" or k.endswith(("loss", "entropy", "approx_kl", "clipfrac"))}}
+               if k == "lr" or k.endswith(("loss", "entropy", "approx_kl", "clipfrac", "audio_live"))}}
 
 
 def _current(row: dict) -> dict:
