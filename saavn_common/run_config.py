@@ -95,13 +95,15 @@ PRESETS: dict[str, dict] = {
     # heldout: the held-out-scene benchmark (data preset `heldout`: 14 training, 4 validation, 6 test houses).
     # Tiny's nets and PPO batch, but SoundSpaces' own inputs and value loss (the defaults, as the paper preset), so
     # its numbers are about the paper's setting, not tiny's earlier input settings. One network setting differs
-    # from the paper preset: the PCM-scale log1p spectrogram (mean ~5, std ~2.5) is multiplied by 0.1 before the
-    # audio CNN (model.audio_scale; the same function class, a smaller initial activation scale). AVN seed 0 on
-    # data/heldout (docs/results.md 'Held-out scenes'): at audio_scale 1.0 nothing was learned by 110 k steps
-    # (policy entropy 1.33 of 1.39, training return ~0), at 0.1 training SR 0.3 by 160 k; tiny's earlier
-    # unit-amplitude inputs reached return ~2 and SR 0 by 177 k.
-    "heldout": {"model": {**dataclasses.asdict(ModelConfig.preset("small")), "audio_scale": 0.1}, "num_envs": 8,
-                "ppo": {"num_steps": 64, "lr": 2e-3, "num_minibatches": 2}},
+    # from the paper preset: the audio CNN sees the PCM-scale log1p spectrogram standardised, (x - 4.6) * 0.4
+    # (model.audio_shift / audio_scale; mean 4.55, std 2.43 over random walks in the training houses, printed by
+    # bench/audio_units.py --init-seeds). Unpadded convolutions absorb it into the first layer: the same function
+    # class. Fed as it is (SoundSpaces), AVN seed 0 learned nothing by 138 k steps; scaled by 0.1 (this preset
+    # until 2026-12-18) seeds 0 learned and seed 1 went deaf (every audio unit dead from the first updates, for
+    # AVN and SAAVN:PVC alike): an all-positive input of mean 2x its std leaves some seeds' audio features nearly
+    # constant at init. Standardised, seeds 0-2 all keep hearing (docs/results.md 'Why seed 1 did not learn').
+    "heldout": {"model": {**dataclasses.asdict(ModelConfig.preset("small")), "audio_shift": 4.6, "audio_scale": 0.4},
+                "num_envs": 8, "ppo": {"num_steps": 64, "lr": 2e-3, "num_minibatches": 2}},
     "paper": {},
 }
 

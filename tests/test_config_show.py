@@ -16,10 +16,10 @@ def test_config_show_lists_every_key_with_its_resolved_value_and_doc(capsys):
     lines = [ln for ln in out.splitlines() if not ln.startswith("    ")]
     assert [ln.split(" = ")[0] for ln in lines] == keys  # every key, in the dataclasses' order
     assert "ppo.lr = 0.0005  (changed)" in lines
-    assert "model.audio_scale = 0.1  (changed)" in lines  # the heldout preset's value
+    assert "model.audio_scale = 0.4  (changed)" in lines and "model.audio_shift = 4.6  (changed)" in lines  # heldout
     assert 'variant = "avn"' in lines  # the dataclass default: not marked
     assert any(ln.startswith("dist.") for ln in lines)  # the distributed section too
-    doc = out.split("model.audio_scale = 0.1  (changed)\n", 1)[1].splitlines()[0]
+    doc = out.split("model.audio_scale = 0.4  (changed)\n", 1)[1].splitlines()[0]
     assert doc.startswith("    constant the spectrogram is multiplied by")
 
 
