@@ -35,12 +35,15 @@ from bench.machine_info import describe  # noqa: E402
 
 # samdp, pv01: bench/claim.py's other rows (pv01: the paper's Table 1 SAAVN, position learned, V = 0.1, C = person6)
 VARIANTS = {"avn": "avn", "pvc": "saavn:PVC", "samdp": "sa-mdp", "pv01": "saavn:P,V=0.1,C=person6"}
-PATHS = ("local", "dist", "sync")
-# `saavn up` with 2 workers, paced two ways: dist = overlapped (2 chunks per worker and version: sampling goes on
+PATHS = ("local", "dist", "sync", "vtrace")
+# `saavn up` with 2 workers, paced three ways: dist = overlapped (2 chunks per worker and version: sampling goes on
 # during the update, nearly every update at lag 1; the default before e07b275), sync = synchronous (one chunk per
-# worker and version, lag 0; the default since)
+# worker and version, lag 0; the default since), vtrace = overlapped with every lag-1 chunk corrected
+# (dist.stale_chunks=vtrace: today's log-probs as PPO's old policy, V-trace's truncated weights in the advantages)
 PACING = {"dist": ["--set", "dist.worker_chunks_per_version=2", "--set", "dist.max_policy_lag=1"],
-          "sync": ["--set", "dist.worker_chunks_per_version=1", "--set", "dist.max_policy_lag=0"]}
+          "sync": ["--set", "dist.worker_chunks_per_version=1", "--set", "dist.max_policy_lag=0"],
+          "vtrace": ["--set", "dist.worker_chunks_per_version=2", "--set", "dist.max_policy_lag=0",
+                     "--set", "dist.stale_chunks=vtrace"]}
 
 
 def run_dir(out: Path, variant: str, path: str, seed: int) -> Path:

@@ -131,9 +131,11 @@ class DistConfig:
     semantics with the chunks of all workers in one batch (saavn up sets it to --workers)."""
     max_policy_lag: int = 1
     """largest accepted (learner version − chunk policy version); older chunks are handled by stale_chunks."""
-    stale_chunks: Literal["drop", "correct"] = "drop"
-    """chunks over max_policy_lag: drop them, or keep them with their values and bootstraps re-estimated by the
-    current critics (the PPO ratio against the logged behaviour log-probs is the policy's importance weight)."""
+    stale_chunks: Literal["drop", "correct", "vtrace"] = "drop"
+    """chunks over max_policy_lag: drop them; ``correct``: keep them with their values and bootstraps re-estimated
+    by the current critics (the PPO ratio against the logged behaviour log-probs is the policy's importance
+    weight); ``vtrace``: also today's log-probs as PPO's old policy and V-trace's truncated weights min(1, π/μ)
+    in the advantages (rl/offpolicy.py). With max_policy_lag 0, every chunk of an older version is corrected."""
     worker_chunks_per_version: int = 1
     """most chunks a worker samples with one policy version before it waits for newer weights (0 = never wait).
     1 (default): synchronous, on-policy PPO as the paper's (with chunks_per_update = workers every update is lag

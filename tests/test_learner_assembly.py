@@ -1,6 +1,6 @@
 """The learner's batch from wire-decoded chunks is the local trainer's batch from the same rollout's chunk, number
-for number (through the real wire encoding), and the ingest's stale-chunk / rejection / queue-full handling counts
-what it does."""
+for number (through the real wire encoding); the ingest's stale-chunk (drop / correct / vtrace) / rejection /
+queue-full handling counts what it does, and a V-trace-corrected chunk trains like a fresh one at equal weights."""
 
 import dataclasses
 
@@ -14,8 +14,9 @@ from saavn_common.env.config import EnvConfig
 from saavn_common.env.vector import VectorEnv
 from saavn_common.rl.actor import RolloutActor, build_models
 from saavn_common.rl.config import ModelConfig, PPOConfig
-from saavn_common.rl.ppo import PPOLearner
-from saavn_common.rl.trajectory import Batch, RolloutStorage, batch_from_chunks, chunk_spec, revalue_chunk
+from saavn_common.rl.ppo import PPOLearner, with_advantages
+from saavn_common.rl.offpolicy import revalue_chunk, vtrace_chunk
+from saavn_common.rl.trajectory import Batch, RolloutStorage, batch_from_chunks, chunk_spec
 from saavn_common.rl.variants import parse_variant
 from services.learner.learner import ChunkIngest, reward_bound
 
@@ -161,6 +162,50 @@ def test_stale_chunks_can_be_corrected_with_current_critics():
     assert np.allclose(got.arrays["agent_bootstrap"], v.numpy()[T], atol=1e-6)
     assert np.array_equal(got.arrays["agent_logp"], a["agent_logp"])  # behaviour log-probs are kept
     batch_from_chunks([got], models.learned)  # still assembles
+
+
+def test_a_vtrace_chunk_of_the_current_weights_trains_as_a_fresh_one():
+    """Replayed by the weights that sampled it, a chunk's weights are 1 and its log-probs and values are the logged
+    ones: V-trace's advantages are GAE's (to float rounding)."""
+    venv, models, actor, storage, spec = _setup()
+    ref, chunk = _roll(actor, storage, models, 0)
+    vt = vtrace_chunk(chunk, models.agent, models.attacker)
+    learned = models.learned.numpy()                               # heads that are not learned log any value
+    assert learned.any() and np.allclose(vt.arrays["agent_rho"], 1.0, atol=1e-4)
+    assert np.allclose(vt.arrays["attacker_rho"][:, :, learned], 1.0, atol=1e-4)
+    assert np.allclose(vt.arrays["agent_logp"], chunk.arrays["agent_logp"], atol=1e-4)
+    cfg = PPOConfig()
+    a, b = with_advantages(ref, cfg), with_advantages(batch_from_chunks([vt], models.learned), cfg)
+    assert torch.allclose(a.agent_adv, b.agent_adv, atol=1e-3)
+    assert torch.allclose(a.attacker_adv, b.attacker_adv, atol=1e-3)
+
+
+def test_stale_chunks_can_be_corrected_by_vtrace_and_mix_with_fresh_ones():
+    venv, models, actor, storage, spec = _setup()
+    _, chunk = _roll(actor, storage, models, 0, version=0)
+    _, fresh = _roll(actor, storage, models, 1, version=1)
+    with torch.no_grad():                                          # a version later: the policy moved
+        for p in list(models.agent.parameters()) + list(models.attacker.parameters()):
+            p.add_(0.1 * torch.randn_like(p))
+    ing, m = _ingest(spec, stale="vtrace", max_lag=0,
+                     correct=lambda c: vtrace_chunk(c, models.agent, models.attacker))
+    got, lag = ing.accept(chunk.encode(), version=1)
+    assert lag == 1 and ing.stale_counts["corrected"] == 1
+    rho = got.arrays["agent_rho"]
+    assert rho.dtype == np.float32 and (rho <= 1.0).all() and (rho < 0.999).any()
+    # the new old-policy is today's: PPO's ratio starts at 1; the weight is today's over the behaviour's
+    a = got.arrays
+    masks = torch.from_numpy(np.concatenate([a["masks"], (~a["dones"][-1:]).astype(np.float32)]))
+    with torch.no_grad():
+        logits, _, _ = models.agent({k: torch.from_numpy(np.array(x)) for k, x in chunk.obs.items()},
+                                    torch.from_numpy(np.array(a["agent_hidden0"])), masks)
+    today = torch.distributions.Categorical(logits=logits[:T]).log_prob(torch.from_numpy(a["agent_action"]))
+    assert np.allclose(a["agent_logp"], today.numpy(), atol=1e-5)
+    assert np.allclose(rho, np.minimum(1.0, np.exp(today.numpy() - chunk.arrays["agent_logp"])), atol=1e-5)
+    batch = batch_from_chunks([got, fresh], models.learned)       # a fresh chunk's steps weigh 1
+    assert batch.agent_rho.shape == (T, 2 * K) and torch.equal(batch.agent_rho[:, K:], torch.ones(T, K))
+    assert batch.attacker_rho.shape == batch.attacker_logp.shape
+    PPOLearner(models.agent, models.attacker, PPOConfig(epochs=1, num_minibatches=2)).update(batch)
 
 
 def test_rejections_by_reason_and_queue_drops_are_counted():

@@ -44,3 +44,45 @@ def test_attacker_advantage_is_zero_sum_negation_of_agent():
     # the 'total' critic option gives every head the same (negated) advantage when critics agree
     tot = with_advantages(batch, PPOConfig(attacker_advantage="total"))
     assert torch.allclose(tot.attacker_adv[..., 0, 1], -out.agent_adv)
+
+
+def _vtrace_reference(r, v, boot, rho, gamma, lam):
+    """Espeholt et al. (2018) Eq. 1 for one env without episode ends, summed literally:
+    v_s = V_s + Σ_{t≥s} γ^{t−s} (Π_{i=s}^{t−1} c_i) ρ_t δ_t with δ_t = r_t + γV_{t+1} − V_t and c_i = λ·ρ_i."""
+    T = len(r)
+    nxt = list(v[1:]) + [boot]
+    delta = [r[t] + gamma * nxt[t] - v[t] for t in range(T)]
+    out = []
+    for s in range(T):
+        acc, prod = 0.0, 1.0
+        for t in range(s, T):
+            acc += gamma ** (t - s) * prod * rho[t] * delta[t]
+            prod *= lam * rho[t]
+        out.append(v[s] + acc)
+    return torch.tensor(out)
+
+
+def test_gae_with_importance_weights_gives_the_vtrace_targets():
+    g = torch.Generator().manual_seed(0)
+    T = 7
+    r, v, rho = torch.randn(T, 1, generator=g), torch.randn(T, 1, generator=g), torch.rand(T, 1, generator=g)
+    boot, d = torch.randn(1, generator=g), torch.zeros(T, 1, dtype=torch.bool)
+    _, ret = gae(r, v, d, boot, 0.9, 0.8, rho=rho)
+    ref = _vtrace_reference(r[:, 0].tolist(), v[:, 0].tolist(), float(boot), rho[:, 0].tolist(), 0.9, 0.8)
+    assert torch.allclose(ret[:, 0], ref, atol=1e-5)
+
+
+def test_gae_at_unit_importance_weights_is_gae_and_weights_stop_at_episode_ends():
+    g = torch.Generator().manual_seed(1)
+    r, v = torch.randn(6, 3, 2, generator=g), torch.randn(6, 3, 2, generator=g)
+    d = torch.zeros(6, 3, dtype=torch.bool)
+    d[2, 1] = True
+    boot = torch.randn(3, 2, generator=g)
+    plain = gae(r, v, d, boot, 0.99, 0.95)
+    ones = gae(r, v, d, boot, 0.99, 0.95, rho=torch.ones(6, 3, 2))
+    assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(plain, ones))
+    # a zero weight before an episode end changes nothing after it: the weights never cross a done
+    rho = torch.ones(6, 3, 2)
+    rho[1, 1] = 0.0
+    adv, _ = gae(r, v, d, boot, 0.99, 0.95, rho=rho)
+    assert torch.allclose(adv[2:, 1], plain[0][2:, 1]) and torch.equal(adv[1, 1], torch.zeros(2))

@@ -27,16 +27,19 @@ from .update_stats import UpdateStats
 BRANCHES = ("agent", "pos", "vol", "cat")
 
 
-def gae(rewards: Tensor, values: Tensor, dones: Tensor, bootstrap: Tensor, gamma: float, lam: float
-        ) -> tuple[Tensor, Tensor]:
+def gae(rewards: Tensor, values: Tensor, dones: Tensor, bootstrap: Tensor, gamma: float, lam: float,
+        rho: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Advantages Â_t and returns Â_t + V_t.
 
     rewards (T, B, ...) — reward received after the action at step t;
     values (T, B, ...) — V(s_t) under the behaviour policy;
     dones (T, B) — the episode ended after step t (no bootstrap across it); broadcast over trailing axes;
-    bootstrap (B, ...) — V(s_T), the value of the observation following the last step.
+    bootstrap (B, ...) — V(s_T), the value of the observation following the last step;
+    rho (T, B, ...) — truncated importance weights min(1, π/μ) of off-policy steps (rl/offpolicy.py), or None.
 
     δ_t = r_t + γ·(1−done_t)·V_{t+1} − V_t;  Â_t = δ_t + γλ·(1−done_t)·Â_{t+1}.
+    With ρ (V-trace, Espeholt et al. 2018, c_t = λ·ρ_t): Â_t = ρ_t·δ_t + γλ·ρ_t·(1−done_t)·Â_{t+1}, so that
+    Â_t + V_t is the V-trace target v_t; at ρ ≡ 1 it is GAE.
     """
     T = rewards.shape[0]
     nonterminal = 1.0 - dones.to(values.dtype)
@@ -48,6 +51,8 @@ def gae(rewards: Tensor, values: Tensor, dones: Tensor, bootstrap: Tensor, gamma
         next_value = bootstrap if t == T - 1 else values[t + 1]
         delta = rewards[t] + gamma * nonterminal[t] * next_value - values[t]
         last = delta + gamma * lam * nonterminal[t] * last
+        if rho is not None:
+            last = rho[t] * last
         adv[t] = last
     return adv, adv + values
 
@@ -60,20 +65,30 @@ def total_attacker_value(batch: Batch, values: Tensor, cfg: PPOConfig) -> Tensor
     return (values * w).sum(-1) / w.sum(-1).clamp_min(1e-12)
 
 
+def _joint_rho(batch: Batch, rho: Tensor) -> Tensor:
+    """The joint (pos, vol, cat) action's weight of each attacker: the product of its learned heads' truncated
+    weights, (..., N, 3) → (..., N); never above min(1, Π_k π^k/μ^k), the joint action's own truncated ratio."""
+    assert batch.attacker_learned is not None
+    learned = batch.attacker_learned.to(rho.device)
+    return torch.where(learned, rho, torch.ones_like(rho)).prod(-1)
+
+
 def with_advantages(batch: Batch, cfg: PPOConfig) -> Batch:
     """GAE(γ, τ) per branch: agent on r with V^ω; each attacker head on −r with its own critic V^j
     (or, with ``cfg.attacker_advantage == 'total'``, with the attacker's total critic V^ν)."""
     b = batch
     adv, ret = gae(b.rewards.float(), b.agent_value.float(), b.dones, b.agent_bootstrap.float(), cfg.gamma,
-                   cfg.gae_lambda)
+                   cfg.gae_lambda, rho=b.agent_rho)
     out = dataclasses.replace(b, agent_adv=adv, agent_ret=ret)
     if b.attacker_value is not None and b.attacker_learned is not None:
         values, boot = b.attacker_value.float(), b.attacker_bootstrap.float()
         neg_r = (-b.rewards.float())[:, :, None, None].expand_as(values)  # zero-sum: R^ν = −r
-        a_adv, a_ret = gae(neg_r, values, b.dones, boot, cfg.gamma, cfg.gae_lambda)
+        rho = b.attacker_rho
+        a_adv, a_ret = gae(neg_r, values, b.dones, boot, cfg.gamma, cfg.gae_lambda, rho=rho)
         if cfg.attacker_advantage == "total":
             tv, tb = total_attacker_value(b, values, cfg), total_attacker_value(b, boot, cfg)
-            t_adv, _ = gae(neg_r[..., 0], tv, b.dones, tb, cfg.gamma, cfg.gae_lambda)
+            t_rho = None if rho is None else _joint_rho(b, rho)
+            t_adv, _ = gae(neg_r[..., 0], tv, b.dones, tb, cfg.gamma, cfg.gae_lambda, rho=t_rho)
             a_adv = t_adv.unsqueeze(-1).expand_as(values).contiguous()
         out = dataclasses.replace(out, attacker_adv=a_adv, attacker_ret=a_ret)
     return out

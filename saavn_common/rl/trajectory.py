@@ -22,6 +22,8 @@ attacker_logp          (T, B, N, 3)        per-head log π_old (any value for he
 attacker_value         (T, B, N, 3)        per-head critics V^{pos}, V^{vol}, V^{cat}
 attacker_bootstrap     (B, N, 3)
 attacker_learned       (N, 3) bool         (Batch only) which (attacker, head) pairs are learned; others get no loss
+agent_rho              (T, B)              (Batch only, ``stale_chunks=vtrace``) truncated importance weights
+attacker_rho           (T, B, N, 3)        (Batch only, ``stale_chunks=vtrace``) the same per attacker head
 =====================  ==================  =====================================================================
 
 A sim worker and the local trainer fill a :class:`RolloutStorage` the same way; the worker sends
@@ -42,9 +44,10 @@ from torch import Tensor
 
 from ..bus.wire import CHUNK_ARRAYS, ChunkSpec, TrajectoryChunk
 from ..env.config import HEADS
+from .offpolicy import RHO_ARRAYS
 
 _TB_FIELDS = {k for k, (lead, _) in CHUNK_ARRAYS.items() if lead == "T"} | {
-    "agent_adv", "agent_ret", "attacker_adv", "attacker_ret"}
+    "agent_adv", "agent_ret", "attacker_adv", "attacker_ret", *RHO_ARRAYS}
 """Fields with leading (T, B) axes (besides obs)."""
 
 
@@ -76,6 +79,9 @@ class Batch:
     attacker_value: Tensor | None = None
     attacker_bootstrap: Tensor | None = None
     attacker_learned: Tensor | None = None
+    agent_rho: Tensor | None = None
+    """min(1, π_prox/μ) of a stale chunk's steps (rl/offpolicy.py; None: every step on-policy)."""
+    attacker_rho: Tensor | None = None
     agent_adv: Tensor | None = None
     agent_ret: Tensor | None = None
     attacker_adv: Tensor | None = None
@@ -218,32 +224,13 @@ def batch_from_chunks(chunks: Sequence[TrajectoryChunk], attacker_learned: Tenso
         raise ValueError("no chunks to batch")
     T = chunks[0].T
     kw: dict[str, Any] = {"obs": {k: _tensor([c.obs[k][:T] for c in chunks], 1) for k in chunks[0].obs}}
-    for name in chunks[0].arrays:
-        kw[name] = _tensor([c.arrays[name] for c in chunks], 1 if CHUNK_ARRAYS[name][0] == "T" else 0)
+    for name in CHUNK_ARRAYS:
+        if name in chunks[0].arrays:
+            kw[name] = _tensor([c.arrays[name] for c in chunks], 1 if CHUNK_ARRAYS[name][0] == "T" else 0)
+    for rho, like in RHO_ARRAYS.items():  # dist.stale_chunks=vtrace: weights of the stale chunks, 1 for fresh ones
+        if any(rho in c.arrays for c in chunks) and like in kw:
+            kw[rho] = _tensor([c.arrays[rho] if rho in c.arrays else np.ones_like(c.arrays[like], np.float32)
+                               for c in chunks], 1)
     if "attacker_action" in kw:
         kw["attacker_learned"] = attacker_learned
     return Batch(**kw)
-
-
-@torch.no_grad()
-def revalue_chunk(c: TrajectoryChunk, agent: torch.nn.Module, attacker: torch.nn.Module | None,
-                  device: torch.device | str = "cpu") -> TrajectoryChunk:
-    """A stale chunk's values and bootstraps re-estimated by the current critics (the importance correction of
-    ``dist.stale_chunks=correct``): the T+1 observations are replayed through the recurrent nets from the chunk's
-    initial hidden states, so GAE targets come from today's value functions; the logged behaviour log-probs stay,
-    and PPO's ratio π_θ/μ against them is the policy's importance weight."""
-    a, T = c.arrays, c.T
-    masks = np.concatenate([a["masks"], (~a["dones"][-1:]).astype(np.float32)])   # (T+1, B)
-    m = torch.from_numpy(masks).to(device)
-    obs = {k: torch.from_numpy(np.array(v)).to(device) for k, v in c.obs.items()}
-    _, v, _ = agent(obs, torch.from_numpy(np.array(a["agent_hidden0"])).to(device), m)
-    v = v.float().cpu().numpy()
-    out = dict(a, agent_value=np.ascontiguousarray(v[:T]), agent_bootstrap=np.ascontiguousarray(v[T]))
-    if attacker is not None and "attacker_action" in a:
-        last = np.where(a["dones"][-1][:, None, None], -1, a["attacker_action"][-1])  # prev action entering step T
-        prev = np.concatenate([a["attacker_prev_action"], last[None]]).astype(np.int64)
-        _, av, _ = attacker(obs, torch.from_numpy(np.array(a["attacker_hidden0"])).to(device), m,
-                            torch.from_numpy(prev).to(device))
-        av = av.float().cpu().numpy()                                                  # (T+1, B, N, 3)
-        out.update(attacker_value=np.ascontiguousarray(av[:T]), attacker_bootstrap=np.ascontiguousarray(av[T]))
-    return dataclasses.replace(c, arrays=out)

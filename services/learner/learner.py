@@ -36,7 +36,8 @@ from saavn_common.rl.checkpoint import keep_checkpoint, rng_state, training_stat
 from saavn_common.rl.curve import Curve, update_row
 from saavn_common.rl.networks import module_arrays
 from saavn_common.rl.parts import RunParts
-from saavn_common.rl.trajectory import batch_from_chunks, revalue_chunk
+from saavn_common.rl.offpolicy import revalue_chunk, vtrace_chunk
+from saavn_common.rl.trajectory import batch_from_chunks
 from saavn_common.rl.variants import parse_variant
 from saavn_common.service import Service
 
@@ -94,7 +95,7 @@ class ChunkIngest:
         lag = version - c.policy_version
         if lag < 0 or lag > self.max_lag:
             # lag < 0: sampled by a version this learner never had (a learner restarted from an older checkpoint)
-            if not (self.stale == "correct" and lag > 0 and self.correct is not None):
+            if not (self.stale in ("correct", "vtrace") and lag > 0 and self.correct is not None):
                 self._stale("dropped")
                 return None
             c = self.correct(c)
@@ -297,7 +298,8 @@ class Learner(Service):
         self.metrics.weights_size.set(len(data))
 
     def _revalue(self, c: wire.TrajectoryChunk) -> wire.TrajectoryChunk:
-        return revalue_chunk(c, self.agent, self.attacker, self.device)
+        fix = vtrace_chunk if self.cfg.dist.stale_chunks == "vtrace" else revalue_chunk
+        return fix(c, self.agent, self.attacker, self.device)
 
     # -------------------------------------------------------------------------------------------- training
     def loop(self) -> int:
