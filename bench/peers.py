@@ -1,9 +1,10 @@
 """saavn against the library a user would pick instead, on saavn's own environment, back to back in one run
-(issue 25): the same tiny-preset AudioGoal env (agent alone: AVN, no attacker), the same observation encoders, the
-same env-step budget and cores.
+(issue 25): the same AudioGoal env (agent alone: AVN, no attacker) of one training preset (tiny by default, or the
+held-out benchmark: ``--preset heldout``), the same observation encoders, the same env-step budget and cores.
 
     python bench/peers.py --data-root data/tiny                    # throughput budget (minutes)
     python bench/peers.py --data-root data/tiny --steps 200000     # long enough for training SR 0.9
+    python bench/peers.py --preset heldout --data-root data/heldout --steps 100000 --systems saavn-up,sb3-ppo
 
 Systems:
 * ``saavn local``: ``saavn train --local`` (LocalTrainer: VectorEnv, batched inference, joint PPO update), the
@@ -11,6 +12,8 @@ Systems:
 * ``saavn-up``: ``saavn up --workers 2`` (router, learner, two sim workers, mutual TLS, synchronous pacing: the
   distributed system on one machine; the evaluator idle), the same preset and nets; its steps/s and SR from the
   learner's log (SR over the learner's 50-episode window).
+* ``saavn-up-vtrace``: the same, sampling beside the update (2 chunks per worker and version) with every chunk of an
+  older version corrected by V-trace's truncated weights (``dist.stale_chunks=vtrace``).
 * ``sb3-recurrent-ppo``: sb3-contrib's RecurrentPPO, the same encoder into one LSTM of the preset's hidden size
   shared by actor and critic (the closest a user gets to saavn's GRU agent in the SB3 family).
   Installed by this bench (``pip install sb3-contrib``) when missing.
@@ -59,7 +62,11 @@ from saavn_common.env.metrics import aggregate  # noqa: E402
 from saavn_common.run_config import build_config  # noqa: E402
 
 SR_WINDOW, SR_TARGET = 100, 0.9
-SYSTEMS = ("saavn-local", "saavn-up", "sb3-ppo", "sb3-recurrent-ppo", "sample-factory")
+SYSTEMS = ("saavn-local", "saavn-up", "saavn-up-vtrace", "sb3-ppo", "sb3-recurrent-ppo", "sample-factory")
+# saavn-up-vtrace: the same `saavn up`, sampling beside the update (2 chunks per worker and version) with every chunk
+# of an older version V-trace-corrected (dist.stale_chunks=vtrace, rl/offpolicy.py): the lever issue 25 names
+VTRACE = ["--set", "dist.worker_chunks_per_version=2", "--set", "dist.max_policy_lag=0",
+          "--set", "dist.stale_chunks=vtrace"]
 
 
 def ensure(module: str, pip_name: str):
@@ -158,16 +165,17 @@ def _recurrent_act(agent) -> dict:
 LEARNER_LINE = re.compile(r"^(\S+ \S+) INFO saavn\.learner: v\d+ step (\d+)/\d+ .* SR (\S+) ")
 
 
-def run_saavn_up(data, data_root: str, steps: int, seed: int, threads: int, out: Path) -> tuple[Progress, dict]:
-    """``saavn up --preset tiny --variant avn --workers 2`` (router, learner, 2 sim workers over mutual TLS on this
+def run_saavn_up(data, data_root: str, steps: int, seed: int, threads: int, out: Path, preset: str = "tiny",
+                 pacing: list[str] | None = None) -> tuple[Progress, dict]:
+    """``saavn up --preset PRESET --variant avn --workers 2`` (``pacing``: extra ``--set`` overrides) (router, learner, 2 sim workers over mutual TLS on this
     machine; the evaluator idle until the end) → Progress from the learner's log (each update's time and steps;
     its SR is the learner's 50-episode window) and the final checkpoint's policy."""
     from saavn_common.device import resolve_device
     from saavn_common.evaluation.tool import build_agent, load_source
 
-    cmd = [sys.executable, "-m", "services.app.cli", "up", "--preset", "tiny", "--variant", "avn", "--workers", "2",
+    cmd = [sys.executable, "-m", "services.app.cli", "up", "--preset", preset, "--variant", "avn", "--workers", "2",
            "--steps", str(steps), "--seed", str(seed), "--out", str(out), "--data-root", data_root,
-           "--eval-every", "1000000", "--eval-envs", "clean", "--no-final-eval", "--set", f"ppo.threads={threads}"]
+           "--eval-every", "1000000", "--eval-envs", "clean", "--no-final-eval", "--set", f"ppo.threads={threads}", *(pacing or [])]
     subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     prog = Progress()
     prog.marks, first = [], None
@@ -298,14 +306,15 @@ class Measured(Progress):
         return self._sps
 
 
-def run_sample_factory(data_root: str, steps: int, seed: int, episodes: int, out: Path) -> tuple[Progress, dict]:
+def run_sample_factory(data_root: str, steps: int, seed: int, episodes: int, out: Path,
+                       preset: str = "tiny") -> tuple[Progress, dict]:
     """Sample Factory's APPO on SaavnGymEnv in its own interpreter (bench/peers_sf.py): its steps/s are the
     median of its own 10-second FPS reports, its time to SR 0.9 from every env's episode ends, and its test score
     from ``score_gym`` on the same episodes, run there with the trained actor-critic."""
     import json
 
     cmd = [str(sf_python()), str(ROOT / "bench" / "peers_sf.py"), "--data-root", data_root, "--steps", str(steps),
-           "--seed", str(seed), "--test-episodes", str(episodes), "--out", str(out)]
+           "--seed", str(seed), "--test-episodes", str(episodes), "--out", str(out), "--preset", preset]
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     lines = [line for line in r.stdout.splitlines() if line.startswith("{")]
     if r.returncode or not lines:
@@ -318,6 +327,8 @@ def run_sample_factory(data_root: str, steps: int, seed: int, episodes: int, out
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data-root", default="data/tiny")
+    ap.add_argument("--preset", default="tiny", choices=["tiny", "heldout"],
+                    help="training preset of every system (nets, PPO settings, env inputs); its tree is --data-root")
     ap.add_argument("--steps", type=int, default=20_480, help="env steps per system (default: a throughput run)")
     ap.add_argument("--test-episodes", type=int, default=50, help="test episodes per system (same for all)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads of every system (the cores)")
@@ -325,27 +336,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--systems", default=",".join(SYSTEMS), help="comma-separated, run in this order")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    cfg = build_config("tiny", "avn", args.steps, [], args.seed, "cpu", None)
+    cfg = build_config(args.preset, "avn", args.steps, [], args.seed, "cpu", None)
     data = SoundSpacesData(args.data_root, cfg.dataset)
     print(machine_line(), flush=True)
-    print(f"tiny preset, AVN, {cfg.num_envs} envs, T={cfg.ppo.num_steps}, {args.steps} env steps per system, "
+    print(f"{args.preset} preset, AVN, {cfg.num_envs} envs, T={cfg.ppo.num_steps}, {args.steps} env steps per system, "
           f"{args.threads} torch threads; test: {args.test_episodes} episodes of {cfg.eval_split}", flush=True)
     rows = []
     for name in args.systems.split(","):
         t = time.perf_counter()
         if name == "saavn-local":
             with tempfile.TemporaryDirectory() as d:
-                prog, pol = run_saavn_local(data, build_config("tiny", "avn", args.steps, [], args.seed, "cpu", None),
+                prog, pol = run_saavn_local(data, build_config(args.preset, "avn", args.steps, [], args.seed, "cpu", None),
                                             args.steps, Path(d))
-        elif name == "saavn-up":
+        elif name in ("saavn-up", "saavn-up-vtrace"):
             with tempfile.TemporaryDirectory() as d:
-                prog, pol = run_saavn_up(data, args.data_root, args.steps, args.seed, args.threads, Path(d) / "run")
+                prog, pol = run_saavn_up(data, args.data_root, args.steps, args.seed, args.threads, Path(d) / "run",
+                                         args.preset, VTRACE if name == "saavn-up-vtrace" else None)
         elif name in ("sb3-ppo", "sb3-recurrent-ppo"):
             prog, pol = run_sb3(data, cfg, args.steps, args.seed, recurrent=name == "sb3-recurrent-ppo")
         elif name == "sample-factory":
             with tempfile.TemporaryDirectory() as d:
                 try:  # a peer that fails costs its row, not the rows already measured
-                    prog, pol = run_sample_factory(args.data_root, args.steps, args.seed, args.test_episodes, Path(d))
+                    prog, pol = run_sample_factory(args.data_root, args.steps, args.seed, args.test_episodes, Path(d),
+                                                   args.preset)
                 except SystemExit as exc:
                     print(f"  {name}: {exc}", flush=True)
                     continue

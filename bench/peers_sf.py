@@ -41,12 +41,13 @@ FPS_LINE = re.compile(r"Fps is \(10 sec: ([0-9.]+)")
 # SF starts its processes with ``spawn``: the env factory and the encoder are pickled by reference, so they live at
 # module level and read the run's settings from the environment every child inherits.
 _DATA, _SPLIT, _EPISODES, _SEED = "SAAVN_SF_DATA_ROOT", "SAAVN_SF_SPLIT", "SAAVN_SF_EPISODES", "SAAVN_SF_SEED"
+_PRESET = "SAAVN_SF_PRESET"
 
 
 def _preset():
     from saavn_common.run_config import build_config
 
-    return build_config("tiny", "avn", 1, [], int(os.environ.get(_SEED, "0")), "cpu", None)
+    return build_config(os.environ.get(_PRESET, "tiny"), "avn", 1, [], int(os.environ.get(_SEED, "0")), "cpu", None)
 
 
 def _data():
@@ -183,6 +184,7 @@ def main() -> int:
     ap.add_argument("--steps", type=int, required=True)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--test-episodes", type=int, default=50)
+    ap.add_argument("--preset", default="tiny", choices=["tiny", "heldout"])
     ap.add_argument("--out", required=True, help="SF's train_dir (experiment files, checkpoints, logs)")
     ap.add_argument("--score-only", action="store_true", help="score the run already trained under --out")
     args = ap.parse_args()
@@ -194,7 +196,8 @@ def main() -> int:
     from saavn_common.data import SoundSpacesData
     from saavn_common.run_config import build_config
 
-    pcfg = build_config("tiny", "avn", args.steps, [], args.seed, "cpu", None)
+    os.environ[_PRESET] = args.preset  # before SF spawns its workers: they build their envs from _preset()
+    pcfg = build_config(args.preset, "avn", args.steps, [], args.seed, "cpu", None)
     episodes_dir = os.path.join(args.out, "episodes")
     os.makedirs(episodes_dir, exist_ok=True)
     _register(args.data_root, pcfg.train_split, episodes_dir, args.seed)

@@ -131,7 +131,9 @@ def bench_cluster(args: argparse.Namespace) -> None:
 MODES = {"sync": ([], False),  # the default: one chunk per worker and version (lag 0)
          "sync-pinned": ([], True),
          "overlap": (["dist.worker_chunks_per_version=2", "dist.max_policy_lag=1"], False),  # sampling beside the update
-         "overlap-pinned": (["dist.worker_chunks_per_version=2", "dist.max_policy_lag=1"], True)}
+         "overlap-pinned": (["dist.worker_chunks_per_version=2", "dist.max_policy_lag=1"], True),
+         # sampling beside the update, every chunk a version old corrected (V-trace weights, rl/offpolicy.py)
+         "vtrace": (["dist.worker_chunks_per_version=2", "dist.max_policy_lag=0", "dist.stale_chunks=vtrace"], False)}
 
 
 def cluster_run(args: argparse.Namespace, mode: str, cfg, nets: str, T: int, B: int, rep: int = 0) -> float | None:
@@ -298,7 +300,8 @@ def main() -> None:
     ap.add_argument("--cluster-runs", type=int, default=3, help="whole cluster runs per mode (median and spread)")
     ap.add_argument("--out", default=None, help="cluster run dirs go under it, one per mode (default: temp dirs)")
     ap.add_argument("--modes", default="sync", help="comma list of sync (the default pacing), sync-pinned, overlap "
-                    "(2 chunks per worker and version: sampling beside the update, lag 1), overlap-pinned")
+                    "(2 chunks per worker and version: sampling beside the update, lag 1), overlap-pinned, vtrace (overlap "
+                    "with every older chunk V-trace-corrected)")
     ap.add_argument("--learner-threads", type=int, default=1, help="torch threads of the learner-only ceiling")
     ap.add_argument("--reps", type=int, default=3, help="timed learner-only updates")
     ap.add_argument("--publishers", type=int, default=8)

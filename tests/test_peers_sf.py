@@ -9,7 +9,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 
-from peers_sf import first_time_at, sf_argv  # noqa: E402
+from peers_sf import _preset, first_time_at, sf_argv  # noqa: E402
 from saavn_common.run_config import build_config  # noqa: E402
 
 
@@ -36,3 +36,14 @@ def test_sf_flags_carry_the_tiny_presets_ppo_settings():
     assert float(flags["learning_rate"]) == p.lr and float(flags["ppo_clip_ratio"]) == p.clip
     assert float(flags["exploration_loss_coeff"]) == p.entropy_coef and flags["rnn_type"] == "gru"
     assert int(flags["rnn_size"]) == c.model.hidden_size and int(flags["train_for_env_steps"]) == 1000
+
+
+def test_sf_flags_follow_the_preset_the_bench_names(monkeypatch):
+    # `bench/peers.py --preset heldout` hands the preset to SF's spawned workers through the environment
+    monkeypatch.setenv("SAAVN_SF_PRESET", "heldout")
+    c = build_config("heldout", "avn", 1000, [], 0, "cpu", None)
+    # the encoder SF builds and the env its workers step are the held-out preset's (standardised audio input)
+    assert _preset().model == c.model and _preset().model.audio_shift != 0.0 and _preset().env == c.env
+    flags = dict(f[2:].split("=", 1) for f in sf_argv(1000, 0, "/tmp/x", "e") if "=" in f)
+    assert int(flags["num_workers"]) * int(flags["num_envs_per_worker"]) == c.num_envs
+    assert int(flags["rollout"]) == c.ppo.num_steps and float(flags["learning_rate"]) == c.ppo.lr
