@@ -76,6 +76,7 @@ def ensure(module: str, pip_name: str):
     except ImportError:
         print(f"installing {pip_name} (bench only) ...", file=sys.stderr, flush=True)
         subprocess.run([sys.executable, "-m", "pip", "install", "-q", pip_name], check=True)
+        importlib.invalidate_caches()  # the finders cached site-packages' listing before the install
         return importlib.import_module(module)
 
 
@@ -238,6 +239,7 @@ def run_sb3(data, cfg, steps: int, seed: int, recurrent: bool = False) -> tuple[
     """SB3's PPO (MLP heads on saavn's encoder, no recurrent core), or with ``recurrent`` sb3-contrib's
     RecurrentPPO: the same encoder into one LSTM of saavn's hidden size shared by actor and critic (saavn's agent
     has one GRU feeding both heads), sequences cut at episode starts as saavn's GRU unroll does."""
+    ensure("stable_baselines3", "stable-baselines3>=2.3")  # before the first import from it: a fresh venv lacks it
     from stable_baselines3.common.callbacks import BaseCallback
 
     model = _sb3_model(data, cfg, seed, recurrent)
