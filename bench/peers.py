@@ -326,6 +326,30 @@ def run_sample_factory(data_root: str, steps: int, seed: int, episodes: int, out
     return Measured(float(got["sps"]), got["t_sr"]), {"test": got["test"]}
 
 
+def run_system(name: str, args: argparse.Namespace, data, cfg) -> tuple[Progress, dict] | None:
+    """Train one system of ``--systems`` → (its Progress, its final policy); None when a peer failed (its row is
+    left out, the rows already measured stay)."""
+    if name == "saavn-local":
+        with tempfile.TemporaryDirectory() as d:
+            return run_saavn_local(data, build_config(args.preset, "avn", args.steps, [], args.seed, "cpu", None),
+                                   args.steps, Path(d))
+    if name in ("saavn-up", "saavn-up-vtrace"):
+        with tempfile.TemporaryDirectory() as d:
+            return run_saavn_up(data, args.data_root, args.steps, args.seed, args.threads, Path(d) / "run",
+                                args.preset, VTRACE if name == "saavn-up-vtrace" else None)
+    if name in ("sb3-ppo", "sb3-recurrent-ppo"):
+        return run_sb3(data, cfg, args.steps, args.seed, recurrent=name == "sb3-recurrent-ppo")
+    if name == "sample-factory":
+        with tempfile.TemporaryDirectory() as d:
+            try:
+                return run_sample_factory(args.data_root, args.steps, args.seed, args.test_episodes, Path(d),
+                                          args.preset)
+            except SystemExit as exc:
+                print(f"  {name}: {exc}", flush=True)
+                return None
+    raise SystemExit(f"error: unknown system {name!r} ({', '.join(SYSTEMS)})")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data-root", default="data/tiny")
@@ -346,26 +370,10 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for name in args.systems.split(","):
         t = time.perf_counter()
-        if name == "saavn-local":
-            with tempfile.TemporaryDirectory() as d:
-                prog, pol = run_saavn_local(data, build_config(args.preset, "avn", args.steps, [], args.seed, "cpu", None),
-                                            args.steps, Path(d))
-        elif name in ("saavn-up", "saavn-up-vtrace"):
-            with tempfile.TemporaryDirectory() as d:
-                prog, pol = run_saavn_up(data, args.data_root, args.steps, args.seed, args.threads, Path(d) / "run",
-                                         args.preset, VTRACE if name == "saavn-up-vtrace" else None)
-        elif name in ("sb3-ppo", "sb3-recurrent-ppo"):
-            prog, pol = run_sb3(data, cfg, args.steps, args.seed, recurrent=name == "sb3-recurrent-ppo")
-        elif name == "sample-factory":
-            with tempfile.TemporaryDirectory() as d:
-                try:  # a peer that fails costs its row, not the rows already measured
-                    prog, pol = run_sample_factory(args.data_root, args.steps, args.seed, args.test_episodes, Path(d),
-                                                   args.preset)
-                except SystemExit as exc:
-                    print(f"  {name}: {exc}", flush=True)
-                    continue
-        else:
-            raise SystemExit(f"error: unknown system {name!r} ({', '.join(SYSTEMS)})")
+        got = run_system(name, args, data, cfg)
+        if got is None:
+            continue
+        prog, pol = got
         wall = time.perf_counter() - t
         agg = pol.get("test") or score_gym(data, cfg.eval_split, cfg.env, pol["act"], pol["reset"],
                                            args.test_episodes)
