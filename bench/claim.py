@@ -27,8 +27,15 @@ Writes:
                                   it), mean over seeds with a 95 % bootstrap band (+ PDF); both by `saavn report`'s
                                   plotting (bench/report_figures.py)
 
-Training reuses finished runs (and resumes unfinished ones), evaluation is cached per checkpoint, so the report can
-be rebuilt without retraining.
+Training reuses finished runs (and resumes unfinished ones), evaluation is cached per checkpoint content and
+command (bench/claim_cells.py), so the report can be rebuilt without retraining. ``--cells DIR`` makes a committed
+folder of cells the cache: the standardised held-out table is rebuilt from a fresh clone, scoring only what is new,
+with
+
+      python bench/claim.py --preset heldout --eval-only --seeds 0 1 2 --variants avn pvc --steps 819200 \
+          --out docs/results/runs/heldout-std --ship docs/results/checkpoints/heldout-std \
+          --cells docs/results/heldout-std/test --report docs/results/heldout-std \
+          --random-from clean=docs/results/heldout/random-test-clean.json
 """
 
 from __future__ import annotations
@@ -42,6 +49,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from bench.claim_cells import find_cell, sha256_of, stamp_of, write_cell  # noqa: E402
 from bench.learning import EXTRA_SETS, VARIANTS, finished_steps, run_dir, train  # noqa: E402
 from bench.machine_info import describe  # noqa: E402
 
@@ -89,18 +97,34 @@ def ship(d: Path, dest: Path, selection: str = "final") -> Path:
     src = d / ("checkpoints/best.pt" if selection == "best" else "checkpoint.pt")
     if not src.is_file():
         raise SystemExit(f"error: {src} is missing (no validation evaluation finished in that run?)")
-    origin = {"path": str(src.resolve()), "mtime": src.stat().st_mtime}
-    if dest.is_file() and read_checkpoint(dest, torch.device("cpu")).get("shipped_from") == origin:
-        return dest  # the same run's same checkpoint: its evaluations stay cached
     st = read_checkpoint(src, torch.device("cpu"))
-    write_checkpoint(dest, {**{k: v for k, v in st.items() if k not in ("learner", "rng", "actor", "envs")},
-                            "shipped_from": origin})
+    kept = {k: v for k, v in st.items() if k not in ("learner", "rng", "actor", "envs")}
+    if dest.is_file():
+        old = read_checkpoint(dest, torch.device("cpu"))
+        if same_state({k: v for k, v in old.items() if k != "shipped_from"}, kept):
+            return dest  # the same weights (from this run or a copy of it): the file and its cells stay
+    write_checkpoint(dest, {**kept, "shipped_from": {"path": str(src.resolve()), "sha256": sha256_of(src)}})
     return dest
+
+
+def same_state(a: object, b: object) -> bool:
+    """Equal checkpoint contents: tensors element for element, containers recursively."""
+    import torch
+
+    if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+        return isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and a.shape == b.shape and bool(
+            torch.equal(a, b))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(same_state(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(same_state(x, y) for x, y in zip(a, b))
+    return a == b
 
 
 def saavn_eval(ckpt: Path, envs: str, args: argparse.Namespace, cache: Path, attacker: Path | None = None,
                baseline: bool = False, split: str | None = None, seeds: int | None = None) -> dict:
-    """One `saavn eval --json` call (the exact command a user types); cached by its arguments."""
+    """One `saavn eval --json` call (the exact command a user types); cached by its arguments and the checkpoints'
+    contents (bench/claim_cells.py), in --cells when given."""
     cmd = ["saavn", "eval", "--checkpoint", str(ckpt), "--data-root", str(args.data_root), "--envs", envs,
            "--episodes", str(args.episodes), "--seeds", str(seeds or args.eval_seeds), "--json"]
     if split:
@@ -110,16 +134,15 @@ def saavn_eval(ckpt: Path, envs: str, args: argparse.Namespace, cache: Path, att
     if baseline:
         cmd += ["--random-baseline"]
     key = " ".join(cmd)
-    stamp = [ckpt.stat().st_mtime, attacker.stat().st_mtime if attacker is not None else None]
-    if cache.is_file():
-        hit = json.loads(cache.read_text())
-        if hit.get("cmd") == key and hit.get("mtime") == stamp:
-            return hit["result"]
+    stamp = stamp_of(ckpt, attacker)
+    hit = find_cell(cache.parent, key, stamp)
+    if hit is not None:
+        return hit
     out = subprocess.run([sys.executable, "-m", "services.app.cli", *cmd[1:]], capture_output=True, text=True)
     if out.returncode != 0:
         raise SystemExit(f"error: {key} exited {out.returncode}: {out.stderr.strip().splitlines()[-1:]}")
     result = json.loads(out.stdout)
-    cache.write_text(json.dumps({"cmd": key, "mtime": stamp, "result": result}))
+    write_cell(cache, key, stamp, result)
     return result
 
 
@@ -133,7 +156,7 @@ def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> 
     """Every cell of every shipped run; the `saavn eval` calls go ``--jobs`` at a time (each is one process)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    cache = args.out / "eval-cache"
+    cache = args.cells or args.out / "eval-cache"
     cache.mkdir(parents=True, exist_ok=True)
     attackers = {f"s{s}": p for (v, s), p in shipped.items() if v == SAAVN}
     decoys = {f"s{s}": p for (v, s), p in shipped.items() if v == DECOY}
@@ -214,6 +237,9 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--data-root", type=Path, default=None)
     ap.add_argument("--ship", type=Path, default=None)
     ap.add_argument("--report", type=Path, default=None)
+    ap.add_argument("--cells", type=Path, default=None, help="a folder of committed `saavn eval --json` cells "
+                    "(bench/claim_cells.py): the cells found there are reused, the rest are scored and added to it "
+                    "(default: <out>/eval-cache)")
     ap.add_argument("--episodes", type=int, default=None, help="test episodes per env and evaluation seed "
                     "(default: tiny 100, heldout the whole test split)")
     ap.add_argument("--eval-seeds", type=int, default=2, help="evaluation seeds per env (saavn eval --seeds)")

@@ -1,0 +1,57 @@
+"""bench/claim_cells.py: a committed `saavn eval` cell is found by what it measured (flags in any order, the
+checkpoints' bytes), merged across per-env files, and never served for other checkpoints or flags."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from bench.claim_cells import find_cell, flags_of, stamp_of, write_cell
+
+
+def _result(*envs: str, spl: float = 0.5) -> dict:
+    return {"checkpoint": "c.pt", "envs": [{"env": e, "policies": {"agent": {"metrics": {"spl": {"mean": spl}}}}}
+                                           for e in envs]}
+
+
+@pytest.fixture()
+def ckpts(tmp_path: Path) -> tuple[Path, Path]:
+    (tmp_path / "c.pt").write_bytes(b"agent weights")
+    (tmp_path / "a.pt").write_bytes(b"attacker weights")
+    return tmp_path / "c.pt", tmp_path / "a.pt"
+
+
+def test_flags_ignore_order_and_split_out_the_envs():
+    a = flags_of("saavn eval --checkpoint c.pt --envs clean,PVC_random --seeds 2 --json --split train_telephone")
+    b = flags_of("saavn eval --split train_telephone --json --seeds 2 --checkpoint c.pt --envs clean,PVC_random")
+    assert a == b
+    assert a[1] == ["clean", "PVC_random"] and ("--json", "") in a[0] and ("--seeds", "2") in a[0]
+
+
+def test_a_multi_env_request_is_merged_from_one_file_per_env(tmp_path, ckpts):
+    stamp = stamp_of(*ckpts)
+    write_cell(tmp_path / "cells" / "x-clean.json", "saavn eval --checkpoint c.pt --envs clean --json", stamp,
+               _result("clean", spl=0.4))
+    write_cell(tmp_path / "cells" / "x-pvc.json", "saavn eval --json --envs PVC_random --checkpoint c.pt", stamp,
+               _result("PVC_random", spl=0.1))
+    got = find_cell(tmp_path / "cells", "saavn eval --checkpoint c.pt --envs PVC_random,clean --json", stamp)
+    assert [e["env"] for e in got["envs"]] == ["PVC_random", "clean"]
+    assert got["envs"][1]["policies"]["agent"]["metrics"]["spl"]["mean"] == 0.4
+    assert "command" not in got and "sha256" not in got
+    on_disk = json.loads((tmp_path / "cells" / "x-clean.json").read_text())
+    assert on_disk["command"].startswith("saavn eval") and on_disk["sha256"] == stamp
+
+
+def test_other_weights_other_flags_or_a_missing_env_are_not_served(tmp_path, ckpts):
+    ckpt, attacker = ckpts
+    stamp = stamp_of(ckpt, attacker)
+    cmd = "saavn eval --checkpoint c.pt --attacker-from a.pt --envs PVC_learned --json"
+    write_cell(tmp_path / "cells" / "x.json", cmd, stamp, _result("PVC_learned"))
+    assert find_cell(tmp_path / "cells", cmd, stamp) is not None
+    attacker.write_bytes(b"retrained attacker")  # same path, other bytes: the cell no longer measures it
+    assert find_cell(tmp_path / "cells", cmd, stamp_of(ckpt, attacker)) is None
+    assert find_cell(tmp_path / "cells", cmd + " --split train_telephone", stamp) is None
+    assert find_cell(tmp_path / "cells", cmd.replace("PVC_learned", "PVC_learned,clean"), stamp) is None
+    assert find_cell(tmp_path / "nothing-here", cmd, stamp) is None
