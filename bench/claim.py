@@ -158,7 +158,8 @@ def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> 
 
     cache = args.cells or args.out / "eval-cache"
     cache.mkdir(parents=True, exist_ok=True)
-    attackers = {f"s{s}": p for (v, s), p in shipped.items() if v == SAAVN}
+    attackers = {f"s{s}": p for (v, s), p in shipped.items() if v == SAAVN and (args.attackers is None
+                                                                               or s in args.attackers)}
     decoys = {f"s{s}": p for (v, s), p in shipped.items() if v == DECOY}
     seen = args.setting.seen_split
     first_ckpt = next(iter(shipped.values()))
@@ -249,6 +250,8 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--random-from", nargs="+", default=None, metavar="ENV=FILE", help="the Random row from "
                     "`saavn env rollout --policy random --json` output (e.g. clean=random.json) instead of `saavn "
                     "eval --random-baseline`")
+    ap.add_argument("--attackers", type=int, nargs="+", default=None, metavar="SEED", help="the SAAVN:PVC seeds "
+                    "whose learned attackers form the PVC_learned columns (default: every shipped one)")
     ap.add_argument("--jobs", type=int, default=2, help="`saavn eval` processes at a time (default 2: the cores)")
     ap.add_argument("--envs", default="clean,PVC_random", help="the attacker-independent envs of every run "
                     "(default clean,PVC_random)")
