@@ -158,8 +158,8 @@ def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> 
 
     cache = args.cells or args.out / "eval-cache"
     cache.mkdir(parents=True, exist_ok=True)
-    attackers = {f"s{s}": p for (v, s), p in shipped.items() if v == SAAVN and (args.attackers is None
-                                                                               or s in args.attackers)}
+    chosen = args.attackers  # None: every shipped SAAVN seed's attacker
+    attackers = {f"s{s}": p for (v, s), p in shipped.items() if v == SAAVN and (chosen is None or s in chosen)}
     decoys = {f"s{s}": p for (v, s), p in shipped.items() if v == DECOY}
     seen = args.setting.seen_split
     first_ckpt = next(iter(shipped.values()))
