@@ -188,6 +188,10 @@ class ClusterConfig(TrainConfig):
 
     dist: DistConfig = field(default_factory=DistConfig)
     """the distributed learner's batching and stale-chunk policy (see DistConfig)."""
+    init_agent: str = ""
+    """a checkpoint (an AVN run's ``checkpoints/best.pt``, a shipped one) whose agent starts a new run: the attacker
+    joins a trained agent, and the run counts its steps and versions on from that checkpoint's, so ``steps`` stays
+    the total budget. "" (default): the agent starts at initialisation, as in the paper."""
 
     def worker_envs(self) -> int:
         """K of a worker that was not given --num-envs (see DistConfig.envs_per_worker)."""

@@ -10,6 +10,7 @@ the record, and the evaluator starts the new life's best from scratch.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -73,4 +74,33 @@ def open_run_dir(ln: "Learner", resume: bool) -> None:
             log.info("--resume: no checkpoint in %s yet, starting a new run", out)
         ln.log.start(None)
         set_aside_lost_best(out, None)
+        if ln.cfg.init_agent:
+            start_from_agent(ln, Path(ln.cfg.init_agent))
     atomic_write_text(out / "config.json", json.dumps(to_dict(ln.cfg), indent=1))
+
+
+def start_from_agent(ln: "Learner", path: Path) -> dict:
+    """A new run whose agent is a trained agent's weights (``init_agent``): the attacker (new) joins at that agent's
+    step and version, which the run counts on from; ``init_agent.json`` records which weights (SHA-256) they were.
+
+    The PPO update counter stays 0, so the start weights go out as update 0: the evaluator scores them (the curve's
+    first point repeats the source's validation score) but never keeps them as this run's best."""
+    st = read_checkpoint(path, ln.device)
+    try:
+        ln.agent.load_state_dict(st["agent"])
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()[-1].strip()
+        raise UserError(f"init_agent {path}: its agent does not fit this run's model ({first})") from None
+    best = st.get("best") or {}
+    ln.step = int(best.get("steps", st.get("step", 0)))
+    ln.version = int(best.get("version", st.get("version", 0)))
+    if ln.step >= ln.cfg.steps:
+        raise UserError(f"init_agent {path} is at step {ln.step}, not below the run's budget of {ln.cfg.steps} steps")
+    cfg = ln.cfg
+    per_update = cfg.dist.chunks_per_update * cfg.worker_envs() * cfg.ppo.num_steps
+    ln.ppo.total_updates = max(1, (cfg.steps - ln.step) // per_update)  # lr_anneal: over this run's own updates
+    record = {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "step": ln.step,
+              "version": ln.version, "best": best}
+    atomic_write_text(ln.out / "init_agent.json", json.dumps(record, indent=1))
+    log.info("agent from %s (step %d, v%d); the attacker joins it here", path, ln.step, ln.version)
+    return record
