@@ -9,7 +9,10 @@ Two settings (``--preset``):
   houses). During training the evaluator scores the 208 validation episodes (clean) every ``--eval-every``
   versions and keeps the best as ``checkpoints/best.pt``; that checkpoint is shipped and scored on **all** 1 020
   test episodes × ``--eval-seeds``, plus the same checkpoint on 1 020 training-scene episodes (the seen column:
-  the generalisation gap). ``pvcgoal`` is SAAVN:PVC whose attacker may also play the goal's own sound.
+  the generalisation gap). ``pvcgoal`` is SAAVN:PVC whose attacker may also play the goal's own sound;
+  ``pvcjoin`` is SAAVN:PVC whose attacker joins a trained agent: the run starts from ``<ship>/avn-s<seed>.pt``
+  (``init_agent``) at that checkpoint's step, so the budget is the same total (``--learned-from pvcjoin`` makes its
+  attackers the PVC_learned columns).
 
       python bench/claim.py --preset heldout --seeds 0 1 2 --steps 600000 --variants avn pvc --out runs/heldout
 
@@ -53,14 +56,16 @@ from bench.claim_cells import find_cell, sha256_of, stamp_of, write_cell  # noqa
 from bench.learning import EXTRA_SETS, VARIANTS, finished_steps, run_dir, train  # noqa: E402
 from bench.machine_info import describe  # noqa: E402
 
-ROWS = ("avn", "samdp", "pvc", "pv01", "pvcgoal")  # bench.learning.VARIANTS keys
+ROWS = ("avn", "samdp", "pvc", "pv01", "pvcgoal", "pvcjoin")  # bench.learning.VARIANTS keys
 LABEL = {"avn": "AVN", "samdp": "SA-MDP", "pvc": "SAAVN:PVC", "pv01": "SAAVN:P,V=0.1,C=person6",
-         "pvcgoal": "SAAVN:PVC (goal-sound decoy)"}
+         "pvcgoal": "SAAVN:PVC (goal-sound decoy)", "pvcjoin": "SAAVN:PVC (attacker joins AVN's best)"}
 ENVS = ["clean", "PVC_random"]
 SAAVN = "pvc"  # whose learned attackers form the PVC_learned columns
 DECOY = "pvcgoal"  # its attacker may also play the goal's own sound (the paper's A^cat lists 'telephone')
 VARIANTS[DECOY] = "saavn:PVC"
 EXTRA_SETS[DECOY] = ["--set", "env.attacker.cat_pool=heard+goal", "--set", "env.attacker.cat_head=heard+goal"]
+JOINED = "pvcjoin"  # SAAVN:PVC whose agent starts as the same seed's shipped AVN best.pt (init_agent; --ship)
+VARIANTS[JOINED] = "saavn:PVC"
 
 
 @dataclass(frozen=True)
@@ -159,7 +164,8 @@ def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> 
     cache = args.cells or args.out / "eval-cache"
     cache.mkdir(parents=True, exist_ok=True)
     chosen = args.attackers  # None: every shipped SAAVN seed's attacker
-    attackers = {f"s{s}": p for (v, s), p in shipped.items() if v == SAAVN and (chosen is None or s in chosen)}
+    attackers = {f"s{s}": p for (v, s), p in shipped.items()
+                 if v == args.learned_from and (chosen is None or s in chosen)}
     decoys = {f"s{s}": p for (v, s), p in shipped.items() if v == DECOY}
     seen = args.setting.seen_split
     first_ckpt = next(iter(shipped.values()))
@@ -252,6 +258,8 @@ def parse_args() -> argparse.Namespace:
                     "eval --random-baseline`")
     ap.add_argument("--attackers", type=int, nargs="+", default=None, metavar="SEED", help="the SAAVN:PVC seeds "
                     "whose learned attackers form the PVC_learned columns (default: every shipped one)")
+    ap.add_argument("--learned-from", choices=[SAAVN, JOINED], default=SAAVN, help="the variant whose learned "
+                    f"attackers form the PVC_learned columns (default {SAAVN})")
     ap.add_argument("--jobs", type=int, default=2, help="`saavn eval` processes at a time (default 2: the cores)")
     ap.add_argument("--envs", default="clean,PVC_random", help="the attacker-independent envs of every run "
                     "(default clean,PVC_random)")
@@ -261,6 +269,8 @@ def parse_args() -> argparse.Namespace:
     args.data_root = args.data_root or Path(st.data_root)
     args.ship, args.report = args.ship or Path(st.ship), args.report or Path(st.report)
     args.episodes = st.episodes if args.episodes is None else args.episodes
+    EXTRA_SETS[JOINED] = ["--set", f"init_agent={args.ship}/avn-s{{seed}}.pt"]
+    args.learned_label = LABEL[args.learned_from]
     return args
 
 
@@ -289,8 +299,8 @@ def main() -> int:
     args.ship.mkdir(parents=True, exist_ok=True)
     shipped = {(v, s): ship(run_dir(args.out, v, "sync", s), args.ship / f"{v}-s{s}.pt", args.setting.selection)
                for v in args.variants for s in args.seeds if f"{v}-s{s}" not in missing}
-    if not any(v == SAAVN for v, _ in shipped):
-        print(f"no {LABEL[SAAVN]} run reached {args.steps} steps: no learned attacker, no PVC_learned column",
+    if not any(v == args.learned_from for v, _ in shipped):
+        print(f"no {LABEL[args.learned_from]} run reached {args.steps} steps: no learned attacker, no PVC_learned column",
               flush=True)
     res = evaluate(args, shipped)
     res["missing"] = missing

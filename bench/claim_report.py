@@ -125,7 +125,8 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
              f"{args.preset} --workers 2`, synchronous pacing); {where}.", "",
              f"Machine: {meta['machine']}", "",
              "Cells: SPL / R_mean, mean ± s.e. over training seeds; best SPL per column in bold. PVC_learned = the "
-             "mean over the SAAVN:PVC seeds' learned attackers (each run faces every one of them via "
+             f"mean over the {getattr(args, 'learned_label', 'SAAVN:PVC')} seeds' learned attackers (each run faces "
+             "every one of them via "
              "`saavn eval --attacker-from`).", "", "Clean (Table 1):", "", *matrix(res, table1), "",
              *(["Attacked (Table 2: the random attacker and the learned ones):", "", *matrix(res, table2), ""]
                if table2 else []),

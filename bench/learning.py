@@ -72,15 +72,16 @@ def train_cmd(variant: str, path: str, seed: int, steps: int, d: Path, data_root
                 "--set", "log_every=50"]
     return [*saavn, "up", "--preset", preset, "--variant", VARIANTS[variant], "--workers", "2", "--steps", str(steps),
             "--seed", str(seed), "--out", str(d), "--data-root", str(data_root), *up_args,
-            "--no-final-eval", *resume, *PACING[path], *extra_sets(variant)]
+            "--no-final-eval", *resume, *PACING[path], *extra_sets(variant, seed)]
 
 
 EXTRA_SETS: dict[str, list[str]] = {}
-"""variant key -> extra --set flags of its training command (bench/claim.py's variants beyond VARIANTS' own)."""
+"""variant key -> extra --set flags of its training command (bench/claim.py's variants beyond VARIANTS' own);
+``{seed}`` in a flag is the run's seed."""
 
 
-def extra_sets(variant: str) -> list[str]:
-    return list(EXTRA_SETS.get(variant, []))
+def extra_sets(variant: str, seed: int = 0) -> list[str]:
+    return [f.replace("{seed}", str(seed)) for f in EXTRA_SETS.get(variant, [])]
 
 
 def train(variant: str, path: str, seed: int, steps: int, out: Path, data_root: Path, preset: str = "tiny",
