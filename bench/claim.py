@@ -164,7 +164,8 @@ def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> 
     cache = args.cells or args.out / "eval-cache"
     cache.mkdir(parents=True, exist_ok=True)
     chosen = args.attackers  # None: every shipped SAAVN seed's attacker
-    attackers = {f"s{s}": p for (v, s), p in shipped.items()
+    tag = "" if args.learned_from == SAAVN else f"{args.learned_from}-"  # the pvc columns keep their old names
+    attackers = {f"{tag}s{s}": p for (v, s), p in shipped.items()
                  if v == args.learned_from and (chosen is None or s in chosen)}
     decoys = {f"s{s}": p for (v, s), p in shipped.items() if v == DECOY}
     seen = args.setting.seen_split
