@@ -55,3 +55,21 @@ def test_other_weights_other_flags_or_a_missing_env_are_not_served(tmp_path, ckp
     assert find_cell(tmp_path / "cells", cmd + " --split train_telephone", stamp) is None
     assert find_cell(tmp_path / "cells", cmd.replace("PVC_learned", "PVC_learned,clean"), stamp) is None
     assert find_cell(tmp_path / "nothing-here", cmd, stamp) is None
+
+
+def test_a_joined_run_trains_from_its_own_seeds_shipped_avn_agent(monkeypatch):
+    """pvcjoin's training command starts each seed from <ship>/avn-s<seed>.pt (init_agent), not another seed's."""
+    import sys
+
+    import bench.claim as claim
+    from bench.learning import train_cmd
+
+    monkeypatch.setattr(sys, "argv", ["claim.py", "--preset", "heldout", "--ship", "ship/dir",
+                                      "--learned-from", "pvcjoin"])
+    args = claim.parse_args()
+    assert args.learned_label == "SAAVN:PVC (attacker joins AVN's best)"
+    for seed in (1, 2):
+        cmd = train_cmd("pvcjoin", "sync", seed, 819_200, Path("runs/x"), Path("data/heldout"), "heldout")
+        assert cmd[cmd.index("saavn:PVC") - 1] == "--variant"
+        assert f"init_agent=ship/dir/avn-s{seed}.pt" in cmd
+    assert not any("init_agent" in f for f in train_cmd("pvc", "sync", 1, 819_200, Path("r"), Path("d"), "heldout"))
