@@ -188,3 +188,12 @@ def test_a_file_that_is_not_a_checkpoint_is_one_line(tmp_path, capsys):
     assert main(["report", str(bad), "--out", str(tmp_path / "rep")]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot read checkpoint" in err[0]
+
+
+def test_a_run_started_from_a_trained_agent_is_its_own_group():
+    """init_agent runs are not averaged into the curves of their variant trained from initialisation."""
+    from services.app.report_sources import variant_label
+
+    assert variant_label({"variant": "saavn:PVC"}) == "saavn:PVC"
+    assert variant_label({"variant": "saavn:PVC", "init_agent": ""}) == "saavn:PVC"
+    assert variant_label({"variant": "saavn:PVC", "init_agent": "avn-s2.pt"}) == "saavn:PVC (from a trained agent)"

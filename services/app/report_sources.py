@@ -141,13 +141,20 @@ def load_checkpoint_run(path: Path) -> RunResults:
     st = read_checkpoint(path, torch.device("cpu"))
     cfg = st.get("config")
     try:
-        variant, seed = str(cfg["variant"]), int(cfg.get("seed", 0))
+        variant, seed = variant_label(cfg), int(cfg.get("seed", 0))
     except (KeyError, TypeError, ValueError):
         raise UserError(f"{path}: the checkpoint holds no run config (variant, seed): pass its run directory") from None
     steps = int(st.get("step", -1) or -1)
     res = RunResults(path, variant, seed, steps, str(cfg.get("eval_split", "")), path)
     res.source = f"checkpoint {path.name} (no numbers: pass --evaluate)"
     return res
+
+
+def variant_label(cfg: dict) -> str:
+    """The run's variant; a run whose agent started as a trained agent's (``init_agent``) is its own group, not
+    averaged with the runs of that variant trained from initialisation."""
+    variant = str(cfg["variant"])
+    return f"{variant} (from a trained agent)" if cfg.get("init_agent") else variant
 
 
 def load_run(path: str | Path) -> RunResults:
@@ -162,7 +169,7 @@ def load_run(path: str | Path) -> RunResults:
                         f"{run}` or `saavn up`)")
     try:
         cfg = json.loads(cfg_path.read_text())
-        variant, seed = str(cfg["variant"]), int(cfg.get("seed", 0))
+        variant, seed = variant_label(cfg), int(cfg.get("seed", 0))
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise UserError(f"{cfg_path}: not a saavn run config ({exc})") from None
     ckpt = _last_checkpoint(run)
