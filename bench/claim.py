@@ -301,8 +301,8 @@ def main() -> int:
     shipped = {(v, s): ship(run_dir(args.out, v, "sync", s), args.ship / f"{v}-s{s}.pt", args.setting.selection)
                for v in args.variants for s in args.seeds if f"{v}-s{s}" not in missing}
     if not any(v == args.learned_from for v, _ in shipped):
-        print(f"no {LABEL[args.learned_from]} run reached {args.steps} steps: no learned attacker, no PVC_learned column",
-              flush=True)
+        print(f"no {LABEL[args.learned_from]} run reached {args.steps} steps: no learned attacker, no PVC_learned "
+              "column", flush=True)
     res = evaluate(args, shipped)
     res["missing"] = missing
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()

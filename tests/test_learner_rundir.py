@@ -49,7 +49,7 @@ def _learner_parts(tmp_path, steps: int = 819_200):
     agent, attacker = small_nets()
     cfg = dataclasses.replace(ClusterConfig(), steps=steps)
     return SimpleNamespace(agent=agent, attacker=attacker, cfg=cfg, ppo=PPOLearner(agent, attacker, cfg.ppo),
-                           device=torch.device("cpu"), out=tmp_path, step=0, version=0, update=0)
+                           device=torch.device("cpu"), out=tmp_path, step=0, version=0, update=0, per_update=1024)
 
 
 def test_a_run_started_from_a_trained_agent_takes_its_weights_step_and_version(tmp_path):

@@ -115,7 +115,8 @@ class Scorer:
             if rec is not None:
                 rec.close()
         # a run started from another run's agent (init_agent) publishes those weights as update 0: not this run's
-        if req.reason == "scheduled" and req.split == self.split and not (getattr(cfg, "init_agent", "") and w.update == 0):
+        borrowed = bool(getattr(cfg, "init_agent", "")) and w.update == 0
+        if req.reason == "scheduled" and req.split == self.split and not borrowed:
             self._keep_best(w, rows)
         self.write_reports()
         return rows

@@ -230,8 +230,8 @@ class Learner(Service):
         self.agent, self.attacker, self.learned = parts.agent, parts.attacker, parts.learned
         self.T = cfg.ppo.num_steps
         self.spec = parts.chunk_spec(reward_bound=reward_bound(parts.env_cfg, data.grid_size))
-        per_update = cfg.dist.chunks_per_update * cfg.worker_envs() * self.T
-        self.ppo = parts.ppo_learner(total_updates=cfg.steps // per_update)
+        self.per_update = cfg.dist.chunks_per_update * cfg.worker_envs() * self.T  # env steps per PPO update
+        self.ppo = parts.ppo_learner(total_updates=cfg.steps // self.per_update)
         self.version, self.step, self.update = 0, 0, 0
         # this learner life's epoch (wire.Weights.epoch): the start time, and above the checkpoint's, so it grows on
         # every start, also a fresh one in a run dir whose learner died before its first checkpoint

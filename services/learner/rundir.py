@@ -96,9 +96,7 @@ def start_from_agent(ln: "Learner", path: Path) -> dict:
     ln.version = int(best.get("version", st.get("version", 0)))
     if ln.step >= ln.cfg.steps:
         raise UserError(f"init_agent {path} is at step {ln.step}, not below the run's budget of {ln.cfg.steps} steps")
-    cfg = ln.cfg
-    per_update = cfg.dist.chunks_per_update * cfg.worker_envs() * cfg.ppo.num_steps
-    ln.ppo.total_updates = max(1, (cfg.steps - ln.step) // per_update)  # lr_anneal: over this run's own updates
+    ln.ppo.total_updates = max(1, (ln.cfg.steps - ln.step) // ln.per_update)  # lr_anneal: this run's own updates
     record = {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "step": ln.step,
               "version": ln.version, "best": best}
     atomic_write_text(ln.out / "init_agent.json", json.dumps(record, indent=1))
