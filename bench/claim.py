@@ -12,7 +12,7 @@ Two settings (``--preset``):
   the generalisation gap). ``pvcgoal`` is SAAVN:PVC whose attacker may also play the goal's own sound;
   ``pvcjoin`` is SAAVN:PVC whose attacker joins a trained agent: the run starts from ``<ship>/avn-s<seed>.pt``
   (``init_agent``) at that checkpoint's step, so the budget is the same total (``--learned-from pvcjoin`` makes its
-  attackers the PVC_learned columns).
+  attackers the PVC_learned columns); ``pvcjoinlr`` is the same join at the paper's learning rate, 2.5e-4.
 
       python bench/claim.py --preset heldout --seeds 0 1 2 --steps 600000 --variants avn pvc --out runs/heldout
 
@@ -56,9 +56,10 @@ from bench.claim_cells import find_cell, sha256_of, stamp_of, write_cell  # noqa
 from bench.learning import EXTRA_SETS, VARIANTS, finished_steps, run_dir, train  # noqa: E402
 from bench.machine_info import describe  # noqa: E402
 
-ROWS = ("avn", "samdp", "pvc", "pv01", "pvcgoal", "pvcjoin")  # bench.learning.VARIANTS keys
+ROWS = ("avn", "samdp", "pvc", "pv01", "pvcgoal", "pvcjoin", "pvcjoinlr")  # bench.learning.VARIANTS keys
 LABEL = {"avn": "AVN", "samdp": "SA-MDP", "pvc": "SAAVN:PVC", "pv01": "SAAVN:P,V=0.1,C=person6",
-         "pvcgoal": "SAAVN:PVC (goal-sound decoy)", "pvcjoin": "SAAVN:PVC (attacker joins AVN's best)"}
+         "pvcgoal": "SAAVN:PVC (goal-sound decoy)", "pvcjoin": "SAAVN:PVC (attacker joins AVN's best)",
+         "pvcjoinlr": "SAAVN:PVC (attacker joins AVN's best, lr 2.5e-4)"}
 ENVS = ["clean", "PVC_random"]
 SAAVN = "pvc"  # whose learned attackers form the PVC_learned columns
 DECOY = "pvcgoal"  # its attacker may also play the goal's own sound (the paper's A^cat lists 'telephone')
@@ -66,6 +67,10 @@ VARIANTS[DECOY] = "saavn:PVC"
 EXTRA_SETS[DECOY] = ["--set", "env.attacker.cat_pool=heard+goal", "--set", "env.attacker.cat_head=heard+goal"]
 JOINED = "pvcjoin"  # SAAVN:PVC whose agent starts as the same seed's shipped AVN best.pt (init_agent; --ship)
 VARIANTS[JOINED] = "saavn:PVC"
+# the same join at the paper's learning rate (appendix G: 2.5e-4; the heldout preset's 2e-3 is 8x it): at 2e-3 the
+# joined agents lost their clean navigation against an almost random attacker (docs/results.md)
+JOINED_LR = "pvcjoinlr"
+VARIANTS[JOINED_LR] = "saavn:PVC"
 
 
 @dataclass(frozen=True)
@@ -259,7 +264,7 @@ def parse_args() -> argparse.Namespace:
                     "eval --random-baseline`")
     ap.add_argument("--attackers", type=int, nargs="+", default=None, metavar="SEED", help="the SAAVN:PVC seeds "
                     "whose learned attackers form the PVC_learned columns (default: every shipped one)")
-    ap.add_argument("--learned-from", choices=[SAAVN, JOINED], default=SAAVN, help="the variant whose learned "
+    ap.add_argument("--learned-from", choices=[SAAVN, JOINED, JOINED_LR], default=SAAVN, help="the variant whose learned "
                     f"attackers form the PVC_learned columns (default {SAAVN})")
     ap.add_argument("--jobs", type=int, default=2, help="`saavn eval` processes at a time (default 2: the cores)")
     ap.add_argument("--envs", default="clean,PVC_random", help="the attacker-independent envs of every run "
@@ -271,6 +276,7 @@ def parse_args() -> argparse.Namespace:
     args.ship, args.report = args.ship or Path(st.ship), args.report or Path(st.report)
     args.episodes = st.episodes if args.episodes is None else args.episodes
     EXTRA_SETS[JOINED] = ["--set", f"init_agent={args.ship}/avn-s{{seed}}.pt"]
+    EXTRA_SETS[JOINED_LR] = [*EXTRA_SETS[JOINED], "--set", "ppo.lr=2.5e-4"]
     args.learned_label = LABEL[args.learned_from]
     return args
 

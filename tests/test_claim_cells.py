@@ -73,3 +73,6 @@ def test_a_joined_run_trains_from_its_own_seeds_shipped_avn_agent(monkeypatch):
         assert cmd[cmd.index("saavn:PVC") - 1] == "--variant"
         assert f"init_agent=ship/dir/avn-s{seed}.pt" in cmd
     assert not any("init_agent" in f for f in train_cmd("pvc", "sync", 1, 819_200, Path("r"), Path("d"), "heldout"))
+    slow = train_cmd("pvcjoinlr", "sync", 2, 819_200, Path("runs/x"), Path("data/heldout"), "heldout")
+    assert "init_agent=ship/dir/avn-s2.pt" in slow and "ppo.lr=2.5e-4" in slow  # the same join, the paper's rate
+    assert not any("ppo.lr" in f for f in cmd)
