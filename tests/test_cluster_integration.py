@@ -120,3 +120,22 @@ def test_saavn_up_trains_broadcasts_and_evaluates(small_tree, tmp_path):
     for c in info["children"]:
         with pytest.raises(ProcessLookupError):
             os.kill(c["pid"], 0)
+
+
+def test_without_the_final_evaluation_the_last_due_validation_is_not_cut(small_tree, tmp_path):
+    """`saavn up --no-final-eval` waits for the evaluator to finish the validation it is running (and the last
+    version's, when due) before it stops everyone: checkpoint selection (best.pt) sees the run's last points."""
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "services.app.cli", "up", "--preset", "tiny", "--variant", "avn", "--workers", "2",
+           "--steps", "384", "--out", str(run), "--data-root", str(small_tree), "--num-envs", "2", "--eval-every", "3",
+           "--eval-episodes", "24", "--eval-envs", "clean", "--no-final-eval", "--set", "ppo.num_steps=16",
+           "--set", "ppo.epochs=1", "--set", "env.max_steps=60"]
+    res = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                         cwd=tmp_path, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "waiting for the evaluator's last validation" in res.stderr
+    final = __import__("torch").load(run / "checkpoint.pt", weights_only=False)["version"]
+    rows = [json.loads(ln) for ln in (run / "eval" / "results.jsonl").read_text().splitlines() if ln.strip()]
+    validated = [r["policy_version"] for r in rows if r["split"] == "val_telephone" and r["policy_version"] >= 0]
+    assert validated and max(validated) + 3 > final, (validated, final)  # no due version was left unscored
+    assert json.loads((run / "eval" / "best.json").read_text())["version"] in validated

@@ -78,6 +78,10 @@ class UpOptions:
     """ask the evaluator for the test split once the learner is done, and print the table."""
     final_eval_timeout_s: float = 900.0
     """longest wait for the final evaluation's results."""
+    last_eval_timeout_s: float = 900.0
+    """without the final evaluation: once the learner is done, the longest wait for the evaluator to finish the
+    validation it is running (and the last version's, when due), so best.pt has seen the run's last scheduled
+    points; before, stopping at once cut them (0 = stop at once)."""
     device: str = "auto"
     """learner device (auto: CUDA when present)."""
     seed: int = 0
@@ -282,6 +286,7 @@ class Cluster:
                   nice=o.actor_nice)
         child("evaluator", lambda port: EvaluatorOptions(
             **common, out=self.out, every=o.eval_every, episodes=o.eval_episodes, metrics_port=port,
+            exit_when_done=self._evaluator_finishes,
             **({"envs": o.eval_envs} if o.eval_envs else {})).command(*bus),
               nice=o.actor_nice)
 
@@ -331,7 +336,7 @@ class Cluster:
         learner, last_print = self.sup["learner"], 0.0
         while True:
             time.sleep(0.5)
-            self.sup.poll(finished_ok=("learner",))
+            self.sup.poll(finished_ok=self._finishers)
             if learner.done:
                 break
             self.watch.write_targets(self.out / "prometheus_targets.json")
@@ -343,6 +348,41 @@ class Cluster:
         if tty:
             print(file=sys.stderr)
         print(self.watch.progress_line(), file=sys.stderr, flush=True)
+
+    @property
+    def _evaluator_finishes(self) -> bool:
+        """Without the final evaluation the evaluator stops by itself after the learner's last version
+        (--exit-when-done), and ``saavn up`` waits for that (last_eval_timeout_s)."""
+        return not self.opts.final_eval and self.opts.last_eval_timeout_s > 0
+
+    @property
+    def _finishers(self) -> tuple[str, ...]:
+        """The children whose exit 0 means done, not a crash to restart."""
+        return ("learner", "evaluator") if self._evaluator_finishes else ("learner",)
+
+    def _last_validation(self) -> None:
+        """Let the evaluator finish its validation of the run's last versions before everything stops (bounded)."""
+        ev = self.sup.children.get("evaluator")
+        if ev is None or not self._evaluator_finishes:
+            return
+        print("saavn up: the learner is done; waiting for the evaluator's last validation", file=sys.stderr, flush=True)
+        end = time.monotonic() + self.opts.last_eval_timeout_s
+        busy_t = time.monotonic()  # the last time the evaluator said it was evaluating (or had not said yet)
+        try:
+            while not ev.done and time.monotonic() < end:
+                self.sup.poll(finished_ok=self._finishers)
+                beats = self.watch.latest("evaluator", window_s=5.0)
+                if not beats or any(hb.status == "evaluating" for hb in beats):
+                    busy_t = time.monotonic()
+                elif time.monotonic() - busy_t > 15.0:
+                    return  # idle, yet it did not stop: it missed the learner's last heartbeat; nothing is cut
+                time.sleep(0.5)
+        except ClusterError as exc:  # training is done and checkpointed: a failed last validation does not fail it
+            print(f"saavn up: the last validation did not finish: {exc}", file=sys.stderr, flush=True)
+            return
+        if not ev.done:
+            print(f"saavn up: the evaluator's last validation took over {self.opts.last_eval_timeout_s:g} s; "
+                  "stopping it", file=sys.stderr, flush=True)
 
     def _final(self) -> str | None:
         """The final evaluation on the run's test split, when the learner reached its steps → that split."""
@@ -377,6 +417,7 @@ class Cluster:
         try:
             self._start()
             self._follow(tty)
+            self._last_validation()
             split = self._final()
         except KeyboardInterrupt:
             print(("\n" if tty else "") + "saavn up: stopping (the learner writes a checkpoint) ...", file=sys.stderr,
