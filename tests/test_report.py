@@ -197,3 +197,19 @@ def test_a_run_started_from_a_trained_agent_is_its_own_group():
     assert variant_label({"variant": "saavn:PVC"}) == "saavn:PVC"
     assert variant_label({"variant": "saavn:PVC", "init_agent": ""}) == "saavn:PVC"
     assert variant_label({"variant": "saavn:PVC", "init_agent": "avn-s2.pt"}) == "saavn:PVC (from a trained agent)"
+
+
+def test_runs_of_one_variant_with_another_learning_rate_are_their_own_group(tmp_path):
+    """Two recipes of one variant (here the learning rate) are never averaged; seeds of one recipe stay together."""
+    from services.app.report_sources import RunResults, distinguish
+
+    def run(seed, lr):
+        cfg = {"variant": "saavn:PVC", "seed": seed, "init_agent": f"avn-s{seed}.pt", "ppo": {"lr": lr, "epochs": 4}}
+        return RunResults(tmp_path, "saavn:PVC (from a trained agent)", seed, 0, "val", tmp_path, config=cfg)
+    runs = [run(0, 2e-3), run(2, 2e-3), run(0, 2.5e-4), run(2, 2.5e-4)]
+    distinguish(runs)
+    assert [r.variant for r in runs] == ["saavn:PVC (from a trained agent), ppo.lr=0.002"] * 2 + [
+        "saavn:PVC (from a trained agent), ppo.lr=0.00025"] * 2
+    same = [run(0, 2e-3), run(1, 2e-3)]
+    distinguish(same)
+    assert {r.variant for r in same} == {"saavn:PVC (from a trained agent)"}

@@ -21,7 +21,7 @@ from saavn_common.tensorboard_log import board_dir, open_hint
 from services.app import report_plots as plots
 from services.app.report_eval import EvalPlan, evaluate_runs, record_pairs, sweep_envs
 from services.app.report_matrix import LOCAL_ENVS, MAIN, SWEEP, grouped_envs, matrix_section
-from services.app.report_sources import RunResults, load_run
+from services.app.report_sources import RunResults, distinguish, load_run
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +109,7 @@ def build_report(run_dirs: list[str | Path], out: str | Path, plan: EvalPlan | N
                  trajectories: int = 2, attacked: str | None = None) -> Path:
     """Load the runs (a bad directory: one-line UserError before any work), optionally evaluate, write report.md."""
     runs = [load_run(d) for d in run_dirs]
+    distinguish(runs)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if evaluate:

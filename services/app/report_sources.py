@@ -41,6 +41,8 @@ class RunResults:
     random: dict[str, ResultRow] = field(default_factory=dict)
     """env name -> the random baseline's numbers (where the source has them)."""
     source: str = "none"
+    config: dict = field(default_factory=dict)
+    """the run config (what :func:`distinguish` compares)."""
 
     @property
     def label(self) -> str:
@@ -145,7 +147,7 @@ def load_checkpoint_run(path: Path) -> RunResults:
     except (KeyError, TypeError, ValueError):
         raise UserError(f"{path}: the checkpoint holds no run config (variant, seed): pass its run directory") from None
     steps = int(st.get("step", -1) or -1)
-    res = RunResults(path, variant, seed, steps, str(cfg.get("eval_split", "")), path)
+    res = RunResults(path, variant, seed, steps, str(cfg.get("eval_split", "")), path, config=cfg)
     res.source = f"checkpoint {path.name} (no numbers: pass --evaluate)"
     return res
 
@@ -155,6 +157,33 @@ def variant_label(cfg: dict) -> str:
     averaged with the runs of that variant trained from initialisation."""
     variant = str(cfg["variant"])
     return f"{variant} (from a trained agent)" if cfg.get("init_agent") else variant
+
+
+# keys that differ between the seeds of one recipe: never what sets two groups of runs apart
+PER_RUN_KEYS = {"seed", "init_agent", "run_id", "device"}
+
+
+def _flat(cfg: dict, prefix: str = "") -> dict[str, object]:
+    out: dict[str, object] = {}
+    for k, v in cfg.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+def distinguish(runs: list[RunResults]) -> None:
+    """Runs of one variant whose configs differ in more than their seed (e.g. ``ppo.lr``) are separate groups: the
+    differing keys join the variant's name (``saavn:PVC (from a trained agent), ppo.lr=0.00025``), so no curve
+    averages two recipes."""
+    by_variant: dict[str, list[RunResults]] = {}
+    for r in runs:
+        by_variant.setdefault(r.variant, []).append(r)
+    for group in by_variant.values():
+        flats = [_flat(r.config) for r in group]
+        keys = sorted({k for f in flats for k in f if k not in PER_RUN_KEYS
+                       and len({json.dumps(g.get(k), sort_keys=True) for g in flats}) > 1})
+        for r, f in zip(group, flats):
+            if keys:
+                r.variant += ", " + ", ".join(f"{k}={f.get(k)}" for k in keys)
 
 
 def load_run(path: str | Path) -> RunResults:
@@ -175,7 +204,7 @@ def load_run(path: str | Path) -> RunResults:
     ckpt = _last_checkpoint(run)
     if ckpt is None:
         raise UserError(f"{run} is not a finished run directory (no checkpoint.pt or checkpoints/*.pt)")
-    res = RunResults(run, variant, seed, -1, str(cfg.get("eval_split", "")), ckpt, curve=read_curve(run))
+    res = RunResults(run, variant, seed, -1, str(cfg.get("eval_split", "")), ckpt, curve=read_curve(run), config=cfg)
     if res.curve:
         res.steps = int(res.curve[-1].get("step", -1))
     reports = _eval_reports(run)
