@@ -213,6 +213,42 @@ def check_counts(opts: UpOptions) -> None:
         raise UserError("--remote-workers needs --listen HOST:PORT (the address those workers connect to)")
 
 
+
+def evaluator_finishes(o: UpOptions) -> bool:
+    """Without the final evaluation the evaluator stops by itself after the learner's last version
+    (--exit-when-done), and ``saavn up`` waits for that (last_eval_timeout_s)."""
+    return not o.final_eval and o.last_eval_timeout_s > 0
+
+
+def finishers(o: UpOptions) -> tuple[str, ...]:
+    """The children whose exit 0 means done, not a crash to restart."""
+    return ("learner", "evaluator") if evaluator_finishes(o) else ("learner",)
+
+
+def last_validation(sup: Supervisor, watch: BusWatch, o: UpOptions) -> None:
+    """Let the evaluator finish its validation of the run's last versions before everything stops (bounded)."""
+    ev = sup.children.get("evaluator")
+    if ev is None or not evaluator_finishes(o):
+        return
+    print("saavn up: the learner is done; waiting for the evaluator's last validation", file=sys.stderr, flush=True)
+    end = time.monotonic() + o.last_eval_timeout_s
+    busy_t = time.monotonic()  # the last time the evaluator said it was evaluating (or had not said yet)
+    try:
+        while not ev.done and time.monotonic() < end:
+            sup.poll(finished_ok=finishers(o))
+            beats = watch.latest("evaluator", window_s=5.0)
+            if not beats or any(hb.status == "evaluating" for hb in beats):
+                busy_t = time.monotonic()
+            elif time.monotonic() - busy_t > 15.0:
+                return  # idle, yet it did not stop: it missed the learner's last heartbeat; nothing is cut
+            time.sleep(0.5)
+    except ClusterError as exc:  # training is done and checkpointed: a failed last validation does not fail it
+        print(f"saavn up: the last validation did not finish: {exc}", file=sys.stderr, flush=True)
+        return
+    if not ev.done:
+        print(f"saavn up: the evaluator's last validation took over {o.last_eval_timeout_s:g} s; stopping it",
+              file=sys.stderr, flush=True)
+
 class Cluster:
     """Starts the run's processes under a :class:`Supervisor`, watches the bus (:class:`BusWatch`), and prints the
     progress line and the final table."""
@@ -286,7 +322,7 @@ class Cluster:
                   nice=o.actor_nice)
         child("evaluator", lambda port: EvaluatorOptions(
             **common, out=self.out, every=o.eval_every, episodes=o.eval_episodes, metrics_port=port,
-            exit_when_done=self._evaluator_finishes,
+            exit_when_done=evaluator_finishes(o),
             **({"envs": o.eval_envs} if o.eval_envs else {})).command(*bus),
               nice=o.actor_nice)
 
@@ -336,7 +372,7 @@ class Cluster:
         learner, last_print = self.sup["learner"], 0.0
         while True:
             time.sleep(0.5)
-            self.sup.poll(finished_ok=self._finishers)
+            self.sup.poll(finished_ok=finishers(self.opts))
             if learner.done:
                 break
             self.watch.write_targets(self.out / "prometheus_targets.json")
@@ -349,49 +385,12 @@ class Cluster:
             print(file=sys.stderr)
         print(self.watch.progress_line(), file=sys.stderr, flush=True)
 
-    @property
-    def _evaluator_finishes(self) -> bool:
-        """Without the final evaluation the evaluator stops by itself after the learner's last version
-        (--exit-when-done), and ``saavn up`` waits for that (last_eval_timeout_s)."""
-        return not self.opts.final_eval and self.opts.last_eval_timeout_s > 0
-
-    @property
-    def _finishers(self) -> tuple[str, ...]:
-        """The children whose exit 0 means done, not a crash to restart."""
-        return ("learner", "evaluator") if self._evaluator_finishes else ("learner",)
-
-    def _last_validation(self) -> None:
-        """Let the evaluator finish its validation of the run's last versions before everything stops (bounded)."""
-        ev = self.sup.children.get("evaluator")
-        if ev is None or not self._evaluator_finishes:
-            return
-        print("saavn up: the learner is done; waiting for the evaluator's last validation", file=sys.stderr, flush=True)
-        end = time.monotonic() + self.opts.last_eval_timeout_s
-        busy_t = time.monotonic()  # the last time the evaluator said it was evaluating (or had not said yet)
-        try:
-            while not ev.done and time.monotonic() < end:
-                self.sup.poll(finished_ok=self._finishers)
-                beats = self.watch.latest("evaluator", window_s=5.0)
-                if not beats or any(hb.status == "evaluating" for hb in beats):
-                    busy_t = time.monotonic()
-                elif time.monotonic() - busy_t > 15.0:
-                    return  # idle, yet it did not stop: it missed the learner's last heartbeat; nothing is cut
-                time.sleep(0.5)
-        except ClusterError as exc:  # training is done and checkpointed: a failed last validation does not fail it
-            print(f"saavn up: the last validation did not finish: {exc}", file=sys.stderr, flush=True)
-            return
-        if not ev.done:
-            print(f"saavn up: the evaluator's last validation took over {self.opts.last_eval_timeout_s:g} s; "
-                  "stopping it", file=sys.stderr, flush=True)
-
     def _final(self) -> str | None:
         """The final evaluation on the run's test split, when the learner reached its steps → that split."""
         hb = self.watch.learner_state()
-        if not (self.opts.final_eval and hb is not None and hb.done):
+        if not (self.opts.final_eval and hb is not None and hb.done) or "evaluator" not in self.sup.children:
             return None
         split = json.loads((self.out / "config.json").read_text()).get("eval_split", "test_telephone")
-        if "evaluator" not in self.sup.children:
-            return None
 
         def supervised() -> bool:  # a crashed evaluator is restarted while we wait (ClusterError: budget spent)
             self.sup.poll(finished_ok=("learner",))
@@ -417,7 +416,7 @@ class Cluster:
         try:
             self._start()
             self._follow(tty)
-            self._last_validation()
+            last_validation(self.sup, self.watch, self.opts)
             split = self._final()
         except KeyboardInterrupt:
             print(("\n" if tty else "") + "saavn up: stopping (the learner writes a checkpoint) ...", file=sys.stderr,
