@@ -264,8 +264,8 @@ def parse_args() -> argparse.Namespace:
                     "eval --random-baseline`")
     ap.add_argument("--attackers", type=int, nargs="+", default=None, metavar="SEED", help="the SAAVN:PVC seeds "
                     "whose learned attackers form the PVC_learned columns (default: every shipped one)")
-    ap.add_argument("--learned-from", choices=[SAAVN, JOINED, JOINED_LR], default=SAAVN, help="the variant whose learned "
-                    f"attackers form the PVC_learned columns (default {SAAVN})")
+    ap.add_argument("--learned-from", choices=[SAAVN, JOINED, JOINED_LR], default=SAAVN, help="the variant whose "
+                    f"learned attackers form the PVC_learned columns (default {SAAVN})")
     ap.add_argument("--jobs", type=int, default=2, help="`saavn eval` processes at a time (default 2: the cores)")
     ap.add_argument("--envs", default="clean,PVC_random", help="the attacker-independent envs of every run "
                     "(default clean,PVC_random)")

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.machine_info import describe
-from saavn_common.config import to_dict
+from saavn_common.config import flat_keys, to_dict
 from saavn_common.run_config import load_saved
 
 
@@ -72,13 +72,6 @@ def per_seed(res: dict, envs: list[str]) -> list[str]:
     return lines
 
 
-def _flat(d: dict, prefix: str = "") -> dict[str, object]:
-    out: dict[str, object] = {}
-    for k, v in d.items():
-        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-    return out
-
-
 def config_differences(res: dict) -> list[str]:
     """The training-config keys whose values differ between the runs (from each run's config.json), per variant:
     so a table says exactly how its rows were trained apart from the variant itself."""
@@ -86,7 +79,7 @@ def config_differences(res: dict) -> list[str]:
     for name, r in res["runs"].items():
         f = Path(r["dir"]) / "config.json"
         if f.is_file():  # as the run was trained: keys it predates at their earlier values, the rest at defaults
-            configs[name] = _flat(to_dict(load_saved(json.loads(f.read_text()))))
+            configs[name] = flat_keys(to_dict(load_saved(json.loads(f.read_text()))))
     keys = sorted({k for c in configs.values() for k in c} - {"seed", "variant"})
     differing = [k for k in keys if len({json.dumps(c.get(k)) for c in configs.values()}) > 1]
     if not differing:

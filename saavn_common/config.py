@@ -199,6 +199,14 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
+def flat_keys(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested config dict as dotted keys (``{"ppo": {"lr": 1}}`` -> ``{"ppo.lr": 1}``), the ``--set`` spelling."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(flat_keys(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
 def _parse_scalar(text: str) -> Any:
     """Command-line value → Python: YAML scalars (1e-4, true, null, [1, 2]) with strings as fallback."""
     for conv in (int, float):  # YAML 1.1 reads "1e-4" as a string

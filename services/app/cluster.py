@@ -213,7 +213,6 @@ def check_counts(opts: UpOptions) -> None:
         raise UserError("--remote-workers needs --listen HOST:PORT (the address those workers connect to)")
 
 
-
 def evaluator_finishes(o: UpOptions) -> bool:
     """Without the final evaluation the evaluator stops by itself after the learner's last version
     (--exit-when-done), and ``saavn up`` waits for that (last_eval_timeout_s)."""
@@ -248,6 +247,7 @@ def last_validation(sup: Supervisor, watch: BusWatch, o: UpOptions) -> None:
     if not ev.done:
         print(f"saavn up: the evaluator's last validation took over {o.last_eval_timeout_s:g} s; stopping it",
               file=sys.stderr, flush=True)
+
 
 class Cluster:
     """Starts the run's processes under a :class:`Supervisor`, watches the bus (:class:`BusWatch`), and prints the
@@ -393,7 +393,7 @@ class Cluster:
         split = json.loads((self.out / "config.json").read_text()).get("eval_split", "test_telephone")
 
         def supervised() -> bool:  # a crashed evaluator is restarted while we wait (ClusterError: budget spent)
-            self.sup.poll(finished_ok=("learner",))
+            self.sup.poll(finished_ok=finishers(self.opts))
             return True
         got = self.watch.final_evaluation(split, self.opts.eval_episodes, self.opts.final_eval_timeout_s, supervised,
                                           envs=",".join(DEFAULT_ENVS))   # all, whatever --eval-envs narrowed

@@ -8,28 +8,19 @@ import json
 import textwrap
 
 from saavn_common import config as cfgmod
+from saavn_common.config import flat_keys
 from saavn_common.run_config import PRESETS, ClusterConfig, build_cluster_config
-
-
-def _flat(d: dict, prefix: str = "") -> dict[str, object]:
-    out: dict[str, object] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[prefix + k] = v
-    return out
 
 
 def show(args: argparse.Namespace) -> int:
     cfg = build_cluster_config(args.preset, args.variant, args.steps, args.set, args.seed, args.device,
                                config_file=args.config)
-    values = _flat(cfgmod.to_dict(cfg))
+    values = flat_keys(cfgmod.to_dict(cfg))
     if args.json:
         print(json.dumps(cfgmod.to_dict(cfg), indent=1))
         return 0
     rows = cfgmod.describe(ClusterConfig)
-    defaults = _flat(cfgmod.to_dict(ClusterConfig()))
+    defaults = flat_keys(cfgmod.to_dict(ClusterConfig()))
     for key, _default, doc in rows:
         if args.grep and args.grep not in key:
             continue

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from saavn_common.errors import UserError
+from saavn_common.config import flat_keys
 from saavn_common.rl.curve import read_curve
 from saavn_common.evaluation.results import BASELINE, ResultRow, ResultsStore
 
@@ -163,13 +164,6 @@ def variant_label(cfg: dict) -> str:
 PER_RUN_KEYS = {"seed", "init_agent", "run_id", "device"}
 
 
-def _flat(cfg: dict, prefix: str = "") -> dict[str, object]:
-    out: dict[str, object] = {}
-    for k, v in cfg.items():
-        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-    return out
-
-
 def distinguish(runs: list[RunResults]) -> None:
     """Runs of one variant whose configs differ in more than their seed (e.g. ``ppo.lr``) are separate groups: the
     differing keys join the variant's name (``saavn:PVC (from a trained agent), ppo.lr=0.00025``), so no curve
@@ -178,7 +172,7 @@ def distinguish(runs: list[RunResults]) -> None:
     for r in runs:
         by_variant.setdefault(r.variant, []).append(r)
     for group in by_variant.values():
-        flats = [_flat(r.config) for r in group]
+        flats = [flat_keys(r.config) for r in group]
         keys = sorted({k for f in flats for k in f if k not in PER_RUN_KEYS
                        and len({json.dumps(g.get(k), sort_keys=True) for g in flats}) > 1})
         for r, f in zip(group, flats):
