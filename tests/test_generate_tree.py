@@ -7,10 +7,12 @@ import json
 import math
 import multiprocessing as mp
 import pickle
+import shutil
 from pathlib import Path
 
 import networkx as nx
 import numpy as np
+import pyroomacoustics as pra
 import pytest
 from scipy.io import wavfile
 
@@ -19,9 +21,11 @@ from saavn_common.data.generate.episodes import MIN_RATIO, MIN_STEPS
 from saavn_common.data.generate.floorplan import FloorPlan, Room, finish_plan
 from saavn_common.data.generate.lazy import LazyRirSynthesizer
 from saavn_common.data.generate.make import make_dataset
+from saavn_common.data.generate.shards import fill_shard
 from saavn_common.data.generate.presets import SPLITS, get_preset
-from saavn_common.data.generate.writer import load_floorplan, rir_path
-from saavn_common.errors import UserError
+from saavn_common.data.generate.writer import load_floorplan, read_rir, rir_path
+from saavn_common.data.loader import SoundSpacesData
+from saavn_common.errors import DataError, UserError
 
 # the tiny preset's code path with two 4 x 4 m houses (16 nodes each): a few seconds on one core
 SMALL = get_preset("tiny").with_(num_scenes=2, house_cells=((4, 4), (4, 4)))
@@ -155,6 +159,43 @@ def test_same_seed_gives_the_same_bytes(full_tree, tmp_path):
         assert (root / rel).read_bytes() == (again / rel).read_bytes(), rel
     # a different seed is a different data set
     assert soundbank.synthesize("alarm_1", "alarm", 4).tobytes() != soundbank.synthesize("alarm_1", "alarm", 3).tobytes()
+
+
+# (azimuth, receiver, source) -> samples, energy per ear, energy centroid per ear (samples), as pyproject's
+# pyroomacoustics (0.10.1) makes them; 0.11.0 moved these energies by 9-11 % and the centroids by 10-16 samples
+PUBLISHED_RIRS = {(0, 3, 0): (10558, (2.49968, 2.17263), (456.833, 492.097)),
+                  (270, 0, 5): (6324, (5.11409, 5.77455), (331.816, 310.431))}
+
+
+def test_rirs_are_those_the_published_data_and_checkpoints_were_made_with(full_tree):
+    """A library release that changes the acoustics fails here in seconds, not in the shipped-checkpoint tests."""
+    root, man = full_tree
+    scene = man["datasets"][DS]["scenes"][0]
+    for (az, receiver, source), (n, energy, centroid) in PUBLISHED_RIRS.items():
+        x = read_rir(rir_path(root, DS, scene, az, receiver, source)).astype(np.float64)
+        e = (x ** 2).sum(0)
+        assert x.shape == (n, 2)
+        np.testing.assert_allclose(e, energy, rtol=1e-3)
+        np.testing.assert_allclose((np.arange(n)[:, None] * x ** 2).sum(0) / e, centroid, rtol=1e-3)
+
+
+def test_rirs_from_another_pyroomacoustics_are_never_added_to_a_tree(lazy_tree, tmp_path):
+    """A lazy tree's missing RIRs, a resumed `data make` and `data rirs` would mix two simulators: one clear error."""
+    src, _ = lazy_tree
+    tree = tmp_path / "other"
+    shutil.copytree(src, tree)
+    man = json.loads((tree / "manifest.json").read_text())
+    man["versions"]["pyroomacoustics"] = "0.0.1"
+    (tree / "manifest.json").write_text(json.dumps(man))
+    with pytest.raises(DataError, match=r"made with pyroomacoustics 0\.0\.1 but .* is installed"):
+        SoundSpacesData(tree, DS)
+    with pytest.raises(UserError, match="cannot resume: .*pyroomacoustics 0.0.1"):
+        make_dataset(SMALL, tree, seed=3, rirs="lazy", progress=False, workers=1)
+    with pytest.raises(UserError, match="cannot fill: .*pyroomacoustics 0.0.1"):
+        fill_shard(tree, DS, progress=False)
+    man["versions"]["pyroomacoustics"] = pra.__version__   # the same release: usable
+    (tree / "manifest.json").write_text(json.dumps(man))
+    assert SoundSpacesData(tree, DS).lazy_rirs
 
 
 def test_rerun_skips_complete_scenes_and_resumes_incomplete_ones(full_tree, tmp_path):

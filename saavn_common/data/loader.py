@@ -294,6 +294,12 @@ class SoundSpacesData(BackgroundRirs):
         self.grid_size = float(dmeta.get("grid_size", layout.GRID_SIZE[dataset]))
         # a lazy tree whose RIRs were all precomputed (`saavn data rirs`) behaves exactly like a full one
         self.lazy_rirs = dmeta.get("rirs") == "lazy" and not dmeta.get("rirs_complete", False)
+        if self.lazy_rirs:
+            from .generate.acoustics import simulator_mismatch
+
+            why = simulator_mismatch(self.manifest)
+            if why:  # its missing RIRs would come from another simulator than those on disk
+                raise DataError(f"{self.root} is a lazy tree: {why}")
         # environments on it never wait for synthesis (a background pool; play where RIRs exist): the manifest of a
         # large preset asks for it; the caller's ``background_rirs`` replaces that (the evaluator: False, scores must
         # not depend on how far synthesis got); the operator's SAAVN_RIR_BACKGROUND=0/1 overrides both (0: exact,

@@ -255,7 +255,7 @@ def run(req: Request) -> dict:
         "checkpoint": str(agent_src.path), "variant": agent_src.variant.name, "steps": agent_src.steps,
         "attacker_from": str(att_src.path) if attacker is not None else None,
         "attacker_variant": att_src.variant.name if attacker is not None else None,
-        "data_root": str(root), "dataset": data.dataset, "split": split, "episodes": req.episodes, "seeds": seeds,
+        "data_root": str(root), "data_versions": (data.manifest or {}).get("versions"), "dataset": data.dataset, "split": split, "episodes": req.episodes, "seeds": seeds,
         "deterministic": req.deterministic, "num_attackers": req.num_attackers,
         "protocol": {**req.protocol.__dict__, "cat_fix": envmod.resolve_cat_fix(req.protocol, data.sounds).cat_fix},
         "scenes": scene_relation(data, agent_src.cfg.train_split, split), "skipped": skipped, "envs": entries,

@@ -24,6 +24,10 @@ from .floorplan import FloorPlan
 MODEL_VERSION = 2        # bump when the RIRs of a given (plan, seed) change; trees of another version are refused
 # v1 (before 2026-12-15): diffuse tail hbss× too energetic (see late_tails), full-cardioid ears (goal in the null).
 # v2: tail energy as pyroomacoustics' hybrid model, sub-cardioid ears.
+# pyroomacoustics' simulation is part of the model too: 0.11.0 changed every RIR of a tree (on tiny: ~16 % in norm,
+# -6 % in energy; a shipped checkpoint's SR moved by 3.5 points on the held-out test houses), so pyproject pins the
+# release the published data was made with, every tree records its own, and RIRs added to a tree (lazy synthesis, a
+# resumed `saavn data make`) must come from that same release
 EAR_OFFSET = 0.09        # m, head centre to each ear
 TAIL_DB = -60.0          # trim the RIR where the remaining (backward-integrated) energy falls below this
 MIC_AZIMUTHS = (0, 90, 180, 270)   # plan-frame facing of the four ear microphones of a node
@@ -37,6 +41,16 @@ EAR_PATTERN_P = 0.75
 CARDIOID_DIFFUSE_GAIN = float(np.sqrt(EAR_PATTERN_P ** 2 + (1.0 - EAR_PATTERN_P) ** 2 / 3.0))
 
 pra.constants.set("num_threads", 1)   # we parallelise over sources ourselves
+
+
+def simulator_mismatch(manifest: dict | None) -> str | None:
+    """Why RIRs synthesised here would not belong to the tree of ``manifest``: it was made with another
+    pyroomacoustics (None: the same one, or a tree that does not say)."""
+    made = ((manifest or {}).get("versions") or {}).get("pyroomacoustics")
+    if made is None or made == pra.__version__:
+        return None
+    return (f"its RIRs were made with pyroomacoustics {made} but {pra.__version__} is installed, whose RIRs differ "
+            f"(docs/data.md); install pyroomacoustics=={made} or regenerate the tree")
 
 
 def azimuth_folder(theta: int) -> int:

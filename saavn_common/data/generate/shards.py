@@ -21,6 +21,7 @@ from tqdm import tqdm
 from ...atomic import atomic_write_text
 from ...errors import UserError
 from ..layout import MANIFEST
+from .acoustics import simulator_mismatch
 from .lazy import LazyRirSynthesizer
 
 
@@ -90,6 +91,9 @@ def fill_shard(root: str | Path, dataset: str, shard: tuple[int, int] = (0, 1), 
         raise UserError(f"{root}: made with --rirs {dsm.get('rirs')}; `data rirs` fills trees made with --rirs lazy")
     if man.get("status") != "complete":
         raise UserError(f"{root}: `saavn data make` has not finished this tree; re-run it first")
+    why = simulator_mismatch(man)
+    if why:
+        raise UserError(f"{root}: cannot fill: {why}")
     i, n = shard
     synth = LazyRirSynthesizer(root, dataset, cache_sources=0)
     items = work_items(synth, dsm["scenes"])
