@@ -12,7 +12,8 @@ Two settings (``--preset``):
   the generalisation gap). ``pvcgoal`` is SAAVN:PVC whose attacker may also play the goal's own sound;
   ``pvcjoin`` is SAAVN:PVC whose attacker joins a trained agent: the run starts from ``<ship>/avn-s<seed>.pt``
   (``init_agent``) at that checkpoint's step, so the budget is the same total (``--learned-from pvcjoin`` makes its
-  attackers the PVC_learned columns); ``pvcjoinlr`` is the same join at the paper's learning rate, 2.5e-4.
+  attackers the PVC_learned columns); ``pvcjoinlr`` is the same join at the paper's learning rate, 2.5e-4, and
+  ``samdpjoinlr`` / ``pv01joinlr`` start SA-MDP and SAAVN:P,V=0.1,C=person6 from the same checkpoints at that rate.
 
       python bench/claim.py --preset heldout --seeds 0 1 2 --steps 600000 --variants avn pvc --out runs/heldout
 
@@ -56,10 +57,12 @@ from bench.claim_cells import find_cell, sha256_of, stamp_of, write_cell  # noqa
 from bench.learning import EXTRA_SETS, VARIANTS, finished_steps, run_dir, train  # noqa: E402
 from bench.machine_info import describe  # noqa: E402
 
-ROWS = ("avn", "samdp", "pvc", "pv01", "pvcgoal", "pvcjoin", "pvcjoinlr")  # bench.learning.VARIANTS keys
+ROWS = ("avn", "samdp", "pvc", "pv01", "pvcgoal", "pvcjoin", "pvcjoinlr", "samdpjoinlr", "pv01joinlr")
 LABEL = {"avn": "AVN", "samdp": "SA-MDP", "pvc": "SAAVN:PVC", "pv01": "SAAVN:P,V=0.1,C=person6",
          "pvcgoal": "SAAVN:PVC (goal-sound decoy)", "pvcjoin": "SAAVN:PVC (attacker joins AVN's best)",
-         "pvcjoinlr": "SAAVN:PVC (attacker joins AVN's best, lr 2.5e-4)"}
+         "pvcjoinlr": "SAAVN:PVC (attacker joins AVN's best, lr 2.5e-4)",
+         "samdpjoinlr": "SA-MDP (from AVN's best, lr 2.5e-4)",
+         "pv01joinlr": "SAAVN:P,V=0.1,C=person6 (attacker joins AVN's best, lr 2.5e-4)"}
 ENVS = ["clean", "PVC_random"]
 SAAVN = "pvc"  # whose learned attackers form the PVC_learned columns
 DECOY = "pvcgoal"  # its attacker may also play the goal's own sound (the paper's A^cat lists 'telephone')
@@ -71,6 +74,9 @@ VARIANTS[JOINED] = "saavn:PVC"
 # joined agents lost their clean navigation against an almost random attacker (docs/results.md)
 JOINED_LR = "pvcjoinlr"
 VARIANTS[JOINED_LR] = "saavn:PVC"
+# the other robust rows started the same way, so that every robust method at this budget starts from the same agent
+JOINED_OTHERS = {"samdpjoinlr": "samdp", "pv01joinlr": "pv01"}
+VARIANTS.update({v: VARIANTS[base] for v, base in JOINED_OTHERS.items()})
 
 
 @dataclass(frozen=True)
@@ -277,6 +283,8 @@ def parse_args() -> argparse.Namespace:
     args.episodes = st.episodes if args.episodes is None else args.episodes
     EXTRA_SETS[JOINED] = ["--set", f"init_agent={args.ship}/avn-s{{seed}}.pt"]
     EXTRA_SETS[JOINED_LR] = [*EXTRA_SETS[JOINED], "--set", "ppo.lr=2.5e-4"]
+    for v in JOINED_OTHERS:
+        EXTRA_SETS[v] = EXTRA_SETS[JOINED_LR]
     args.learned_label = LABEL[args.learned_from]
     return args
 
