@@ -151,7 +151,9 @@ def saavn_eval(ckpt: Path, envs: str, args: argparse.Namespace, cache: Path, att
         cmd += ["--random-baseline"]
     key = " ".join(cmd)
     stamp = stamp_of(ckpt, attacker)
-    hit = find_cell(cache.parent, key, stamp)
+    manifest = args.data_root / "manifest.json"
+    hit = find_cell(cache.parent, key, stamp, json.loads(manifest.read_text()).get("versions") if manifest.is_file()
+                    else None)
     if hit is not None:
         return hit
     out = subprocess.run([sys.executable, "-m", "services.app.cli", *cmd[1:]], capture_output=True, text=True)

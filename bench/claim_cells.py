@@ -47,15 +47,19 @@ def flags_of(command: str) -> tuple[frozenset[tuple[str, str]], list[str]]:
     return frozenset(pairs), envs
 
 
-def find_cell(cells: Path, command: str, stamp: dict) -> dict | None:
+def find_cell(cells: Path, command: str, stamp: dict, data_versions: dict | None = None) -> dict | None:
     """The committed result of ``command`` (a `saavn eval --json` output), merged from one or more files, or None
-    when some env of it has not been scored with these exact checkpoints."""
+    when some env of it has not been scored with these exact checkpoints. With ``data_versions`` (the tree's
+    manifest ``versions``), a cell that records other ones (a tree made by another simulator release) is no hit;
+    cells from before saavn eval recorded them count as made with this one."""
     want, envs = flags_of(command)
     found: dict[str, dict] = {}
     base: dict | None = None
     for f in sorted(cells.glob("*.json")) if cells.is_dir() else []:
         d = json.loads(f.read_text())
         if "command" not in d or d.get("sha256") != stamp or flags_of(d["command"])[0] != want:
+            continue
+        if data_versions is not None and d.get("data_versions", data_versions) != data_versions:
             continue
         for entry in d["envs"]:
             found.setdefault(entry["env"], entry)

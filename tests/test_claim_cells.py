@@ -57,6 +57,16 @@ def test_other_weights_other_flags_or_a_missing_env_are_not_served(tmp_path, ckp
     assert find_cell(tmp_path / "nothing-here", cmd, stamp) is None
 
 
+def test_a_cell_scored_on_a_tree_of_another_simulator_release_is_not_served(tmp_path, ckpts):
+    stamp = stamp_of(*ckpts)
+    cmd = "saavn eval --checkpoint c.pt --envs clean --json"
+    now, other = {"pyroomacoustics": "0.10.1"}, {"pyroomacoustics": "0.11.0"}
+    write_cell(tmp_path / "a" / "x.json", cmd, stamp, {**_result("clean"), "data_versions": other})
+    assert find_cell(tmp_path / "a", cmd, stamp, now) is None and find_cell(tmp_path / "a", cmd, stamp, other)
+    write_cell(tmp_path / "b" / "x.json", cmd, stamp, _result("clean"))  # from before cells recorded it
+    assert find_cell(tmp_path / "b", cmd, stamp, now) is not None
+
+
 def test_a_joined_run_trains_from_its_own_seeds_shipped_avn_agent(monkeypatch):
     """pvcjoin's training command starts each seed from <ship>/avn-s<seed>.pt (init_agent), not another seed's."""
     import sys
