@@ -181,7 +181,8 @@ def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> 
     attackers = {f"{tag}s{s}": p for (v, s), p in shipped.items()
                  if v == args.learned_from and (chosen is None or s in chosen)}
     decoys = {f"s{s}": p for (v, s), p in shipped.items() if v == DECOY}
-    seen = args.setting.seen_split
+    heldout = bool(args.setting.seen_split)  # the random baseline is scored once, apart from the runs' cells
+    seen = "" if args.no_seen else args.setting.seen_split
     first_ckpt = next(iter(shipped.values()))
     pool = ThreadPoolExecutor(max(1, args.jobs))
     jobs: dict = {}
@@ -190,7 +191,7 @@ def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> 
         # tiny: the random baseline with the first run's seeds; heldout: once, one evaluation seed (random walks
         # of up to 500 steps on 1 020 episodes cost more than every trained agent's cells together)
         jobs[ckpt, "main"] = pool.submit(saavn_eval, ckpt, ",".join(ENVS), args, cache / f"{ckpt.stem}.json",
-                                         baseline=first and not seen)
+                                         baseline=first and not heldout)
         for name, att in attackers.items():
             jobs[ckpt, f"PVC_learned@{name}"] = pool.submit(
                 saavn_eval, ckpt, "PVC_learned", args, cache / f"{ckpt.stem}-vs-{name}.json", attacker=att)
@@ -200,7 +201,7 @@ def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> 
         if seen:
             jobs[ckpt, "seen_clean"] = pool.submit(saavn_eval, ckpt, "clean", args, cache / f"{ckpt.stem}-seen.json",
                                                    split=seen)
-    if seen and not args.random_from:
+    if heldout and not args.random_from:
         jobs[first_ckpt, "random"] = pool.submit(saavn_eval, first_ckpt, ",".join(ENVS), args, cache / "random.json",
                                                  baseline=True, seeds=1)
     res: dict = {"runs": {}}
@@ -209,7 +210,7 @@ def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> 
         row = cells(r)
         if ckpt == first_ckpt:
             res["random"] = (random_from(args.random_from) if args.random_from else
-                             cells((jobs[ckpt, "random"] if seen else jobs[ckpt, "main"]).result(), "random"))
+                             cells((jobs[ckpt, "random"] if heldout else jobs[ckpt, "main"]).result(), "random"))
         for key, fut in jobs.items():
             if key[0] == ckpt and key[1] not in ("main", "random"):
                 got = cells(fut.result())
@@ -274,6 +275,8 @@ def parse_args() -> argparse.Namespace:
                     "whose learned attackers form the PVC_learned columns (default: every shipped one)")
     ap.add_argument("--learned-from", choices=[SAAVN, JOINED, JOINED_LR], default=SAAVN, help="the variant whose "
                     f"learned attackers form the PVC_learned columns (default {SAAVN})")
+    ap.add_argument("--no-seen", action="store_true", help="leave out the seen column (the same checkpoints on "
+                    "training-house episodes; each cell costs as much as a clean test cell)")
     ap.add_argument("--jobs", type=int, default=2, help="`saavn eval` processes at a time (default 2: the cores)")
     ap.add_argument("--envs", default="clean,PVC_random", help="the attacker-independent envs of every run "
                     "(default clean,PVC_random)")

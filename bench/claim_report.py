@@ -104,8 +104,8 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
     learned = learned_columns(res)
     decoys = sorted(k for k in next(iter(res["runs"].values()))["cells"] if k.startswith("PVCgoal_learned@"))
     heldout = args.setting.selection == "best"
-    table1 = ["clean"] + (["seen_clean"] if heldout else [])
     first = next(iter(res["runs"].values()))["cells"]
+    table1 = ["clean"] + (["seen_clean"] if heldout and "seen_clean" in first else [])  # not with --no-seen
     table2 = [e for e in ("PVC_random", "PVC_learned") if e in first]
     where = ("test split of the held-out preset (6 houses no run trained or selected in; all "
              f"{args.episodes} episodes) × {args.eval_seeds} evaluation seeds per cell (sampled actions), the best "

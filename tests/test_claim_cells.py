@@ -89,3 +89,33 @@ def test_a_joined_run_trains_from_its_own_seeds_shipped_avn_agent(monkeypatch):
     for other, variant in (("samdpjoinlr", "sa-mdp"), ("pv01joinlr", "saavn:P,V=0.1,C=person6")):
         c = train_cmd(other, "sync", 2, 819_200, Path("runs/x"), Path("data/heldout"), "heldout")
         assert c[c.index(variant) - 1] == "--variant" and "init_agent=ship/dir/avn-s2.pt" in c and "ppo.lr=2.5e-4" in c
+
+
+def _result_of(ckpt, envs: str, args, cache, attacker=None, baseline=False, split=None, seeds=None) -> dict:
+    """saavn_eval's answer for a recorded call: one cell per env (SPL 0.5), the random row only with baseline."""
+    pol = {"agent": {"metrics": {"spl": {"mean": 0.5, "se": 0.01}}}}
+    if baseline:
+        pol["random"] = pol["agent"]
+    return {"envs": [{"env": e, "policies": pol} for e in envs.split(",")]}
+
+
+@pytest.mark.parametrize("no_seen", [False, True])
+def test_no_seen_leaves_out_only_the_seen_column(monkeypatch, tmp_path, no_seen):
+    """--no-seen drops the training-house cells and nothing else: the random row still comes from --random-from,
+    never from a --random-baseline flag that would change every first run's command (and miss its cached cell)."""
+    import sys
+
+    import bench.claim as claim
+
+    calls: list[dict] = []
+    monkeypatch.setattr(claim, "saavn_eval", lambda *a, **k: calls.append(k) or _result_of(*a, **k))
+    monkeypatch.setattr(claim, "random_from", lambda spec: {"clean": {"spl": {"mean": 0.07, "se": 0.0}}})
+    monkeypatch.setattr(sys, "argv", ["claim.py", "--preset", "heldout", "--out", str(tmp_path), "--cells",
+                                      str(tmp_path / "cells"), "--random-from", "clean=r.json",
+                                      *(["--no-seen"] if no_seen else [])])
+    args = claim.parse_args()
+    res = claim.evaluate(args, {("avn", 0): tmp_path / "avn-s0.pt", ("pvc", 0): tmp_path / "pvc-s0.pt"})
+    assert not any(k.get("baseline") for k in calls)
+    assert sum(k.get("split") == "train_telephone" for k in calls) == (0 if no_seen else 2)
+    assert ("seen_clean" in res["runs"]["avn-s0"]["cells"]) is not no_seen
+    assert "PVC_learned@s0" in res["runs"]["avn-s0"]["cells"] and res["random"]["clean"]["spl"]["mean"] == 0.07
