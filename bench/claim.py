@@ -151,9 +151,7 @@ def saavn_eval(ckpt: Path, envs: str, args: argparse.Namespace, cache: Path, att
         cmd += ["--random-baseline"]
     key = " ".join(cmd)
     stamp = stamp_of(ckpt, attacker)
-    manifest = args.data_root / "manifest.json"
-    hit = find_cell(cache.parent, key, stamp, json.loads(manifest.read_text()).get("versions") if manifest.is_file()
-                    else None)
+    hit = find_cell(cache.parent, key, stamp, getattr(args, "data_versions", None))
     if hit is not None:
         return hit
     out = subprocess.run([sys.executable, "-m", "services.app.cli", *cmd[1:]], capture_output=True, text=True)
@@ -300,6 +298,8 @@ def main() -> int:
         subprocess.check_call([sys.executable, "-m", "services.app.cli", "data", "make", "--preset", args.preset,
                                "--out", str(args.data_root)])
     print(f"machine: {describe()}", flush=True)
+    # the releases the tree was made with: a committed cell of another tree is rescored (bench/claim_cells.py)
+    args.data_versions = json.loads((args.data_root / "manifest.json").read_text()).get("versions")
     if not args.episodes:
         from saavn_common.data import SoundSpacesData
 

@@ -162,7 +162,7 @@ def test_same_seed_gives_the_same_bytes(full_tree, tmp_path):
 
 
 # (azimuth, receiver, source) -> samples, energy per ear, energy centroid per ear (samples), as pyproject's
-# pyroomacoustics (0.10.1) makes them; 0.11.0 moved these energies by 9-11 % and the centroids by 10-16 samples
+# pyroomacoustics (0.10.1) makes them; 0.11.0 moved these energies by 7-11 % and the centroids by 10-16 samples
 PUBLISHED_RIRS = {(0, 3, 0): (10558, (2.49968, 2.17263), (456.833, 492.097)),
                   (270, 0, 5): (6324, (5.11409, 5.77455), (331.816, 310.431))}
 
