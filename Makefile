@@ -42,9 +42,11 @@ test: $(STAMP)
 test-learning: $(STAMP)
 	$(BIN)/python -m pytest -q -m learning tests
 
-# fault injection with real processes (kill -9, restarts; a few minutes; run by .ci/run)
+# fault injection with real processes (kill -9, restarts; ~20 minutes, 10 of them the soak's fixed window; run by
+# .ci/run, which passes FAULTS="faults and not soak" and runs the soak beside the Docker stage)
+FAULTS ?= faults
 test-faults: $(STAMP)
-	$(BIN)/python -m pytest -q -rs -m faults tests
+	$(BIN)/python -m pytest -q -rs -m "$(FAULTS)" tests
 
 # deploy/slurm/saavn.sbatch on a single-host Slurm started here (root; munge + slurm-wlm; run by .ci/run)
 test-slurm: $(STAMP)

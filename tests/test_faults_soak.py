@@ -88,6 +88,7 @@ def lost_per_crash(run) -> list[tuple[int, float]]:
     return out
 
 
+@pytest.mark.soak
 @pytest.mark.timeout(int(SOAK_S) + 1500)
 def test_random_fault_soak_finishes_at_steps_with_the_table_and_every_update_recorded(small_tree,  # noqa: F811
                                                                                       tmp_path):
