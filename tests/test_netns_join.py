@@ -28,6 +28,14 @@ ENV = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1", OMP_NUM_THREA
 ENV.pop("SAAVN_CERTS", None)  # saavn up makes the run's own CA; the joiner gets its part from the bundle
 
 
+def read_targets(run: Path) -> list[dict]:
+    """RUN_DIR/prometheus_targets.json now ([] while it is missing or being replaced)."""
+    try:
+        return json.loads((run / "prometheus_targets.json").read_text())
+    except (OSError, ValueError):
+        return []
+
+
 @pytest.mark.timeout(420)
 def test_a_worker_on_another_host_joins_a_saavn_up_run_with_its_bundle(small_tree, tmp_path):  # noqa: F811
     run = tmp_path / "run"
@@ -44,6 +52,14 @@ def test_a_worker_on_another_host_joins_a_saavn_up_run_with_its_bundle(small_tre
                                           "--set", "env.max_steps=60"], cwd=tmp_path, env=ENV)
             up = Lines(procs["up"])
             up.wait_for("saavn join", 120)
+            # the learner cannot update before the joiner's chunks arrive, so the run is held here until every local
+            # service's heartbeat is a scrape target (a loaded machine can start the evaluator after a short run)
+            seen_targets: list[dict] = []  # RUN_DIR/prometheus_targets.json as Prometheus would read it, while running
+            end = time.monotonic() + 180
+            while not {t["labels"]["job"] for t in seen_targets} >= {"learner", "sim_worker", "evaluator"}:
+                assert procs["up"].poll() is None and time.monotonic() < end, "\n".join(up.lines[-30:])
+                seen_targets += read_targets(run)
+                time.sleep(0.5)
             bundle = run / "join.json"
             assert stat.S_IMODE(bundle.stat().st_mode) == 0o600  # it holds the worker's private key
             info = json.loads(bundle.read_text())
@@ -54,16 +70,12 @@ def test_a_worker_on_another_host_joins_a_saavn_up_run_with_its_bundle(small_tre
                                             "--state-dir", str(tmp_path / "joiner")], cwd=tmp_path, env=ENV)
             join = Lines(procs["join"])
             join.wait_for("saavn join: run", 60)
-            seen_targets: list[dict] = []  # RUN_DIR/prometheus_targets.json as Prometheus would read it, while running
             try:
                 end = time.monotonic() + 300
                 while procs["up"].poll() is None:
                     if time.monotonic() > end:
                         raise subprocess.TimeoutExpired("saavn up", 300)
-                    try:
-                        seen_targets += json.loads((run / "prometheus_targets.json").read_text())
-                    except (OSError, ValueError):
-                        pass
+                    seen_targets += read_targets(run)
                     time.sleep(0.5)
                 rc_up = procs["up"].returncode
             except subprocess.TimeoutExpired:
