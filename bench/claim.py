@@ -56,6 +56,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench.claim_cells import find_cell, sha256_of, stamp_of, write_cell  # noqa: E402
 from bench.learning import EXTRA_SETS, VARIANTS, finished_steps, run_dir, train  # noqa: E402
 from bench.machine_info import describe  # noqa: E402
+from saavn_common.data.layout import MANIFEST  # noqa: E402
 
 ROWS = ("avn", "samdp", "pvc", "pv01", "pvcgoal", "pvcjoin", "pvcjoinlr", "samdpjoinlr", "pv01joinlr")
 LABEL = {"avn": "AVN", "samdp": "SA-MDP", "pvc": "SAAVN:PVC", "pv01": "SAAVN:P,V=0.1,C=person6",
@@ -294,12 +295,13 @@ def parse_args() -> argparse.Namespace:
 
 def main() -> int:
     args = parse_args()
-    if not (args.data_root / "manifest.json").is_file():
+    manifest = args.data_root / MANIFEST
+    if not manifest.is_file():
         subprocess.check_call([sys.executable, "-m", "services.app.cli", "data", "make", "--preset", args.preset,
                                "--out", str(args.data_root)])
     print(f"machine: {describe()}", flush=True)
     # the releases the tree was made with: a committed cell of another tree is rescored (bench/claim_cells.py)
-    args.data_versions = json.loads((args.data_root / "manifest.json").read_text()).get("versions")
+    args.data_versions = json.loads(manifest.read_text()).get("versions")
     if not args.episodes:
         from saavn_common.data import SoundSpacesData
 

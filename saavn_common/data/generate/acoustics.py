@@ -24,10 +24,10 @@ from .floorplan import FloorPlan
 MODEL_VERSION = 2        # bump when the RIRs of a given (plan, seed) change; trees of another version are refused
 # v1 (before 2026-12-15): diffuse tail hbss× too energetic (see late_tails), full-cardioid ears (goal in the null).
 # v2: tail energy as pyroomacoustics' hybrid model, sub-cardioid ears.
-# pyroomacoustics' simulation is part of the model too: 0.11.0 changed every RIR of a tree (on tiny: energies 6-11 %
-# lower, centroids 10-16 samples later; a shipped checkpoint's SR moved by 3.5 points on the held-out test houses), so pyproject pins the
-# release the published data was made with, every tree records its own, and RIRs added to a tree (lazy synthesis, a
-# resumed `saavn data make`) must come from that same release
+# pyroomacoustics' simulation is part of the model too: 0.11.0 changed every RIR of a tree (on tiny: energies 7-11 %
+# lower, centroids 10-16 samples later; a shipped checkpoint's SR moved by 3.5 points on the held-out test houses),
+# so pyproject pins the release the published data was made with, every tree records its own, and RIRs added to a
+# tree (lazy synthesis, a resumed `saavn data make`) must come from that same release
 EAR_OFFSET = 0.09        # m, head centre to each ear
 TAIL_DB = -60.0          # trim the RIR where the remaining (backward-integrated) energy falls below this
 MIC_AZIMUTHS = (0, 90, 180, 270)   # plan-frame facing of the four ear microphones of a node
