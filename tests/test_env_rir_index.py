@@ -101,3 +101,29 @@ def test_rir_index_cli_bad_scene_is_one_line_error(tree):
     p = subprocess.run([sys.executable, "-m", "services.app.cli", "env", "rir-index", "--data-root", str(tree),
                         "--dataset", "mp3d", "--scene", "nope"], capture_output=True, text=True)
     assert p.returncode != 0 and "Traceback" not in p.stderr and "nope" in p.stderr
+
+
+def test_evaluation_uses_the_trees_index_and_scores_the_same(tree, tmp_path):
+    """saavn eval plays a subset of a split (an EnvSource without a root): it must still find the tree's index."""
+    import shutil
+
+    import torch
+
+    from saavn_common.evaluation.rollouts import evaluate
+
+    root = tmp_path / "tree"
+    shutil.copytree(tree, root, ignore=shutil.ignore_patterns("rir_spectra"))
+    cfg = EnvConfig(num_attackers=1, attacker=AttackerConfig())
+
+    def score() -> dict:
+        return evaluate(SoundSpacesData(root, "mp3d"), "train_telephone", cfg, None, None, episodes=3, num_envs=2,
+                        seed=5, device=torch.device("cpu"))
+
+    want = score()
+    subprocess.run([sys.executable, "-m", "services.app.cli", "env", "rir-index", "--data-root", str(root),
+                    "--dataset", "mp3d", "--lazy"], check=True, capture_output=True)
+    path = next(rir_index.index_dir(root, "mp3d").glob("*.rirspec"))
+    empty = path.stat().st_blocks
+    assert score() == want
+    assert path.stat().st_blocks > empty  # the evaluation filled slots of the index
+    assert score() == want  # and scores the same reading them back

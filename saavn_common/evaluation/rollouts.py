@@ -40,10 +40,14 @@ def evaluate(data, split: str, env_cfg: EnvConfig, agent: AgentNet | None, attac
     ``observer.step(venv, action, reward, done, info)`` after every vector step (an exception it raises aborts).
     """
     from saavn_common.env.random_policy import RandomPolicy
+    from saavn_common.env.rir_index import RirSpectraIndex
     from saavn_common.env.vector import VectorEnv
 
     cfg = dataclasses.replace(env_cfg, episode_order="sequential")
-    venv = VectorEnv(spread_source(data, split, episodes), None, num_envs, cfg, seed=seed)
+    # the tree's RIR spectra index when `saavn env rir-index` made one (VectorEnv cannot find it from the episode
+    # subset's EnvSource, which has no root); observations are bit-identical with or without it
+    venv = VectorEnv(spread_source(data, split, episodes), None, num_envs, cfg, seed=seed,
+                     rir_index=RirSpectraIndex.for_data(data))
     K = venv.num_envs  # a split smaller than ``episodes`` is cycled (sequential order), like repeated evaluation runs
     quota = [len(range(k, episodes, K)) for k in range(K)]
     got: list[list[dict]] = [[] for _ in range(K)]
