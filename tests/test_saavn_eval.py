@@ -154,3 +154,16 @@ def test_attacker_from_a_run_of_other_head_shapes(data_root, runs, tmp_path, cap
                          "--data-root", str(data_root), "--envs", "PVC_learned", "--json")
     assert rc == 0, err
     assert [e["env"] for e in json.loads(out)["envs"]] == ["PVC_learned"]
+
+
+def test_thread_count_changes_no_score(data_root, runs, capsys):
+    """`saavn eval --threads` defaults to 1 (a second thread only spins on these small batches); the table is the
+    same whatever the thread count, so cells scored with torch's default (all cores) still reproduce."""
+    tables = []
+    for threads in ("1", "2"):
+        rc, out, _ = _eval(capsys, "--checkpoint", str(runs["pvc"]), "--data-root", str(data_root), "--envs",
+                           "clean,PVC_learned", "--threads", threads, "--json")
+        assert rc == 0
+        tables.append([e["policies"] for e in json.loads(out)["envs"]])
+    torch.set_num_threads(1)
+    assert tables[0] == tables[1]
