@@ -167,3 +167,18 @@ def test_thread_count_changes_no_score(data_root, runs, capsys):
         tables.append([e["policies"] for e in json.loads(out)["envs"]])
     torch.set_num_threads(1)
     assert tables[0] == tables[1]
+
+
+def test_eval_logs_each_seed_and_episode_progress(data_root, runs, capsys, caplog, monkeypatch):
+    """A 1 020-episode cell plays for tens of minutes: stderr says how far it is, per seed and in between."""
+    from saavn_common.evaluation import tool
+
+    monkeypatch.setattr(tool, "_progress_line",
+                        lambda what, every_s=60.0, f=tool._progress_line: f(what, every_s=0.0))
+    with caplog.at_level("INFO", logger=tool.log.name):
+        rc, _, _ = _eval(capsys, "--checkpoint", str(runs["avn"]), "--data-root", str(data_root), "--envs", "clean")
+    assert rc == 0
+    lines = [r.getMessage() for r in caplog.records]
+    assert any(m.startswith("clean seed 1 (1/2): SPL ") and "over 2 episodes in" in m for m in lines), lines
+    assert any(m.startswith("clean seed 2 (2/2): SPL ") for m in lines), lines
+    assert "clean seed 2 (2/2): 2/2 episodes" in lines, lines

@@ -5,6 +5,7 @@ metrics. Used by the local trainer's final evaluation, the evaluator service, ``
 from __future__ import annotations
 
 import dataclasses
+from typing import Callable
 
 import torch
 
@@ -30,7 +31,7 @@ def spread_source(data, split: str, episodes: int):
 
 def evaluate(data, split: str, env_cfg: EnvConfig, agent: AgentNet | None, attacker: AttackerPolicy | None,
              episodes: int, num_envs: int, seed: int, device: torch.device, deterministic: bool = False,
-             observer=None) -> dict:
+             observer=None, progress: Callable[[int, int], None] | None = None) -> dict:
     """Run ``episodes`` episodes of ``split`` (sequential order; spread evenly over a larger split, cycled over a
     smaller one) → aggregated metrics.
 
@@ -38,6 +39,7 @@ def evaluate(data, split: str, env_cfg: EnvConfig, agent: AgentNet | None, attac
     ``env_cfg.attacker`` (fix/random heads are played by the environment). ``observer`` (optional) sees the
     episodes as they are played, e.g. to record some of them: ``observer.reset(venv)`` once after the reset and
     ``observer.step(venv, action, reward, done, info)`` after every vector step (an exception it raises aborts).
+    ``progress(done, total)`` (optional) is called whenever an episode counted in the result has finished.
     """
     from saavn_common.env.random_policy import RandomPolicy
     from saavn_common.env.rir_index import RirSpectraIndex
@@ -69,5 +71,7 @@ def evaluate(data, split: str, env_cfg: EnvConfig, agent: AgentNet | None, attac
             k = int(e["env"])
             if len(got[k]) < quota[k]:
                 got[k].append(e)
+                if progress is not None:
+                    progress(sum(map(len, got)), episodes)
     venv.close()
     return aggregate([e for g in got for e in g])

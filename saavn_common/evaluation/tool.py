@@ -14,8 +14,10 @@ import dataclasses
 import json
 import logging
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import torch
 
@@ -183,6 +185,19 @@ def _pick_envs(req: Request, agent_src: Source, att_src: Source | None, sounds) 
     return envs, skipped
 
 
+def _progress_line(what: str, every_s: float = 60.0) -> Callable[[int, int], None]:
+    """A ``progress(done, total)`` for evaluate() that logs ``what: done/total episodes`` at most every ``every_s``
+    (a 1 020-episode cell plays for 10-50 minutes on 2 cores; without it nothing says how far it is)."""
+    last = [time.monotonic()]
+
+    def tell(done: int, total: int) -> None:
+        if time.monotonic() - last[0] >= every_s:
+            last[0] = time.monotonic()
+            log.info("%s: %d/%d episodes", what, done, total)
+
+    return tell
+
+
 def _play(env: envmod.EvalEnv, seeds: list[int], req: Request, data, split: str, agent, attacker, device
           ) -> dict[str, list]:
     """Per-seed aggregates of the agent (and the random baseline when asked) in one env."""
@@ -190,13 +205,17 @@ def _play(env: envmod.EvalEnv, seeds: list[int], req: Request, data, split: str,
 
     res: dict[str, list] = {"agent": [], RANDOM: []}
     att = attacker if env.uses_attacker_net else None
-    for s in seeds:
+    for i, s in enumerate(seeds):
         torch.manual_seed(s)  # the policy samples its actions: the same draws for every checkpoint and rerun
+        t0, tell = time.monotonic(), _progress_line(f"{env.name} seed {s} ({i + 1}/{len(seeds)})")
         with torch.no_grad():
             res["agent"].append(evaluate(data, split, env.cfg, agent, att, req.episodes, req.num_envs, s, device,
-                                         req.deterministic))
+                                         req.deterministic, progress=tell))
             if req.random_baseline:
                 res[RANDOM].append(evaluate(data, split, env.cfg, None, att, req.episodes, req.num_envs, s, device))
+        log.info("%s seed %d (%d/%d): SPL %.3f, SR %.3f over %d episodes in %.0f s", env.name, s, i + 1, len(seeds),
+                 res["agent"][-1]["spl"]["mean"], res["agent"][-1]["success"]["mean"],
+                 res["agent"][-1]["episodes"]["n"], time.monotonic() - t0)
     log.info("%-12s SPL %.3f (%d seeds)", env.name, _combine(res["agent"], "spl")["mean"], len(seeds))
     return res
 

@@ -185,9 +185,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--deterministic", action="store_true", help="greedy agent actions (default: sampled)")
     e.add_argument("--random-baseline", action="store_true", help="also score the random policy (perfect stopping)")
     e.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda")
-    # 1 by default: the nets are small and one batch of --num-envs rows is stepped at a time, so a second thread
-    # only spins; beside other work torch's default (all cores) took 65 % more CPU for the same table
-    e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    e.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1; docs/evaluation.md: why)")
     e.add_argument("--json", action="store_true", help="print the JSON report instead of the Markdown table")
     e.add_argument("--out", default=None, help="directory for eval.md, eval.csv and eval.json")
     e.set_defaults(func=_eval)
