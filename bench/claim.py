@@ -192,7 +192,10 @@ def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> 
         jobs[ckpt, "main"] = pool.submit(saavn_eval, ckpt, ",".join(ENVS), args, cache / f"{ckpt.stem}.json",
                                          baseline=first and not heldout)
         for name, att in attackers.items():
-            jobs[ckpt, f"PVC_learned@{name}"] = pool.submit(
+            if args.own_attacker and name != f"{tag}s{seed}":
+                continue  # the diagonal only: this run against its own training seed's attacker
+            col = "PVC_learned@own" if args.own_attacker else f"PVC_learned@{name}"
+            jobs[ckpt, col] = pool.submit(
                 saavn_eval, ckpt, "PVC_learned", args, cache / f"{ckpt.stem}-vs-{name}.json", attacker=att)
         for name, att in decoys.items():
             jobs[ckpt, f"PVCgoal_learned@{name}"] = pool.submit(
@@ -219,9 +222,10 @@ def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> 
         res["runs"][ckpt.stem] = {"variant": LABEL[variant], "seed": seed, "dir": str(d), "steps": finished_steps(d),
                                   "wall_s": wall_of(args.out, variant, seed), "cells": row,
                                   "best": json.loads(best.read_text()) if best.is_file() else None}
+        learned = sorted(k for k in row if k.startswith("PVC_learned@"))
         print(f"evaluated {ckpt.stem}: clean SPL {row['clean']['spl']['mean']:.3f}"
-              + (", PVC_learned SPL " if attackers else "")
-              + " ".join(f"{row[f'PVC_learned@{n}']['spl']['mean']:.3f}" for n in attackers), flush=True)
+              + (", PVC_learned SPL " if learned else "")
+              + " ".join(f"{row[k]['spl']['mean']:.3f}" for k in learned), flush=True)
     pool.shutdown()
     return res
 
@@ -272,6 +276,8 @@ def parse_args() -> argparse.Namespace:
                     "eval --random-baseline`")
     ap.add_argument("--attackers", type=int, nargs="+", default=None, metavar="SEED", help="the SAAVN:PVC seeds "
                     "whose learned attackers form the PVC_learned columns (default: every shipped one)")
+    ap.add_argument("--own-attacker", action="store_true", help="each run faces only the learned attacker of its "
+                    "own training seed (one PVC_learned cell per run instead of one per attacker seed)")
     ap.add_argument("--learned-from", choices=[SAAVN, JOINED, JOINED_LR], default=SAAVN, help="the variant whose "
                     f"learned attackers form the PVC_learned columns (default {SAAVN})")
     ap.add_argument("--no-seen", action="store_true", help="leave out the seen column (the same checkpoints on "

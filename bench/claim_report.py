@@ -117,10 +117,8 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
     lines = [f"Commit `{commit}`; `{meta['command']}`; {args.steps} env steps per run (`saavn up --preset "
              f"{args.preset} --workers 2`, synchronous pacing); {where}.", "",
              f"Machine: {meta['machine']}", "",
-             "Cells: SPL / R_mean, mean ± s.e. over training seeds; best SPL per column in bold. PVC_learned = the "
-             f"mean over the {getattr(args, 'learned_label', 'SAAVN:PVC')} seeds' learned attackers (each run faces "
-             "every one of them via "
-             "`saavn eval --attacker-from`).", "", "Clean (Table 1):", "", *matrix(res, table1), "",
+             "Cells: SPL / R_mean, mean ± s.e. over training seeds; best SPL per column in bold. " + learned_text(args),
+             "", "Clean (Table 1):", "", *matrix(res, table1), "",
              *(["Attacked (Table 2: the random attacker and the learned ones):", "", *matrix(res, table2), ""]
                if table2 else []),
              *(["Against each SAAVN seed's learned attacker:", "", *matrix(res, learned), ""] if learned else [])]
@@ -138,6 +136,16 @@ def write_report(res: dict, args: argparse.Namespace, commit: str, argv: list[st
 
     runs = claim_runs({**meta, **res})
     draw(runs, args.report, title_for({**meta, **res}, runs))
+
+
+def learned_text(args: argparse.Namespace) -> str:
+    """What the PVC_learned column holds: every attacker seed's mean, or each run's own seed's (--own-attacker)."""
+    label = getattr(args, "learned_label", "SAAVN:PVC")
+    if getattr(args, "own_attacker", False):
+        return (f"PVC_learned = each run against the learned attacker of the {label} run of its own training seed "
+                "(`saavn eval --attacker-from`; the column PVC_learned@own).")
+    return (f"PVC_learned = the mean over the {label} seeds' learned attackers (each run faces every one of them via "
+            "`saavn eval --attacker-from`).")
 
 
 def best_versions(res: dict) -> list[str]:

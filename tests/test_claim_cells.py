@@ -119,3 +119,28 @@ def test_no_seen_leaves_out_only_the_seen_column(monkeypatch, tmp_path, no_seen)
     assert sum(k.get("split") == "train_telephone" for k in calls) == (0 if no_seen else 2)
     assert ("seen_clean" in res["runs"]["avn-s0"]["cells"]) is not no_seen
     assert "PVC_learned@s0" in res["runs"]["avn-s0"]["cells"] and res["random"]["clean"]["spl"]["mean"] == 0.07
+
+
+def test_own_attacker_scores_each_run_only_against_its_own_seeds_attacker(monkeypatch, tmp_path):
+    """--own-attacker: the diagonal of the attacker matrix, one PVC_learned call per run, from its own seed's run,
+    cached under the same file name as the full matrix's cell (so committed cells are reused)."""
+    import sys
+
+    import bench.claim as claim
+
+    calls: list[tuple] = []
+    monkeypatch.setattr(claim, "saavn_eval", lambda *a, **k: calls.append((a, k)) or _result_of(*a, **k))
+    monkeypatch.setattr(claim, "random_from", lambda spec: {"clean": {"spl": {"mean": 0.07, "se": 0.0}}})
+    monkeypatch.setattr(sys, "argv", ["claim.py", "--preset", "heldout", "--out", str(tmp_path), "--cells",
+                                      str(tmp_path / "cells"), "--random-from", "clean=r.json", "--no-seen",
+                                      "--learned-from", "pvcjoinlr", "--own-attacker"])
+    args = claim.parse_args()
+    shipped = {(v, s): tmp_path / f"{v}-s{s}.pt" for v in ("avn", "pvcjoinlr") for s in (0, 1)}
+    res = claim.evaluate(args, shipped)
+    learned = [(a[0].name, k["attacker"].name, a[3].name) for a, k in calls if k.get("attacker") is not None]
+    assert sorted(learned) == [("avn-s0.pt", "pvcjoinlr-s0.pt", "avn-s0-vs-pvcjoinlr-s0.json"),
+                               ("avn-s1.pt", "pvcjoinlr-s1.pt", "avn-s1-vs-pvcjoinlr-s1.json"),
+                               ("pvcjoinlr-s0.pt", "pvcjoinlr-s0.pt", "pvcjoinlr-s0-vs-pvcjoinlr-s0.json"),
+                               ("pvcjoinlr-s1.pt", "pvcjoinlr-s1.pt", "pvcjoinlr-s1-vs-pvcjoinlr-s1.json")]
+    for row in res["runs"].values():
+        assert [k for k in row["cells"] if k.startswith("PVC_learned")] == ["PVC_learned@own"]
