@@ -14,6 +14,7 @@ Two settings (``--preset``):
   (``init_agent``) at that checkpoint's step, so the budget is the same total (``--learned-from pvcjoin`` makes its
   attackers the PVC_learned columns); ``pvcjoinlr`` is the same join at the paper's learning rate, 2.5e-4, and
   ``samdpjoinlr`` / ``pv01joinlr`` start SA-MDP and SAAVN:P,V=0.1,C=person6 from the same checkpoints at that rate.
+  ``avnjoinlr`` is their control: AVN continued from its own best.pt at that rate, with no attacker.
 
       python bench/claim.py --preset heldout --seeds 0 1 2 --steps 600000 --variants avn pvc --out runs/heldout
 
@@ -58,12 +59,13 @@ from bench.learning import EXTRA_SETS, VARIANTS, finished_steps, run_dir, train 
 from bench.machine_info import describe  # noqa: E402
 from saavn_common.data.layout import MANIFEST  # noqa: E402
 
-ROWS = ("avn", "samdp", "pvc", "pv01", "pvcgoal", "pvcjoin", "pvcjoinlr", "samdpjoinlr", "pv01joinlr")
+ROWS = ("avn", "samdp", "pvc", "pv01", "pvcgoal", "pvcjoin", "pvcjoinlr", "samdpjoinlr", "pv01joinlr", "avnjoinlr")
 LABEL = {"avn": "AVN", "samdp": "SA-MDP", "pvc": "SAAVN:PVC", "pv01": "SAAVN:P,V=0.1,C=person6",
          "pvcgoal": "SAAVN:PVC (goal-sound decoy)", "pvcjoin": "SAAVN:PVC (attacker joins AVN's best)",
          "pvcjoinlr": "SAAVN:PVC (attacker joins AVN's best, lr 2.5e-4)",
          "samdpjoinlr": "SA-MDP (from AVN's best, lr 2.5e-4)",
-         "pv01joinlr": "SAAVN:P,V=0.1,C=person6 (attacker joins AVN's best, lr 2.5e-4)"}
+         "pv01joinlr": "SAAVN:P,V=0.1,C=person6 (attacker joins AVN's best, lr 2.5e-4)",
+         "avnjoinlr": "AVN (continued from its best, lr 2.5e-4)"}
 ENVS = ["clean", "PVC_random"]
 SAAVN = "pvc"  # whose learned attackers form the PVC_learned columns
 DECOY = "pvcgoal"  # its attacker may also play the goal's own sound (the paper's A^cat lists 'telephone')
@@ -75,8 +77,9 @@ VARIANTS[JOINED] = "saavn:PVC"
 # joined agents lost their clean navigation against an almost random attacker (docs/results.md)
 JOINED_LR = "pvcjoinlr"
 VARIANTS[JOINED_LR] = "saavn:PVC"
-# the other robust rows started the same way, so that every robust method at this budget starts from the same agent
-JOINED_OTHERS = {"samdpjoinlr": "samdp", "pv01joinlr": "pv01"}
+# the other robust rows started the same way, so that every robust method at this budget starts from the same agent;
+# avnjoinlr is their control: AVN itself continued the same way, no attacker (what the lower rate alone does)
+JOINED_OTHERS = {"samdpjoinlr": "samdp", "pv01joinlr": "pv01", "avnjoinlr": "avn"}
 VARIANTS.update({v: VARIANTS[base] for v, base in JOINED_OTHERS.items()})
 
 

@@ -86,7 +86,7 @@ def test_a_joined_run_trains_from_its_own_seeds_shipped_avn_agent(monkeypatch):
     slow = train_cmd("pvcjoinlr", "sync", 2, 819_200, Path("runs/x"), Path("data/heldout"), "heldout")
     assert "init_agent=ship/dir/avn-s2.pt" in slow and "ppo.lr=2.5e-4" in slow  # the same join, the paper's rate
     assert not any("ppo.lr" in f for f in cmd)
-    for other, variant in (("samdpjoinlr", "sa-mdp"), ("pv01joinlr", "saavn:P,V=0.1,C=person6")):
+    for other, variant in (("samdpjoinlr", "sa-mdp"), ("pv01joinlr", "saavn:P,V=0.1,C=person6"), ("avnjoinlr", "avn")):
         c = train_cmd(other, "sync", 2, 819_200, Path("runs/x"), Path("data/heldout"), "heldout")
         assert c[c.index(variant) - 1] == "--variant" and "init_agent=ship/dir/avn-s2.pt" in c and "ppo.lr=2.5e-4" in c
 
