@@ -15,6 +15,7 @@ Two settings (``--preset``):
   attackers the PVC_learned columns); ``pvcjoinlr`` is the same join at the paper's learning rate, 2.5e-4, and
   ``samdpjoinlr`` / ``pv01joinlr`` start SA-MDP and SAAVN:P,V=0.1,C=person6 from the same checkpoints at that rate.
   ``avnjoinlr`` is their control: AVN continued from its own best.pt at that rate, with no attacker.
+  ``pvcgoaljoinlr`` is ``pvcjoinlr`` with the decoy attacker of ``pvcgoal`` (the goal's own sound allowed).
 
       python bench/claim.py --preset heldout --seeds 0 1 2 --steps 600000 --variants avn pvc --out runs/heldout
 
@@ -59,13 +60,15 @@ from bench.learning import EXTRA_SETS, VARIANTS, finished_steps, run_dir, train 
 from bench.machine_info import describe  # noqa: E402
 from saavn_common.data.layout import MANIFEST  # noqa: E402
 
-ROWS = ("avn", "samdp", "pvc", "pv01", "pvcgoal", "pvcjoin", "pvcjoinlr", "samdpjoinlr", "pv01joinlr", "avnjoinlr")
+ROWS = ("avn", "samdp", "pvc", "pv01", "pvcgoal", "pvcjoin", "pvcjoinlr", "samdpjoinlr", "pv01joinlr", "avnjoinlr",
+        "pvcgoaljoinlr")
 LABEL = {"avn": "AVN", "samdp": "SA-MDP", "pvc": "SAAVN:PVC", "pv01": "SAAVN:P,V=0.1,C=person6",
          "pvcgoal": "SAAVN:PVC (goal-sound decoy)", "pvcjoin": "SAAVN:PVC (attacker joins AVN's best)",
          "pvcjoinlr": "SAAVN:PVC (attacker joins AVN's best, lr 2.5e-4)",
          "samdpjoinlr": "SA-MDP (from AVN's best, lr 2.5e-4)",
          "pv01joinlr": "SAAVN:P,V=0.1,C=person6 (attacker joins AVN's best, lr 2.5e-4)",
-         "avnjoinlr": "AVN (continued from its best, lr 2.5e-4)"}
+         "avnjoinlr": "AVN (continued from its best, lr 2.5e-4)",
+         "pvcgoaljoinlr": "SAAVN:PVC, goal-sound decoy (attacker joins AVN's best, lr 2.5e-4)"}
 ENVS = ["clean", "PVC_random"]
 SAAVN = "pvc"  # whose learned attackers form the PVC_learned columns
 DECOY = "pvcgoal"  # its attacker may also play the goal's own sound (the paper's A^cat lists 'telephone')
@@ -81,6 +84,8 @@ VARIANTS[JOINED_LR] = "saavn:PVC"
 # avnjoinlr is their control: AVN itself continued the same way, no attacker (what the lower rate alone does)
 JOINED_OTHERS = {"samdpjoinlr": "samdp", "pv01joinlr": "pv01", "avnjoinlr": "avn"}
 VARIANTS.update({v: VARIANTS[base] for v, base in JOINED_OTHERS.items()})
+DECOY_JOINED = "pvcgoaljoinlr"  # the decoy attacker (goal's own sound allowed) joined the same way as pvcjoinlr
+VARIANTS[DECOY_JOINED] = "saavn:PVC"
 
 
 @dataclass(frozen=True)
@@ -298,6 +303,7 @@ def parse_args() -> argparse.Namespace:
     EXTRA_SETS[JOINED_LR] = [*EXTRA_SETS[JOINED], "--set", "ppo.lr=2.5e-4"]
     for v in JOINED_OTHERS:
         EXTRA_SETS[v] = EXTRA_SETS[JOINED_LR]
+    EXTRA_SETS[DECOY_JOINED] = [*EXTRA_SETS[JOINED_LR], *EXTRA_SETS[DECOY]]
     args.learned_label = LABEL[args.learned_from]
     return args
 

@@ -144,3 +144,17 @@ def test_own_attacker_scores_each_run_only_against_its_own_seeds_attacker(monkey
                                ("pvcjoinlr-s1.pt", "pvcjoinlr-s1.pt", "pvcjoinlr-s1-vs-pvcjoinlr-s1.json")]
     for row in res["runs"].values():
         assert [k for k in row["cells"] if k.startswith("PVC_learned")] == ["PVC_learned@own"]
+
+
+def test_the_joined_decoy_run_trains_like_pvcjoinlr_with_the_goal_sound_allowed(monkeypatch):
+    import sys
+
+    import bench.claim as claim
+    from bench.learning import train_cmd
+
+    monkeypatch.setattr(sys, "argv", ["claim.py", "--preset", "heldout", "--ship", "ship/dir"])
+    claim.parse_args()
+    c = train_cmd("pvcgoaljoinlr", "sync", 2, 819_200, Path("runs/x"), Path("data/heldout"), "heldout")
+    assert c[c.index("saavn:PVC") - 1] == "--variant"
+    assert {"init_agent=ship/dir/avn-s2.pt", "ppo.lr=2.5e-4", "env.attacker.cat_pool=heard+goal",
+            "env.attacker.cat_head=heard+goal"} <= set(c)
