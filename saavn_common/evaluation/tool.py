@@ -213,9 +213,9 @@ def _play(env: envmod.EvalEnv, seeds: list[int], req: Request, data, split: str,
                                          req.deterministic, progress=tell))
             if req.random_baseline:
                 res[RANDOM].append(evaluate(data, split, env.cfg, None, att, req.episodes, req.num_envs, s, device))
+        got = res["agent"][-1]
         log.info("%s seed %d (%d/%d): SPL %.3f, SR %.3f over %d episodes in %.0f s", env.name, s, i + 1, len(seeds),
-                 res["agent"][-1]["spl"]["mean"], res["agent"][-1]["success"]["mean"],
-                 res["agent"][-1]["episodes"]["n"], time.monotonic() - t0)
+                 got["spl"]["mean"], got["success"]["mean"], got["episodes"]["n"], time.monotonic() - t0)
     log.info("%-12s SPL %.3f (%d seeds)", env.name, _combine(res["agent"], "spl")["mean"], len(seeds))
     return res
 
