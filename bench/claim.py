@@ -187,7 +187,9 @@ def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> 
     tag = "" if args.learned_from == SAAVN else f"{args.learned_from}-"  # the pvc columns keep their old names
     attackers = {f"{tag}s{s}": p for (v, s), p in shipped.items()
                  if v == args.learned_from and (chosen is None or s in chosen)}
-    decoys = {f"s{s}": p for (v, s), p in shipped.items() if v == DECOY}
+    # the decoy attackers: pvcgoal's keep their old column names; the joined decoy's name its variant
+    decoys = {(f"s{s}" if v == DECOY else f"{v}-s{s}"): p for (v, s), p in shipped.items()
+              if v in (DECOY, DECOY_JOINED)}
     heldout = bool(args.setting.seen_split)  # the random baseline is scored once, apart from the runs' cells
     seen = "" if args.no_seen else args.setting.seen_split
     first_ckpt = next(iter(shipped.values()))

@@ -158,3 +158,26 @@ def test_the_joined_decoy_run_trains_like_pvcjoinlr_with_the_goal_sound_allowed(
     assert c[c.index("saavn:PVC") - 1] == "--variant"
     assert {"init_agent=ship/dir/avn-s2.pt", "ppo.lr=2.5e-4", "env.attacker.cat_pool=heard+goal",
             "env.attacker.cat_head=heard+goal"} <= set(c)
+
+
+def test_every_run_faces_the_joined_decoy_attacker_in_its_own_column(monkeypatch, tmp_path):
+    """A shipped pvcgoaljoinlr run's attacker scores every run (itself too) in a PVCgoal_learned column of its own,
+    and is never averaged into PVC_learned (those are the --learned-from variant's attackers)."""
+    import sys
+
+    import bench.claim as claim
+
+    calls: list[tuple] = []
+    monkeypatch.setattr(claim, "saavn_eval", lambda *a, **k: calls.append((a, k)) or _result_of(*a, **k))
+    monkeypatch.setattr(claim, "random_from", lambda spec: {"clean": {"spl": {"mean": 0.07, "se": 0.0}}})
+    monkeypatch.setattr(sys, "argv", ["claim.py", "--preset", "heldout", "--out", str(tmp_path), "--cells",
+                                      str(tmp_path / "cells"), "--random-from", "clean=r.json", "--no-seen",
+                                      "--learned-from", "pvcjoinlr"])
+    args = claim.parse_args()
+    shipped = {(v, 2): tmp_path / f"{v}-s2.pt" for v in ("avn", "pvcjoinlr", "pvcgoaljoinlr")}
+    res = claim.evaluate(args, shipped)
+    decoy = sorted(a[3].name for a, k in calls if k.get("attacker") == tmp_path / "pvcgoaljoinlr-s2.pt")
+    assert decoy == [f"{v}-s2-vs-goal-pvcgoaljoinlr-s2.json" for v in ("avn", "pvcgoaljoinlr", "pvcjoinlr")]
+    for row in res["runs"].values():
+        assert sorted(k for k in row["cells"] if "learned@" in k) == ["PVC_learned@pvcjoinlr-s2",
+                                                                       "PVCgoal_learned@pvcgoaljoinlr-s2"]
