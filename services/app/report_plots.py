@@ -159,7 +159,9 @@ def plot_final_scores(runs: list[RunResults], path: Path, title: str = "") -> Pa
             if env in base and np.isfinite(base[env].metric(metric)):
                 ax.hlines(base[env].metric(metric), ei - 0.45, ei + 0.45, colors="0.4", linestyles="--", lw=1,
                           label="Random (perfect stopping)" if ei == 0 else None, zorder=1)
-        ax.set_xticks(range(len(envs)), envs, rotation=15 if len(envs) > 3 else 0)
+        # names like PVC_random run into each other once the legend squeezes the axes: slant them past two envs
+        slant = len(envs) > 2
+        ax.set_xticks(range(len(envs)), envs, rotation=20 if slant else 0, ha="right" if slant else "center")
         ax.set_xlim(-0.6, len(envs) - 0.4)
         ax.set_ylim(-0.02, 1.02)
         ax.set_ylabel(f"test {'SR' if metric == 'success' else 'SPL'} (0–1)")
