@@ -177,6 +177,12 @@ def cells(result: dict, policy: str = "agent") -> dict:
             for e in result["envs"] if policy in e["policies"]}
 
 
+def decoy_attackers(shipped: dict[tuple[str, int], Path]) -> dict[str, Path]:
+    """The shipped goal-sound decoy attackers by column name: pvcgoal's keep their old names (s0, ...), the joined
+    decoy's name its variant (pvcgoaljoinlr-s2)."""
+    return {(f"s{s}" if v == DECOY else f"{v}-s{s}"): p for (v, s), p in shipped.items() if v in (DECOY, DECOY_JOINED)}
+
+
 def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> dict:
     """Every cell of every shipped run; the `saavn eval` calls go ``--jobs`` at a time (each is one process)."""
     from concurrent.futures import ThreadPoolExecutor
@@ -187,9 +193,7 @@ def evaluate(args: argparse.Namespace, shipped: dict[tuple[str, int], Path]) -> 
     tag = "" if args.learned_from == SAAVN else f"{args.learned_from}-"  # the pvc columns keep their old names
     attackers = {f"{tag}s{s}": p for (v, s), p in shipped.items()
                  if v == args.learned_from and (chosen is None or s in chosen)}
-    # the decoy attackers: pvcgoal's keep their old column names; the joined decoy's name its variant
-    decoys = {(f"s{s}" if v == DECOY else f"{v}-s{s}"): p for (v, s), p in shipped.items()
-              if v in (DECOY, DECOY_JOINED)}
+    decoys = decoy_attackers(shipped)
     heldout = bool(args.setting.seen_split)  # the random baseline is scored once, apart from the runs' cells
     seen = "" if args.no_seen else args.setting.seen_split
     first_ckpt = next(iter(shipped.values()))
